@@ -1,0 +1,75 @@
+"""Data paths and run profiles, in one place.
+
+Every path the pipeline writes is built from one data root (``H2R_DATA_ROOT``, default
+``<repo>/data``) so tests and users can point a whole run elsewhere. Profiles scale the
+expensive steps: ``smoke`` for tests, ``quick`` for the demo on a laptop CPU, ``paper`` for the
+paper's settings on a GPU.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+ProfileName = Literal["smoke", "quick", "paper"]
+PROFILES: tuple[str, ...] = ("smoke", "quick", "paper")
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def data_root() -> Path:
+    """The data root: ``$H2R_DATA_ROOT`` if set, else ``<repo>/data``."""
+    return Path(os.environ.get("H2R_DATA_ROOT", REPO_ROOT / "data")).resolve()
+
+
+@dataclass(frozen=True)
+class DataPaths:
+    """The layout under the data root (see DESIGN.md)."""
+
+    root: Path
+
+    @property
+    def raw(self) -> Path:
+        return self.root / "raw"
+
+    @property
+    def warehouse(self) -> Path:
+        return self.root / "warehouse"
+
+    @property
+    def artifacts(self) -> Path:
+        return self.root / "artifacts"
+
+    @property
+    def duckdb(self) -> Path:
+        return self.root / "h2r.duckdb"
+
+    @property
+    def policies(self) -> Path:
+        """Committed policy checkpoints (with a manifest), reused instead of retraining."""
+        return self.root / "policies"
+
+    @property
+    def models(self) -> Path:
+        """Committed small vision models (with a manifest)."""
+        return self.root / "models"
+
+    def batch_dir(self, batch: str) -> Path:
+        return self.raw / batch
+
+    def artifact_dir(self, asset: str, partition: str | None = None) -> Path:
+        return self.artifacts / asset / (partition or "_all")
+
+    @classmethod
+    def default(cls) -> "DataPaths":
+        return cls(data_root())
+
+
+def default_profile() -> str:
+    """The run profile: ``$H2R_PROFILE`` if set, else ``quick``."""
+    p = os.environ.get("H2R_PROFILE", "quick")
+    if p not in PROFILES:
+        raise ValueError(f"H2R_PROFILE={p!r}: expected one of {', '.join(PROFILES)}")
+    return p
