@@ -1,0 +1,81 @@
+"""Binary artifacts under ``<root>/artifacts/<asset>/<partition>/``: atomic folders and caching.
+
+A per-item folder (the frames of one clip, the keyframes of one video) is written into a hidden
+temporary folder and renamed into place when complete, with a ``manifest.json`` that lists each
+file's sha256 and the cache key it was made from. A re-run with the same cache key (same input
+hash, config and code version) reuses the folder instead of recomputing it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from h2r_pipeline.storage.atomic import TMP_PREFIX, atomic_write_bytes, sha256_file
+
+MANIFEST = "manifest.json"
+
+
+def cache_key(**parts: Any) -> str:
+    """A stable short hash of the named parts (input hashes, config, code version)."""
+    blob = json.dumps(parts, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def read_manifest(folder: Path) -> dict | None:
+    """The folder's manifest, or None when the folder is missing or incomplete."""
+    path = folder / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def is_cached(folder: Path, key: str) -> bool:
+    """True when ``folder`` is complete and was made from ``key``."""
+    manifest = read_manifest(folder)
+    return manifest is not None and manifest.get("cache_key") == key
+
+
+@contextmanager
+def atomic_dir(target: Path, key: str, extra: Mapping[str, Any] | None = None) -> Iterator[Path]:
+    """Yield a temporary folder; on success write its manifest and swap it onto ``target``.
+
+    If the body raises (or the process dies), ``target`` keeps its previous complete content
+    and the temporary folder is removed (or left hidden with the ``.tmp-`` prefix).
+    """
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{target.name}-", dir=target.parent))
+    try:
+        yield tmp
+        files = {
+            p.relative_to(tmp).as_posix(): sha256_file(p)
+            for p in sorted(tmp.rglob("*"))
+            if p.is_file() and p.name != MANIFEST
+        }
+        manifest = {"cache_key": key, "files": files, **(extra or {})}
+        atomic_write_bytes(tmp / MANIFEST, json.dumps(manifest, indent=1).encode())
+        old = None
+        if target.exists():
+            old = target.parent / f"{TMP_PREFIX}old-{target.name}-{os.getpid()}"
+            os.replace(target, old)
+        os.replace(tmp, target)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def manifest_digest(folder: Path) -> str:
+    """sha256 of a folder's manifest: one content hash for the whole folder."""
+    return sha256_file(folder / MANIFEST)

@@ -1,0 +1,196 @@
+"""Parquet IO manager: one Parquet file per asset partition, a DuckDB view per asset, lineage.
+
+Paths are built in one place: ``<root>/warehouse/<asset>/<partition>.parquet`` (``_all`` for
+unpartitioned assets). Every written file carries a ``partition`` column so the DuckDB view
+over all partitions can be filtered by batch. Writes are atomic (temp file + rename).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import dagster as dg
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from h2r_pipeline.settings import DataPaths, data_root
+from h2r_pipeline.storage.atomic import atomic_path, sha256_file
+from h2r_pipeline.storage.catalog import Catalog, LineageRecord
+
+UNPARTITIONED = "_all"
+# inputs consumed per (run, step), so the output's lineage row can name them
+_CONSUMED: dict[tuple[str, str], list[dict]] = {}
+_CONSUMED_LOCK = threading.Lock()
+#: Output metadata key an asset may set to list binary artifacts for lineage: [{path, sha256}]
+ARTIFACTS_METADATA_KEY = "artifacts"
+
+
+def partition_file(warehouse: Path, asset: str, partition: str | None) -> Path:
+    """The Parquet path of one asset partition."""
+    return warehouse / asset / f"{partition or UNPARTITIONED}.parquet"
+
+
+def write_table(df: pd.DataFrame, path: Path, partition: str | None) -> str:
+    """Write ``df`` (with a ``partition`` column) to ``path`` atomically; return its sha256."""
+    out = df.copy()
+    out["partition"] = partition or UNPARTITIONED
+    table = pa.Table.from_pandas(out, preserve_index=False)
+    with atomic_path(path) as tmp:
+        pq.write_table(table, tmp)
+    return sha256_file(path)
+
+
+def read_table(path: Path) -> pd.DataFrame:
+    return pq.read_table(path).to_pandas()
+
+
+class ParquetIOManager(dg.ConfigurableIOManager):
+    """Stores DataFrame outputs as Parquet partitions and records lineage in DuckDB."""
+
+    root: str = ""
+
+    @property
+    def paths(self) -> DataPaths:
+        return DataPaths(Path(self.root).resolve() if self.root else data_root())
+
+    @property
+    def catalog(self) -> Catalog:
+        return Catalog(self.paths.duckdb, self.paths.warehouse)
+
+    def _asset_name(self, context: dg.InputContext | dg.OutputContext) -> str:
+        return context.asset_key.to_python_identifier()
+
+    def handle_output(self, context: dg.OutputContext, obj: Any) -> None:
+        if obj is None:
+            return
+        if not isinstance(obj, pd.DataFrame):
+            raise TypeError(
+                f"asset {context.asset_key.to_user_string()} returned {type(obj).__name__}; "
+                "the Parquet IO manager stores pandas DataFrames"
+            )
+        asset = self._asset_name(context)
+        partition = context.partition_key if context.has_partition_key else None
+        path = partition_file(self.paths.warehouse, asset, partition)
+        digest = write_table(obj, path, partition)
+        finished = time.time()
+
+        key = (context.run_id, context.step_key)
+        with _CONSUMED_LOCK:
+            inputs = _CONSUMED.pop(key, [])
+        started = _step_start_time(context) or finished
+        code_version = _code_version(context)
+        config = _run_config_for(context)
+
+        records = [
+            LineageRecord(
+                run_id=context.run_id, asset=asset, partition=partition, kind="table",
+                code_version=code_version, output_path=str(path), sha256=digest,
+                row_count=len(obj), started_at=started, finished_at=finished,
+                inputs=inputs, config=config,
+            )
+        ]
+        for art in _artifacts_from_metadata(context):
+            records.append(
+                LineageRecord(
+                    run_id=context.run_id, asset=asset, partition=partition, kind="artifact",
+                    code_version=code_version, output_path=art["path"], sha256=art["sha256"],
+                    row_count=None, started_at=started, finished_at=finished, inputs=inputs,
+                    config=config,
+                )
+            )
+        self.catalog.record(records, refresh=[asset])
+        context.add_output_metadata(
+            {
+                "path": dg.MetadataValue.path(str(path)),
+                "sha256": digest,
+                "dagster/row_count": len(obj),
+                "duckdb_view": asset,
+            }
+        )
+
+    def load_input(self, context: dg.InputContext) -> pd.DataFrame:
+        asset = self._asset_name(context)
+        warehouse = self.paths.warehouse
+        if context.has_asset_partitions:
+            keys = list(context.asset_partition_keys)
+        else:
+            keys = [None]
+        frames, consumed = [], []
+        for key in keys:
+            path = partition_file(warehouse, asset, key)
+            if not path.exists():
+                raise FileNotFoundError(
+                    f"{path}: asset {asset} partition {key or UNPARTITIONED} has not been "
+                    "materialised yet"
+                )
+            frames.append(read_table(path))
+            consumed.append({"asset": asset, "partition": key, "sha256": sha256_file(path)})
+        step_key = context.step_context.step.key if context.step_context is not None else ""
+        run_id = context.step_context.run_id if context.step_context is not None else ""
+        with _CONSUMED_LOCK:
+            _CONSUMED.setdefault((run_id, step_key), []).extend(consumed)
+        if len(frames) == 1:
+            return frames[0]
+        return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+
+
+def _code_version(context: dg.OutputContext) -> str | None:
+    """The asset's code version (set on every asset from its domain modules' source hash)."""
+    step_context = context.step_context
+    if step_context is None:
+        return None
+    try:
+        return step_context.job_def.asset_layer.get(context.asset_key).code_version
+    except Exception:  # noqa: BLE001 - best effort, lineage still records the rest
+        return None
+
+
+def _step_start_time(context: dg.OutputContext) -> float | None:
+    """When this step started, from the instance's event log (None outside a real run)."""
+    step_context = context.step_context
+    if step_context is None:
+        return None
+    try:
+        records = step_context.instance.all_logs(
+            context.run_id, of_type=dg.DagsterEventType.STEP_START
+        )
+    except Exception:  # noqa: BLE001
+        return None
+    for rec in records:
+        if rec.step_key == context.step_key:
+            return rec.timestamp
+    return None
+
+
+def _run_config_for(context: dg.OutputContext) -> dict | None:
+    step_context = context.step_context
+    if step_context is None:
+        return None
+    try:
+        op_config = step_context.op_config
+    except Exception:  # noqa: BLE001
+        return None
+    if op_config is None:
+        return None
+    try:
+        return json.loads(json.dumps(op_config, default=str))
+    except TypeError:
+        return None
+
+
+def _artifacts_from_metadata(context: dg.OutputContext) -> list[dict]:
+    meta = context.get_logged_metadata() if hasattr(context, "get_logged_metadata") else {}
+    value = (meta or {}).get(ARTIFACTS_METADATA_KEY)
+    if value is None:
+        return []
+    raw = getattr(value, "value", value)
+    if isinstance(raw, str):
+        raw = json.loads(raw)
+    if isinstance(raw, dict):
+        raw = raw.get("files", [])
+    return [a for a in raw if isinstance(a, dict) and "path" in a and "sha256" in a]

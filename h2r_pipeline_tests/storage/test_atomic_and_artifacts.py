@@ -1,0 +1,74 @@
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached, read_manifest
+from h2r_pipeline.storage.atomic import atomic_path, atomic_write_bytes, sha256_file
+
+
+def test_atomic_write_replaces_whole_file(tmp_path):
+    target = tmp_path / "a.bin"
+    atomic_write_bytes(target, b"first")
+    atomic_write_bytes(target, b"second")
+    assert target.read_bytes() == b"second"
+    assert [p.name for p in tmp_path.iterdir()] == ["a.bin"]
+
+
+def test_failed_write_keeps_previous_content_and_no_temporary(tmp_path):
+    target = tmp_path / "t.parquet"
+    atomic_write_bytes(target, b"good")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise RuntimeError("crash mid-write")
+    assert target.read_bytes() == b"good"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.parquet"]
+
+
+def test_sigkill_mid_write_leaves_no_visible_partial_file(tmp_path):
+    target = tmp_path / "out.bin"
+    code = textwrap.dedent(
+        f"""
+        import os, time
+        from h2r_pipeline.storage.atomic import atomic_path
+        with atomic_path({str(target)!r}) as tmp:
+            with open(tmp, "wb") as fh:
+                fh.write(b"x" * 1000)
+                fh.flush()
+                print("writing", flush=True)
+                time.sleep(60)
+        """
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE)
+    assert proc.stdout.readline().strip() == b"writing"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not target.exists()
+
+
+def test_atomic_dir_writes_manifest_and_cache_hits_only_for_same_key(tmp_path):
+    folder = tmp_path / "clip"
+    key = cache_key(sha="abc", config={"fps": 8})
+    with atomic_dir(folder, key) as tmp:
+        (tmp / "000001.jpg").write_bytes(b"jpeg")
+    manifest = read_manifest(folder)
+    assert manifest["files"]["000001.jpg"] == sha256_file(folder / "000001.jpg")
+    assert is_cached(folder, key)
+    assert not is_cached(folder, cache_key(sha="abc", config={"fps": 10}))
+
+
+def test_atomic_dir_failure_keeps_old_folder(tmp_path):
+    folder = tmp_path / "clip"
+    with atomic_dir(folder, "k1") as tmp:
+        (tmp / "a.txt").write_text("old")
+    with pytest.raises(ValueError):
+        with atomic_dir(folder, "k2") as tmp:
+            (tmp / "a.txt").write_text("new")
+            raise ValueError("boom")
+    assert (folder / "a.txt").read_text() == "old"
+    assert is_cached(folder, "k1")
+    assert [p.name for p in tmp_path.iterdir()] == ["clip"]
