@@ -1,0 +1,141 @@
+"""The ``h2r`` command: generate demonstrations, run the demo chain, query the warehouse."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from h2r_pipeline.settings import DataPaths, data_root
+
+SAMPLE_BATCH = "sample"
+
+#: The summary ``h2r demo`` prints; each entry is (title, SQL). Views that do not exist yet
+#: (an asset not materialised) are skipped.
+SUMMARY_QUERIES: list[tuple[str, str]] = [
+    (
+        "Videos per batch (accepted / rejected)",
+        "SELECT r.partition AS batch, count(*) AS accepted, "
+        "(SELECT count(*) FROM rejected_videos j WHERE j.partition = r.partition) AS rejected "
+        "FROM raw_videos r GROUP BY r.partition ORDER BY batch",
+    ),
+    (
+        "Frames kept by frame-rate reduction and keyframes",
+        "SELECT d.partition AS batch, count(DISTINCT d.video_id) AS clips, count(*) AS frames, "
+        "(SELECT count(*) FROM keyframes k WHERE k.partition = d.partition) AS keyframes "
+        "FROM downsampled_clips d GROUP BY d.partition ORDER BY batch",
+    ),
+    (
+        "Lineage: latest materialisation of each asset",
+        "SELECT asset, partition, max(finished_at) AS finished, sum(row_count) AS rows "
+        "FROM lineage WHERE kind = 'table' GROUP BY asset, partition ORDER BY finished",
+    ),
+]
+
+
+def _paths(args: argparse.Namespace) -> DataPaths:
+    return DataPaths(Path(args.data_root).resolve() if args.data_root else data_root())
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from h2r_pipeline.synthetic import SynthConfig, generate_batch
+
+    w, h = (int(v) for v in args.size.lower().split("x"))
+    out = _paths(args).batch_dir(args.batch)
+    config = SynthConfig(
+        n_videos=args.videos, seed=args.seed, object_set=args.objects, size=(w, h), fps=args.fps
+    )
+    t0 = time.time()
+    df = generate_batch(out, config, progress=_progress_bar(f"synth {args.batch}"))
+    print(f"\nwrote {len(df)} videos to {out} in {time.time() - t0:.1f} s")
+    return 0
+
+
+def cmd_query(args: argparse.Namespace) -> int:
+    from h2r_pipeline.storage.catalog import Catalog
+
+    paths = _paths(args)
+    if not paths.duckdb.exists():
+        print(f"{paths.duckdb}: no warehouse yet; run `make demo` or materialise assets first",
+              file=sys.stderr)
+        return 2
+    cat = Catalog(paths.duckdb, paths.warehouse)
+    try:
+        df = cat.query(args.sql)
+    except Exception as exc:  # duckdb raises many error types; show the message, not a trace
+        print(f"query failed: {exc}", file=sys.stderr)
+        return 1
+    _print_frame(df, args.format)
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from h2r_pipeline import demo
+
+    paths = _paths(args)
+    os.environ.setdefault("H2R_DATA_ROOT", str(paths.root))
+    return demo.run_demo(paths, batch=args.batch, profile=args.profile, summary=SUMMARY_QUERIES)
+
+
+def _print_frame(df, fmt: str = "table") -> None:
+    import pandas as pd
+
+    if fmt == "csv":
+        df.to_csv(sys.stdout, index=False)
+        return
+    with pd.option_context("display.max_rows", 200, "display.max_columns", 50,
+                           "display.width", 160):
+        print(df.to_string(index=False) if len(df) else "(no rows)")
+
+
+def _progress_bar(label: str):
+    from tqdm import tqdm
+
+    bar: dict = {}
+
+    def update(done: int, total: int) -> None:
+        if "bar" not in bar:
+            bar["bar"] = tqdm(total=total, desc=label, unit="video")
+        bar["bar"].n = done
+        bar["bar"].refresh()
+        if done >= total:
+            bar["bar"].close()
+
+    return update
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="h2r", description=__doc__)
+    p.add_argument("--data-root", default="", help="data folder (default $H2R_DATA_ROOT or data/)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("synth", help="render a batch of labelled synthetic demonstrations")
+    s.add_argument("--batch", required=True, help="batch name: the folder data/raw/<batch>")
+    s.add_argument("--videos", type=int, default=12)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--objects", choices=["standard", "novel"], default="standard")
+    s.add_argument("--size", default="640x480", help="WIDTHxHEIGHT")
+    s.add_argument("--fps", type=int, default=30)
+    s.set_defaults(func=cmd_synth)
+
+    q = sub.add_parser("query", help="read-only SQL against data/h2r.duckdb")
+    q.add_argument("sql")
+    q.add_argument("--format", choices=["table", "csv"], default="table")
+    q.set_defaults(func=cmd_query)
+
+    d = sub.add_parser("demo", help="generate the sample batch if missing and run the chain")
+    d.add_argument("--batch", default=SAMPLE_BATCH)
+    d.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

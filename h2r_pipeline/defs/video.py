@@ -1,0 +1,222 @@
+"""Video assets: reduced-frame-rate clips (F -> F~) and keyframes (Eq. 1, F~ -> F^)."""
+
+
+import dataclasses
+import shutil
+
+import cv2
+import dagster as dg
+import pandas as pd
+
+from h2r_pipeline.defs.common import (
+    GROUP_VIDEO,
+    H2RPaths,
+    artifact_metadata,
+    code_version,
+    markdown_preview,
+    video_batches,
+)
+from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
+from h2r_pipeline.video_understanding import clips
+from h2r_pipeline.video_understanding.frames import DownsampleConfig
+from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
+
+CLIPS_VERSION = code_version(
+    "h2r_pipeline.video_understanding.frames",
+    "h2r_pipeline.video_understanding.clips",
+    "h2r_pipeline.video_understanding.video_io",
+)
+KEYFRAMES_VERSION = code_version("h2r_pipeline.video_understanding.keyframes")
+
+_DS = DownsampleConfig()
+_KF = KeyframeConfig()
+
+
+class DownsampleParams(dg.Config):
+    """Frame-rate reduction: match the action model's training rate, drop near-duplicates."""
+
+    target_fps: float = _DS.target_fps
+    dedup_threshold: float = _DS.dedup_threshold
+    max_side: int | None = _DS.max_side
+
+    def to_domain(self) -> DownsampleConfig:
+        return DownsampleConfig(
+            target_fps=self.target_fps, dedup_threshold=self.dedup_threshold,
+            max_side=self.max_side,
+        )
+
+
+class KeyframeParams(dg.Config):
+    """Keyframe extraction of Eq. (1); ``enabled=False`` keeps every frame (ablation)."""
+
+    enabled: bool = _KF.enabled
+    pixel_threshold: int = _KF.pixel_threshold
+    peak_fraction: float = _KF.peak_fraction
+    min_gap: int = _KF.min_gap
+    max_keyframes: int | None = _KF.max_keyframes
+
+    def to_domain(self) -> KeyframeConfig:
+        return dataclasses.replace(
+            _KF, enabled=self.enabled, pixel_threshold=self.pixel_threshold,
+            peak_fraction=self.peak_fraction, min_gap=self.min_gap,
+            max_keyframes=self.max_keyframes,
+        )
+
+
+@dg.asset(
+    partitions_def=video_batches,
+    group_name=GROUP_VIDEO,
+    code_version=CLIPS_VERSION,
+    check_specs=[
+        dg.AssetCheckSpec(
+            "frame_indices_increase", asset="downsampled_clips", blocking=True,
+            description="Within each clip, frame indices strictly increase.",
+        )
+    ],
+)
+def downsampled_clips(
+    context: dg.AssetExecutionContext,
+    config: DownsampleParams,
+    paths: H2RPaths,
+    raw_videos: pd.DataFrame,
+):
+    """Each row is one kept frame of a reduced-frame-rate clip F~ (frames are JPEGs under artifacts)."""
+    batch = context.partition_key
+    ds = config.to_domain()
+    root = paths.data.artifact_dir("downsampled_clips", batch)
+    rows, folders, failed, reused = [], [], {}, 0
+    for i, video in enumerate(raw_videos.itertuples(), start=1):
+        out_dir = root / video.video_id
+        key = cache_key(sha256=video.sha256, config=dataclasses.asdict(ds), code=CLIPS_VERSION)
+        try:
+            frames, hit = clips.write_clip(video.video_id, video.path, video.fps, out_dir, ds, key)
+        except Exception as exc:  # one bad video never loses the rest of the batch
+            failed[video.video_id] = str(exc)
+            context.log.error(f"{video.path}: downsampling failed: {exc}")
+            continue
+        reused += hit
+        folders.append(out_dir)
+        rows.extend(dataclasses.asdict(f) for f in frames)
+        context.log.info(
+            f"[{i}/{len(raw_videos)}] {video.video_id}: {video.frame_count} -> {len(frames)} frames"
+            + (" (cached)" if hit else "")
+        )
+    df = pd.DataFrame(rows, columns=clips.FRAME_COLUMNS)
+    yield dg.Output(
+        df,
+        metadata={
+            "clips": len(folders),
+            "frames": len(df),
+            "reused_from_cache": reused,
+            "failed": dg.MetadataValue.json(failed),
+            "target_fps": ds.target_fps,
+            "artifacts_dir": dg.MetadataValue.path(str(root)),
+            "preview": markdown_preview(df),
+            **artifact_metadata(folders),
+        },
+    )
+    bad = clips_with_unordered_frames(df)
+    yield dg.AssetCheckResult(
+        check_name="frame_indices_increase", passed=not bad,
+        metadata={"bad_clips": dg.MetadataValue.json(bad)},
+    )
+
+
+@dg.asset(
+    partitions_def=video_batches,
+    group_name=GROUP_VIDEO,
+    code_version=KEYFRAMES_VERSION,
+    check_specs=[
+        dg.AssetCheckSpec(
+            "every_clip_has_keyframes", asset="keyframes", blocking=True,
+            description="Every video with a downsampled clip has at least one keyframe.",
+        )
+    ],
+)
+def keyframes(
+    context: dg.AssetExecutionContext,
+    config: KeyframeParams,
+    paths: H2RPaths,
+    downsampled_clips: pd.DataFrame,
+):
+    """Each row is one keyframe of a video, F^ = T_G(f_s(f_t(F~))) (Eq. 1), with its change score."""
+    batch = context.partition_key
+    kf = config.to_domain()
+    root = paths.data.artifact_dir("keyframes", batch)
+    rows, folders = [], []
+    for video_id, group in downsampled_clips.groupby("video_id", sort=True):
+        group = group.sort_values("frame_index")
+        out_dir = root / str(video_id)
+        key = cache_key(
+            frames=list(group["path"]), config=dataclasses.asdict(kf), code=KEYFRAMES_VERSION
+        )
+        if is_cached(out_dir, key):
+            rows.extend(pd.read_json(out_dir / "keyframes.json").to_dict("records"))
+            folders.append(out_dir)
+            continue
+        seq = [
+            (int(r.frame_index), float(r.timestamp), clips.read_frame(r.path))
+            for r in group.itertuples()
+        ]
+        selected = extract_keyframes(seq, kf)
+        video_rows = []
+        with atomic_dir(out_dir, key) as tmp:
+            for k in selected:
+                name = f"{k.frame_index:06d}.png"
+                cv2.imwrite(str(tmp / name), seq[k.position][2])
+                video_rows.append(
+                    {
+                        "video_id": str(video_id),
+                        "position": int(k.position),
+                        "frame_index": int(k.frame_index),
+                        "timestamp": float(k.timestamp),
+                        "score": float(k.score),
+                        "path": str(out_dir / name),
+                        "clip_frame_path": str(group.iloc[k.position]["path"]),
+                    }
+                )
+            pd.DataFrame(video_rows).to_json(tmp / "keyframes.json", orient="records")
+        rows.extend(video_rows)
+        folders.append(out_dir)
+        context.log.info(f"{video_id}: {len(selected)} keyframes of {len(seq)} frames")
+    _remove_stale(root, {f.name for f in folders})
+    df = pd.DataFrame(
+        rows,
+        columns=["video_id", "position", "frame_index", "timestamp", "score", "path",
+                 "clip_frame_path"],
+    )
+    per_video = df.groupby("video_id").size() if len(df) else pd.Series(dtype=int)
+    yield dg.Output(
+        df,
+        metadata={
+            "keyframes": len(df),
+            "videos": int(per_video.size),
+            "mean_keyframes_per_video": float(per_video.mean()) if len(per_video) else 0.0,
+            "enabled": kf.enabled,
+            "preview": markdown_preview(df.drop(columns=["clip_frame_path"])),
+            **artifact_metadata(folders),
+        },
+    )
+    missing = sorted(set(downsampled_clips["video_id"]) - set(df["video_id"]))
+    yield dg.AssetCheckResult(
+        check_name="every_clip_has_keyframes", passed=not missing,
+        metadata={"videos_without_keyframes": dg.MetadataValue.json(missing)},
+    )
+
+
+def _remove_stale(root, keep: set[str]) -> None:
+    """Drop per-video folders of videos that are no longer in the batch."""
+    if not root.exists():
+        return
+    for p in root.iterdir():
+        if p.is_dir() and not p.name.startswith(".") and p.name not in keep:
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def clips_with_unordered_frames(frames: pd.DataFrame) -> list[str]:
+    """Video ids whose frame indices do not strictly increase."""
+    return [
+        str(v)
+        for v, g in frames.groupby("video_id")
+        if not (g["frame_index"].is_monotonic_increasing and g["frame_index"].is_unique)
+    ]
