@@ -120,10 +120,16 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             keys = list(context.asset_partition_keys)
         else:
             keys = [None]
-        frames, consumed = [], []
+        # fan-in (an unpartitioned asset reading every batch) skips batches not materialised
+        # yet; a single partition that is missing is an error naming the file
+        fan_in = len(keys) > 1
+        frames, consumed, missing = [], [], []
         for key in keys:
             path = partition_file(warehouse, asset, key)
             if not path.exists():
+                if fan_in:
+                    missing.append(key)
+                    continue
                 raise FileNotFoundError(
                     f"{path}: asset {asset} partition {key or UNPARTITIONED} has not been "
                     "materialised yet"
@@ -134,9 +140,18 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         run_id = context.step_context.run_id if context.step_context is not None else ""
         with _CONSUMED_LOCK:
             _CONSUMED.setdefault((run_id, step_key), []).extend(consumed)
+        if missing:
+            context.log.warning(
+                f"{asset}: skipping {len(missing)} partition(s) not materialised yet: "
+                + ", ".join(missing[:10])
+            )
+        if fan_in and not frames:
+            raise FileNotFoundError(
+                f"{warehouse / asset}: no partition of asset {asset} has been materialised yet"
+            )
         if len(frames) == 1:
             return frames[0]
-        return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+        return pd.concat(frames, ignore_index=True)
 
 
 def _code_version(context: dg.OutputContext) -> str | None:

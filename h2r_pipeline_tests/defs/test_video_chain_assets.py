@@ -41,7 +41,7 @@ def test_ingest_downsample_keyframes_end_to_end(tiny_batch):
     lineage = cat.query("SELECT DISTINCT asset FROM lineage WHERE kind = 'table'")
     assert {"raw_videos", "rejected_videos", "downsampled_clips", "keyframes"} <= set(lineage["asset"])
     checks = [e for e in res.all_events if e.event_type_value == "ASSET_CHECK_EVALUATION"]
-    assert checks and all(e.event_specific_data.asset_check_evaluation.passed for e in checks)
+    assert checks and all(e.event_specific_data.passed for e in checks)
 
 
 def test_rerun_of_unchanged_batch_reuses_clip_cache(tiny_batch):

@@ -1,0 +1,195 @@
+"""Keyframe extraction, Eq. (1): F^ = T_G(f_s(f_t(F~))) (Sec. 3.1, Fig. 2a).
+
+The reduced sequence F~ is scored frame by frame: T_G turns each frame grey (and blurs it, as
+the authors' code does), f_s subtracts consecutive frames, and f_t keeps only changes above a
+grey-level threshold; a frame's score is the fraction of pixels that changed. Keyframes F^ are
+the peaks of that score after a slow degree-2 trend is removed (the authors keep peaks above
+half the range). Eq. (1) writes the operators outside-in; we apply them in the order the text
+describes them: grey, subtract, threshold.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from h2r_pipeline.video_understanding.frames import resize_max_side
+
+
+@dataclass
+class KeyframeConfig:
+    """Parameters of Eq. (1) and of peak picking."""
+
+    #: False skips selection and keeps every frame of F~ (the "w/o key frame" rows of the BLEU tables)
+    enabled: bool = True
+    #: side of the Gaussian kernel applied after T_G (odd; 1 disables blurring)
+    blur_ksize: int = 5
+    #: f_t: grey-level difference (0-255) above which a pixel counts as changed
+    pixel_threshold: int = 25
+    #: keep peaks above this fraction of the detrended score range (the authors use 0.5)
+    peak_fraction: float = 0.5
+    #: smallest distance, in positions of F~, between two keyframes
+    min_gap: int = 2
+    #: keep at most this many keyframes (the highest peaks); None keeps all
+    max_keyframes: int | None = 16
+    #: also keep the first and last frame of F~ (not counted against max_keyframes)
+    include_first_last: bool = False
+    #: scores are computed on a grey image whose longer side is at most this (for speed)
+    thumb_side: int = 320
+
+    def __post_init__(self) -> None:
+        if self.blur_ksize < 1 or self.blur_ksize % 2 == 0:
+            raise ValueError(f"blur_ksize must be a positive odd number, got {self.blur_ksize}")
+        if not 0 <= self.pixel_threshold < 255:
+            raise ValueError(f"pixel_threshold must be in [0, 255), got {self.pixel_threshold}")
+        if not 0.0 <= self.peak_fraction <= 1.0:
+            raise ValueError(f"peak_fraction must be in [0, 1], got {self.peak_fraction}")
+        if self.min_gap < 1:
+            raise ValueError(f"min_gap must be >= 1, got {self.min_gap}")
+        if self.max_keyframes is not None and self.max_keyframes < 1:
+            raise ValueError(f"max_keyframes must be >= 1 or None, got {self.max_keyframes}")
+        if self.thumb_side < 8:
+            raise ValueError(f"thumb_side must be >= 8, got {self.thumb_side}")
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """One frame of F^: its position in F~, its index in the source video, time and score."""
+
+    position: int
+    frame_index: int
+    timestamp: float
+    score: float
+
+
+def _grey_blurred(frame: np.ndarray, config: KeyframeConfig) -> np.ndarray:
+    """T_G plus the Gaussian blur that keeps sensor noise out of f_s."""
+    grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    grey = resize_max_side(grey, config.thumb_side)
+    if config.blur_ksize > 1:
+        grey = cv2.GaussianBlur(grey, (config.blur_ksize, config.blur_ksize), 0)
+    return grey
+
+
+def frame_change_scores(frames: Iterable[np.ndarray],
+                        config: KeyframeConfig | None = None) -> np.ndarray:
+    """Per-frame score of Eq. (1): fraction of pixels whose blurred grey level changed by more
+    than ``pixel_threshold`` since the previous frame; the first frame scores 0.
+
+    Streams: only the previous grey frame is held. Returns float64 of shape (len(frames),).
+    """
+    config = config or KeyframeConfig()
+    scores: list[float] = []
+    previous: np.ndarray | None = None
+    for frame in frames:
+        grey = _grey_blurred(np.asarray(frame), config)
+        if previous is None or previous.shape != grey.shape:
+            scores.append(0.0)
+        else:
+            diff = cv2.absdiff(grey, previous)  # f_s
+            changed = np.count_nonzero(diff > config.pixel_threshold)  # f_t
+            scores.append(changed / diff.size)
+        previous = grey
+    return np.asarray(scores, dtype=np.float64)
+
+
+def detrend(scores: np.ndarray) -> np.ndarray:
+    """Scores minus a least-squares degree-2 polynomial over their positions.
+
+    The slow trend (camera drift, lighting) is removed so that only bursts of change stand out.
+    Position 0 is left out of the fit, since its 0 is a convention rather than a measurement.
+    """
+    n = len(scores)
+    x = np.arange(n, dtype=np.float64)
+    fit_from = 1 if n > 3 else 0
+    degree = min(2, n - fit_from - 1)
+    if degree < 0:
+        return scores.astype(np.float64)
+    xs = x[fit_from:] / max(n - 1, 1)
+    coeffs = np.polyfit(xs, scores[fit_from:], degree)
+    return scores - np.polyval(coeffs, x / max(n - 1, 1))
+
+
+def select_keyframes(scores: np.ndarray, config: KeyframeConfig | None = None) -> list[int]:
+    """Positions (into F~) of the keyframes F^, in increasing order.
+
+    Peaks are local maxima of the detrended score above ``peak_fraction`` of its range, with
+    a positive raw score; the highest are taken first, each at least ``min_gap`` positions from
+    those already taken, up to ``max_keyframes``. If no peak qualifies but something moved,
+    the frame of largest change is returned, so a video with any motion has a keyframe; a
+    sequence without any change yields its middle frame. Every non-empty sequence thus has a
+    keyframe, which object detection downstream needs. With ``enabled=False`` every position is
+    returned.
+    """
+    config = config or KeyframeConfig()
+    scores = np.asarray(scores, dtype=np.float64)
+    n = len(scores)
+    if not config.enabled:
+        return list(range(n))
+    if n == 0:
+        return []
+    chosen: list[int] = []
+    if np.any(scores > 0):
+        residual = detrend(scores)
+        if n > 1:
+            # position 0 scores 0 by convention, not by measurement: outside the range and
+            # never a neighbour that hides a peak at position 1
+            residual[0] = -np.inf
+        measured = residual[1:] if n > 1 else residual
+        lo, hi = float(measured.min()), float(measured.max())
+        level = lo + config.peak_fraction * (hi - lo)
+        padded = np.concatenate(([-np.inf], residual, [-np.inf]))
+        is_peak = (padded[1:-1] >= padded[:-2]) & (padded[1:-1] > padded[2:])
+        candidates = np.flatnonzero(is_peak & (residual >= level) & (scores > 0))
+        # highest first; ties go to the earlier frame
+        for pos in sorted(candidates.tolist(), key=lambda p: (-residual[p], p)):
+            if all(abs(pos - q) >= config.min_gap for q in chosen):
+                chosen.append(pos)
+                if config.max_keyframes is not None and len(chosen) >= config.max_keyframes:
+                    break
+        if not chosen:
+            chosen = [int(np.argmax(scores))]
+    else:
+        chosen = [n // 2]  # nothing moved: any frame shows the scene; take the middle one
+    if config.include_first_last:
+        chosen.extend([0, n - 1])
+    return sorted(set(chosen))
+
+
+def extract_keyframes(frames: Iterable[tuple[int, float, np.ndarray]],
+                      config: KeyframeConfig | None = None) -> list[Keyframe]:
+    """Score a stream of ``(frame index, timestamp_s, frame)`` (F~) and return its keyframes F^.
+
+    Only the previous frame is held; use ``pick_frames`` to fetch the keyframes' images from a
+    second pass over the same sequence.
+    """
+    config = config or KeyframeConfig()
+    indices: list[int] = []
+    stamps: list[float] = []
+
+    def images() -> Iterator[np.ndarray]:
+        for index, ts, frame in frames:
+            indices.append(int(index))
+            stamps.append(float(ts))
+            yield frame
+
+    scores = frame_change_scores(images(), config)
+    return [Keyframe(position=p, frame_index=indices[p], timestamp=stamps[p], score=float(scores[p]))
+            for p in select_keyframes(scores, config)]
+
+
+def pick_frames(frames: Iterable[tuple[int, float, np.ndarray]],
+                keyframes: Sequence[Keyframe]) -> Iterator[tuple[Keyframe, np.ndarray]]:
+    """Yield ``(keyframe, image)`` from a pass over the same sequence the keyframes came from."""
+    wanted = {k.position: k for k in keyframes}
+    if not wanted:
+        return
+    last = max(wanted)
+    for position, (_, _, frame) in enumerate(frames):
+        if position in wanted:
+            yield wanted[position], frame
+        if position >= last:
+            return

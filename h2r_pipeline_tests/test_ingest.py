@@ -1,0 +1,235 @@
+"""scan_batch: every good video is accepted, every bad one rejected with its named reason."""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from h2r_pipeline.ingest import (
+    ACCEPTED_COLUMNS,
+    REJECTED_COLUMNS,
+    REJECTION_REASONS,
+    REQUIRED_COLUMNS,
+    check_filename,
+    scan_batch,
+)
+from h2r_pipeline.video_understanding.video_io import write_video
+
+
+def video(path: Path, n: int = 8, w: int = 64, h: int = 48, fps: float = 30) -> Path:
+    frames = []
+    for i in range(n):
+        f = np.full((h, w, 3), 40, np.uint8)
+        f[10:20, 2 + 3 * i: 12 + 3 * i] = 230
+        frames.append(f)
+    write_video(path, frames, fps)
+    return path
+
+
+def row(video_id: str, file: str, action: str = "pick", obj: str = "red block",
+        target: str = "", command: str | None = None, split: str = "train", **extra) -> dict:
+    if command is None:
+        command = {"pick": f"pick {obj} up", "put_into": f"put {obj} into {target}",
+                   "reach": f"reach {obj}"}.get(action, "pick red block up")
+    return {"video_id": video_id, "file": file, "action": action, "object": obj,
+            "target": target, "command": command, "split": split, **extra}
+
+
+def write_annotations(batch: Path, rows: list[dict], columns=REQUIRED_COLUMNS) -> None:
+    with open(batch / "annotations.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+@pytest.fixture(scope="module")
+def mixed_batch(tmp_path_factory) -> Path:
+    """A batch folder with two good videos among one of each kind of problem."""
+    b = tmp_path_factory.mktemp("batch")
+    video(b / "good_b.mp4")
+    video(b / "good_a.mp4", n=12, fps=25)
+    for name in ("dance.mp4", "dup.mp4", "shared.mp4", "badcmd.mp4", "mismatch.mp4",
+                 "stray.mp4", "clip.mp4", "stray2.mov"):
+        video(b / name)
+    (b / "stray2.mov").rename(b / ".hidden.mov")
+    (b / "clip.mp4").rename(b / "clip.exe")
+    (b / "empty.mp4").touch()
+    (b / "noise.mp4").write_bytes(np.random.default_rng(0).bytes(3000))
+    video(b / "still.mp4", n=1)
+    video(b / "tiny.mp4", w=16, h=16)
+    cut = video(b / "cut.mp4", n=20).read_bytes()
+    (b / "cut.mp4").write_bytes(cut[: len(cut) // 2])
+    (b / "README.md").write_text("notes about this batch")
+    (b / "manifest.json").write_text("{}")
+    (b / "subdir").mkdir()
+    write_annotations(b, [
+        row("v02", "good_b.mp4", "put_into", "blue ball", "yellow bowl"),
+        row("v01", "good_a.mp4", "reach", "green cup"),
+        row("v03", "dance.mp4", "dance"),
+        row("v01", "dup.mp4"),
+        row("v04", "shared.mp4"),
+        row("v05", "shared.mp4"),
+        row("v06", "badcmd.mp4", command="juggle red block"),
+        row("v07", "mismatch.mp4", "pick", command="reach red block"),
+        row("", "good_b.mp4"),
+        row("v08", "ghost.mp4"),
+        row("v09", "../escape.mp4"),
+        row("v10", "sub/clip.mp4"),
+        row("v11", "empty.mp4"),
+        row("v12", "noise.mp4"),
+        row("v13", "still.mp4"),
+        row("v14", "tiny.mp4"),
+        row("v15", "cut.mp4"),
+    ])
+    return b
+
+
+@pytest.fixture(scope="module")
+def scanned(mixed_batch):
+    return scan_batch(mixed_batch)
+
+
+def reasons(rejected) -> dict[str, str]:
+    """file -> reason (files are unique in the mixed batch except the duplicate rows)."""
+    return {f"{r.video_id}|{r.file}": r.reason for r in rejected.itertuples()}
+
+
+def test_good_videos_are_accepted_in_video_id_order(scanned, mixed_batch):
+    accepted, _ = scanned
+    assert list(accepted.columns) == list(ACCEPTED_COLUMNS)
+    assert accepted["video_id"].tolist() == ["v01", "v02", "v04"]
+    a = accepted.iloc[0]
+    assert (a.file, a.frame_count, a.fps, a.width, a.height) == ("good_a.mp4", 12, 25.0, 64, 48)
+    assert a.duration_s == pytest.approx(12 / 25)
+    assert a.path == str((mixed_batch / "good_a.mp4").resolve())
+    data = (mixed_batch / "good_a.mp4").read_bytes()
+    assert a.sha256 == hashlib.sha256(data).hexdigest() and a.size_bytes == len(data)
+    b = accepted.iloc[1]
+    assert (b.action, b.object, b.target, b.command) == (
+        "put_into", "blue ball", "yellow bowl", "put blue ball into yellow bowl")
+
+
+@pytest.mark.parametrize(("key", "reason"), [
+    ("v03|dance.mp4", "unknown_action"),
+    ("v01|dup.mp4", "duplicate_video_id"),
+    ("v05|shared.mp4", "duplicate_file"),
+    ("v06|badcmd.mp4", "bad_annotation"),
+    ("v07|mismatch.mp4", "bad_annotation"),
+    ("|good_b.mp4", "bad_annotation"),
+    ("v08|ghost.mp4", "missing_file"),
+    ("v09|../escape.mp4", "bad_filename"),
+    ("v10|sub/clip.mp4", "bad_filename"),
+    ("v11|empty.mp4", "empty_file"),
+    ("v12|noise.mp4", "not_a_video"),
+    ("v13|still.mp4", "too_few_frames"),
+    ("v14|tiny.mp4", "bad_resolution"),
+    ("v15|cut.mp4", "truncated"),
+    ("|stray.mp4", "no_annotation"),
+    ("|clip.exe", "bad_filename"),
+    ("|.hidden.mov", "bad_filename"),
+])
+def test_each_problem_is_rejected_with_its_reason(scanned, key, reason):
+    assert reasons(scanned[1])[key] == reason
+
+
+def test_rejections_are_complete_documented_and_ordered(scanned):
+    accepted, rejected = scanned
+    assert list(rejected.columns) == list(REJECTED_COLUMNS)
+    assert len(rejected) == 17  # nothing else (sidecars, folders, v04's first claim) reported
+    assert set(rejected["reason"]) <= set(REJECTION_REASONS)
+    assert rejected["detail"].str.len().min() > 0
+    keys = list(zip(rejected["video_id"], rejected["file"], strict=True))
+    assert keys == sorted(keys)
+
+
+def test_first_claim_on_a_shared_file_is_judged_on_its_own(scanned):
+    accepted, rejected = scanned
+    # v04 names a good video first, so it is accepted; v05 naming the same file is not
+    assert accepted.loc[accepted.video_id == "v04", "file"].tolist() == ["shared.mp4"]
+    assert "v04" not in set(rejected["video_id"])
+
+
+def test_scanning_twice_gives_identical_tables(mixed_batch, scanned):
+    again = scan_batch(mixed_batch)
+    assert again[0].equals(scanned[0]) and again[1].equals(scanned[1])
+
+
+def test_missing_annotations_file_rejects_every_video(tmp_path):
+    video(tmp_path / "a.mp4")
+    video(tmp_path / "b.avi")
+    accepted, rejected = scan_batch(tmp_path)
+    assert accepted.empty and list(accepted.columns) == list(ACCEPTED_COLUMNS)
+    assert rejected["file"].tolist() == ["a.mp4", "b.avi"]
+    assert set(rejected["reason"]) == {"missing_annotations_file"}
+
+
+def test_annotation_missing_columns_names_them_and_rejects_every_video(tmp_path):
+    video(tmp_path / "a.mp4")
+    columns = [c for c in REQUIRED_COLUMNS if c not in ("split", "target")]
+    write_annotations(tmp_path, [row("v1", "a.mp4")], columns=columns)
+    accepted, rejected = scan_batch(tmp_path)
+    assert accepted.empty
+    assert rejected["reason"].tolist() == ["annotation_missing_columns"]
+    assert "target" in rejected["detail"][0] and "split" in rejected["detail"][0]
+
+
+def test_seed_column_is_carried_as_integers(tmp_path):
+    video(tmp_path / "a.mp4")
+    video(tmp_path / "b.mp4")
+    write_annotations(tmp_path, [row("v1", "a.mp4", seed="7"), row("v2", "b.mp4", seed="")],
+                      columns=(*REQUIRED_COLUMNS, "seed"))
+    accepted, rejected = scan_batch(tmp_path)
+    assert rejected.empty and list(rejected.columns) == list(REJECTED_COLUMNS)
+    assert accepted["seed"].tolist()[0] == 7 and accepted["seed"].isna().tolist() == [False, True]
+
+
+def test_category_only_object_column_agrees_with_the_command(tmp_path):
+    video(tmp_path / "a.mp4")
+    write_annotations(tmp_path, [row("v1", "a.mp4", "put_into", "block", "bowl",
+                                     command="put red block into yellow bowl")])
+    accepted, rejected = scan_batch(tmp_path)
+    assert accepted["video_id"].tolist() == ["v1"] and rejected.empty
+
+
+def test_missing_batch_folder_raises_naming_it(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope"):
+        scan_batch(tmp_path / "nope")
+
+
+@pytest.mark.parametrize(("name", "ok"), [
+    ("demo_01.mp4", True), ("Demo 1.MOV", True), ("a.b-c.webm", True), ("x.mkv", True),
+    ("x.avi", True), (".x.mp4", False), ("a..b.mp4", False), ("a/b.mp4", False),
+    ("a\\b.mp4", False), ("a\nb.mp4", False), ("clip.gif", False), ("clip", False),
+    ("vidéo.mp4", False), (" lead.mp4", False), ("trail.mp4 ", False), (".mp4", False),
+])
+def test_filename_rule(name, ok):
+    assert (check_filename(name) is None) == ok
+
+
+def test_unreadable_annotations_file_rejects_every_video(tmp_path):
+    video(tmp_path / "a.mp4")
+    (tmp_path / "annotations.csv").write_bytes(b"video_id,file\n\xff\xfe\x00bad,\x81\n")
+    accepted, rejected = scan_batch(tmp_path)
+    assert accepted.empty and rejected["reason"].tolist() == ["unreadable_annotations_file"]
+
+
+@pytest.mark.parametrize("bad", [
+    dict(video_id="a/b"),                       # unsafe id: it becomes part of artifact paths
+    dict(video_id=".v1"),
+    dict(target="green bowl"),                  # pick takes no target
+    dict(obj="blue block"),                     # disagrees with "pick red block up"
+    dict(command="pick red dragon up"),         # unknown category
+    dict(action="put_into", target="yellow bowl", command="put red block onto yellow bowl"),
+])
+def test_row_that_cannot_be_ground_truth_is_bad_annotation(tmp_path, bad):
+    video(tmp_path / "a.mp4")
+    video(tmp_path / "b.mp4")
+    args = {"video_id": "v1", "command": "pick red block up", **bad}
+    write_annotations(tmp_path, [row(file="a.mp4", **args), row("v2", "b.mp4")])
+    accepted, rejected = scan_batch(tmp_path)
+    assert accepted["video_id"].tolist() == ["v2"]
+    assert rejected["reason"].tolist() == ["bad_annotation"]
