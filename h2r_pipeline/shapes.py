@@ -12,9 +12,14 @@ Containers (bowl, cup, tray, plate) are compounds of thin boxes and discs around
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import math
+import os
+import tempfile
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet as p
@@ -28,6 +33,12 @@ SHAPES: tuple[str, ...] = (
 
 #: Wall thickness of containers (m).
 WALL = 0.006
+#: Fraction of a plate's height taken by its base disc (the rest is the rim).
+PLATE_BASE_FRACTION = 0.5
+#: PyBullet's compound visual shapes crash (segfault) beyond this many parts.
+MAX_PARTS = 16
+#: Bullet's collision margin around convex hulls (m).
+HULL_MARGIN = 0.001
 #: Density used for masses (kg/m^3 of the bounding box), clipped to a per-role range.
 PICKABLE_DENSITY = 600.0
 PICKABLE_MASS_RANGE = (0.05, 0.3)
@@ -38,6 +49,19 @@ PLACEABLE_MASS_RANGE = (0.3, 1.5)
 def object_half_height(category: Category) -> float:
     """Height of the body origin above its bottom when resting upright (size_z / 2)."""
     return category.size[2] / 2.0
+
+
+def support_height(category: Category) -> float:
+    """Height above a body's bottom at which something placed on or into it rests.
+
+    The inner floor for containers (bowl, cup, tray: one wall thickness; plate: its base
+    disc), the top for everything else.
+    """
+    if category.shape in ("bowl", "cup", "tray"):
+        return WALL
+    if category.shape == "plate":
+        return category.size[2] * PLATE_BASE_FRACTION
+    return category.size[2]
 
 
 def object_mass(category: Category) -> float:
@@ -63,7 +87,7 @@ class _Part:
     vertices: list[list[float]] | None = None
     indices: list[int] | None = None
     normals: list[list[float]] | None = None
-    kwargs: dict = field(default_factory=dict)
+    mesh_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
 def _box(pos, half, orn=(0.0, 0.0, 0.0, 1.0)) -> _Part:
@@ -127,6 +151,31 @@ def ellipsoid_mesh(size: Sequence[float], flat: float = 0.8, n_lat: int = 10,
     return verts, idx, normals
 
 
+@functools.cache
+def ellipsoid_obj_path() -> str:
+    """An OBJ file of the unit flat-bottomed ellipsoid, written once per process.
+
+    PyBullet's EGL renderer draws meshes only from files (not from ``vertices=``), so the
+    visual shape loads this file with ``meshScale`` = size. Written atomically to a cache dir.
+    """
+    verts, idx, normals = ellipsoid_mesh((1.0, 1.0, 1.0))
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in verts]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in normals]
+    lines += [f"f {a + 1}//{a + 1} {b + 1}//{b + 1} {c + 1}//{c + 1}"
+              for a, b, c in zip(idx[0::3], idx[1::3], idx[2::3], strict=True)]
+    text = "\n".join(lines) + "\n"
+    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
+    cache = Path(os.environ.get("XDG_CACHE_HOME", tempfile.gettempdir())) / "h2r_pipeline"
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"ellipsoid_{digest}.obj"
+    if not path.exists():
+        fd, tmp = tempfile.mkstemp(dir=cache, suffix=".obj.tmp")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    return str(path)
+
+
 def _parts(category: Category) -> list[_Part]:
     """The primitives of a category, centred on its bounding box."""
     sx, sy, sz = category.size
@@ -145,7 +194,8 @@ def _parts(category: Category) -> list[_Part]:
         return [_Part(p.GEOM_CAPSULE, orn=orn, radius=r, length=max(sx - 2 * r, 1e-3))]
     if shape == "ellipsoid":
         v, i, n = ellipsoid_mesh(category.size)
-        return [_Part(p.GEOM_MESH, vertices=v, indices=i, normals=n)]
+        return [_Part(p.GEOM_MESH, vertices=v, indices=i, normals=n,
+                      mesh_scale=tuple(category.size))]
     if shape == "bowl":
         # flat base disc and 14 walls leaning outward, top outer radius sx/2
         tilt = math.radians(30.0)
@@ -158,7 +208,7 @@ def _parts(category: Category) -> list[_Part]:
         tang = 2 * math.pi * r_top / n * 1.05
         parts = [_cyl((0, 0, -hz + base_t / 2), r_base + WALL, base_t)]
         parts += _ring_of_boxes(n, r_mid, -hz + base_t + (sz - base_t) / 2, tang, WALL,
-                                wall_h, tilt=-tilt)
+                                wall_h, tilt=tilt)
         return parts
     if shape == "cup":
         base_t = WALL
@@ -169,9 +219,9 @@ def _parts(category: Category) -> list[_Part]:
         parts += _ring_of_boxes(n, r, base_t / 2, tang, WALL, sz - base_t)
         return parts
     if shape == "plate":
-        base_t = sz * 0.5
+        base_t = sz * PLATE_BASE_FRACTION
         r = min(sx, sy) / 2
-        n = 16
+        n = 14
         tang = 2 * math.pi * r / n * 1.08
         parts = [_cyl((0, 0, -hz + base_t / 2), r - WALL / 2, base_t)]
         parts += _ring_of_boxes(n, r - WALL / 2, base_t / 2, tang, WALL, sz - base_t)
@@ -206,10 +256,12 @@ def _geom_kwargs(part: _Part, visual: bool) -> dict:
     if part.length is not None:
         kw["length" if visual else "height"] = part.length
     if part.vertices is not None:
-        kw["vertices"] = part.vertices
-        if visual:
-            kw["indices"] = part.indices
-            kw["normals"] = part.normals
+        if visual:  # from a file: the EGL renderer ignores meshes given as vertices
+            kw["fileName"] = ellipsoid_obj_path()
+            kw["meshScale"] = list(part.mesh_scale)
+        else:  # Bullet pads convex hulls by its collision margin: shrink by it to rest at size_z/2
+            kw["vertices"] = (np.asarray(part.vertices)
+                              - HULL_MARGIN * np.asarray(part.normals)).tolist()
     return kw
 
 
@@ -233,6 +285,9 @@ def create_object_body(client: int, category: Category, rgb: tuple[float, float,
             **_geom_kwargs(part, visual=True), visualFramePosition=list(part.pos),
             visualFrameOrientation=list(part.orn), rgbaColor=rgba, physicsClientId=client)
     else:
+        if len(parts) > MAX_PARTS:
+            raise ValueError(f"category {category.name!r}: {len(parts)} parts, PyBullet "
+                             f"takes at most {MAX_PARTS} in one compound")
         if any(pt.geom not in (p.GEOM_BOX, p.GEOM_CYLINDER) for pt in parts):
             raise ValueError(f"category {category.name!r}: compound parts must be boxes/cylinders")
         types = [pt.geom for pt in parts]
