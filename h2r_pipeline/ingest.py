@@ -51,7 +51,7 @@ ACCEPTED_COLUMNS: tuple[str, ...] = (
 )
 REJECTED_COLUMNS: tuple[str, ...] = ("file", "video_id", "reason", "detail")
 #: files in a batch folder that are not videos and are not reported (notes, manifests)
-SIDECAR_SUFFIXES: tuple[str, ...] = (".csv", ".json", ".md", ".txt", ".yaml", ".yml")
+SIDECAR_SUFFIXES: tuple[str, ...] = (".csv", ".json", ".md", ".txt", ".yaml", ".yml", ".parquet")
 
 #: Every reason a video can be rejected for, with its one-line meaning (shown in the user guide).
 REJECTION_REASONS: dict[str, str] = {

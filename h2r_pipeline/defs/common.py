@@ -79,3 +79,11 @@ def file_artifact_metadata(paths: list[Path]) -> dict:
 
     files = [{"path": str(p), "sha256": sha256_file(p)} for p in paths if p.exists()]
     return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": files})}
+
+
+def image_metadata(path: Path) -> dg.MetadataValue:
+    """A PNG shown inline on the asset's page (markdown with the image as a data URI)."""
+    import base64
+
+    data = base64.b64encode(Path(path).read_bytes()).decode()
+    return dg.MetadataValue.md(f"![{Path(path).stem}](data:image/png;base64,{data})")

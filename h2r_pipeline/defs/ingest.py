@@ -5,7 +5,6 @@ import dagster as dg
 import pandas as pd
 
 from h2r_pipeline import ingest
-from h2r_pipeline.vocabulary import ACTIONS
 from h2r_pipeline.defs.common import (
     GROUP_INGEST,
     H2RPaths,
@@ -13,6 +12,7 @@ from h2r_pipeline.defs.common import (
     markdown_preview,
     video_batches,
 )
+from h2r_pipeline.vocabulary import ACTIONS
 
 INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_understanding.video_io")
 
