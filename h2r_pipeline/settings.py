@@ -63,7 +63,7 @@ class DataPaths:
         return self.artifacts / asset / (partition or "_all")
 
     @classmethod
-    def default(cls) -> "DataPaths":
+    def default(cls) -> DataPaths:
         return cls(data_root())
 
 
