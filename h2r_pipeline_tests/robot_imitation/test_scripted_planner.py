@@ -1,0 +1,47 @@
+"""The scripted IK executor solves every task in the policy's action space; its demonstrations."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import h2r_pipeline.robot_imitation  # noqa: F401  (registers the env)
+from h2r_pipeline.robot_imitation import ENV_ID
+from h2r_pipeline.robot_imitation.planner import collect_demonstrations, run_planner_episode
+
+
+@pytest.mark.parametrize("task", ["reach", "pick", "move", "put"])
+def test_planner_succeeds_at_2cm_on_seeded_cluttered_scenes(task):
+    env = gym.make(ENV_ID, task=task, n_objects=19, tau_d=0.02)
+    results = [run_planner_episode(env, seed) for seed in range(5)]
+    env.close()
+    wins = sum(r["is_success"] for r in results)
+    assert wins >= 4, results
+    for r in results:
+        if r["is_success"]:
+            assert r["termination_reason"] == "success" and r["final_distance"] <= 0.02
+
+
+def test_planner_executes_a_parsed_command():
+    env = gym.make(ENV_ID, command="put red block into yellow bowl")
+    result = run_planner_episode(env, seed=3)
+    env.close()
+    assert result["task"] == "put" and result["target"] == "red block"
+    assert result["place"] == "yellow bowl" and result["is_success"]
+
+
+def test_planner_actions_stay_in_the_action_space_and_demonstrations_chain():
+    env = gym.make(ENV_ID, task="pick", n_objects=8)
+    demos = collect_demonstrations(env, n_episodes=2, seed=10)
+    env.close()
+    assert len(demos) == 2
+    for d in demos:
+        t = len(d["reward"])
+        assert d["obs"].shape == (t, 37) and d["next_obs"].shape == (t, 37)
+        assert d["action"].shape == (t, 7) and d["done"].shape == (t,)
+        assert np.all(np.abs(d["action"]) <= 1.0)
+        assert np.array_equal(d["obs"][1:], d["next_obs"][:-1])
+        assert np.array_equal(d["obs"][1:, 30:], d["action"][:-1])  # a_{t-1} in the state
+        if bool(d["is_success"]):
+            assert d["done"][-1] and not d["done"][:-1].any()
