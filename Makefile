@@ -5,7 +5,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export DAGSTER_HOME := $(CURDIR)/.dagster
 
-.PHONY: demo test ui venv lint bench clean-data
+SHELL := /bin/bash
+.PHONY: demo test ui venv lint bench clean-data sysdeps
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -19,8 +20,18 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/h2r demo
 
+## sysdeps: Debian packages the tests drive for real (browser UI tests, Celery's broker)
+SYSDEPS_BIN := /usr/bin/chromium /usr/bin/redis-server
+sysdeps:
+	@pkgs=""; for b in $(SYSDEPS_BIN); do test -x $$b || pkgs="$$pkgs $$(basename $$b)"; done; \
+	if [ -n "$$pkgs" ]; then \
+	  echo "installing Debian packages:$$pkgs"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$pkgs >/dev/null) \
+	    || echo "warning: could not install$$pkgs; tests that need them will be skipped"; \
+	fi
+
 ## test: set up and run the whole suite
-test: $(STAMP)
+test: $(STAMP) sysdeps
 	$(BIN)/python -m pytest -q h2r_pipeline_tests
 
 ## ui: the Dagster web UI on http://127.0.0.1:3000
