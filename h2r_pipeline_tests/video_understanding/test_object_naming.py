@@ -1,0 +1,232 @@
+import cv2
+import numpy as np
+import pytest
+import torch
+from ioum_scene import pick_and_place_clip
+
+from h2r_pipeline.video_understanding.object_naming import (
+    UNNAMED,
+    AttributeNamer,
+    AttributeNamerConfig,
+    LabelledCrops,
+    LlavaNamer,
+    closed_vocabulary_prompt,
+    crops_from_truth,
+    naming_accuracy,
+    parse_answer,
+    train_attribute_namer,
+)
+from h2r_pipeline.video_understanding.video_io import write_video
+from h2r_pipeline.vocabulary import CATEGORIES, COLOURS
+
+TRAIN_COLOURS = ("red", "green", "blue", "yellow")
+SHAPES = {"block": "rect", "ball": "circle", "plate": "wide"}
+
+
+def _draw_crop(colour: str, category: str, rng: np.random.Generator, size: int = 40):
+    img = np.full((size, size, 3), 150, np.uint8)
+    rgb = np.array(COLOURS[colour]) * 255 * rng.uniform(0.85, 1.0)
+    bgr = tuple(int(v) for v in rgb[::-1])
+    c = size // 2 + int(rng.integers(-2, 3))
+    r = int(rng.integers(9, 13))
+    shape = SHAPES[category]
+    if shape == "rect":
+        cv2.rectangle(img, (c - r, c - r), (c + r, c + r), bgr, -1)
+    elif shape == "circle":
+        cv2.circle(img, (c, c), r, bgr, -1)
+    else:
+        cv2.ellipse(img, (c, c), (r + 6, r - 5), 0, 0, 360, bgr, -1)
+    return img
+
+
+def _dataset(n: int, seed: int) -> LabelledCrops:
+    rng = np.random.default_rng(seed)
+    data = LabelledCrops()
+    for i in range(n):
+        colour = TRAIN_COLOURS[i % len(TRAIN_COLOURS)]
+        category = list(SHAPES)[(i // len(TRAIN_COLOURS)) % len(SHAPES)]
+        data.crops.append(_draw_crop(colour, category, rng))
+        data.colours.append(colour)
+        data.categories.append(category)
+        data.frame_indices.append(i)
+    return data
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.set_num_threads(1)
+    data = _dataset(120, seed=0)
+    path = tmp_path_factory.mktemp("namer") / "namer.pt"
+    losses = []
+    cfg = AttributeNamerConfig(input_size=32, width=8, batch_size=32, learning_rate=1e-2)
+    namer = train_attribute_namer(data.crops, data.colours, data.categories, epochs=12,
+                                  out_path=path, seed=0, config=cfg,
+                                  progress=lambda e, loss: losses.append(loss))
+    return namer, path, losses
+
+
+def test_attribute_namer_learns_colour_and_category_of_drawn_crops(trained):
+    namer, _, losses = trained
+    assert losses[-1] < losses[0]
+    acc = naming_accuracy(namer, _dataset(24, seed=1))
+    assert acc["colour"] >= 0.9
+    assert acc["category"] >= 0.75
+
+
+def test_attribute_namer_names_an_unseen_colour_category_combination(trained):
+    namer, _, _ = trained
+    # "yellow ball" never occurs together in training: colours and categories cycle apart
+    rng = np.random.default_rng(5)
+    crop = _draw_crop("yellow", "ball", rng)
+    (phrase, score), = namer.name([crop])
+    assert phrase.split()[0] == "yellow"
+    assert 0.0 < score <= 1.0
+
+
+def test_attribute_namer_role_restricts_categories_and_candidates_are_ranked(trained):
+    namer, _, _ = trained
+    crops = _dataset(4, seed=2).crops
+    placeable = {c.name for c in CATEGORIES.values() if c.role == "placeable"}
+    for phrase, _ in namer.name(crops, roles=["placeable"] * 4):
+        assert phrase.split()[1] in placeable
+    cands = namer.candidates(crops[:1], k=3)[0]
+    assert len(cands) == 3 and cands[0][1] >= cands[1][1] >= cands[2][1]
+    with pytest.raises(ValueError, match="roles for"):
+        namer.name(crops, roles=["pickable"])
+
+
+def test_attribute_namer_checkpoint_round_trip_and_bad_files(trained, tmp_path):
+    namer, path, _ = trained
+    loaded = AttributeNamer.load(path)
+    crops = _dataset(6, seed=3).crops
+    assert loaded.name(crops) == namer.name(crops)
+    with pytest.raises(FileNotFoundError, match="nope.pt"):
+        AttributeNamer.load(tmp_path / "nope.pt")
+    bad = tmp_path / "bad.pt"
+    torch.save({"x": 1}, bad)
+    with pytest.raises(ValueError, match="bad.pt"):
+        AttributeNamer.load(bad)
+
+
+def test_training_rejects_novel_or_unknown_labels(tmp_path):
+    crop = np.zeros((10, 10, 3), np.uint8)
+    with pytest.raises(ValueError, match="banana"):
+        train_attribute_namer([crop], ["yellow"], ["banana"], 1, tmp_path / "n.pt")
+    with pytest.raises(ValueError, match="BGR"):
+        train_attribute_namer([np.zeros((10, 10), np.uint8)], ["red"], ["block"], 1,
+                              tmp_path / "n.pt")
+
+
+def test_crops_from_truth_reads_labelled_crops_and_skips_occluded(tmp_path):
+    frames, idx, truth = pick_and_place_clip(n=10, seed=0)
+    video = tmp_path / "v0.mp4"
+    write_video(video, frames, fps=10)
+    data = crops_from_truth(video, truth, every=2)
+    assert len(data) > 0
+    assert set(data.frame_indices) <= {0, 2, 4, 6, 8}
+    assert set(zip(data.colours, data.categories, strict=True)) <= {
+        ("red", "block"), ("yellow", "bowl"), ("blue", "ball")}
+    assert all(c.ndim == 3 and c.shape[2] == 3 for c in data.crops)
+    # three objects on five frames; crops touched by the hand box are dropped when asked
+    assert len(crops_from_truth(video, truth, every=2, max_hand_overlap=1.0)) == 15
+    strict = crops_from_truth(video, truth, every=2, max_hand_overlap=0.0)
+    assert 0 < len(strict) < 15
+    assert strict.categories.count("ball") == 5
+    with pytest.raises(ValueError, match="lacks columns"):
+        crops_from_truth(video, truth.drop(columns=["label"]))
+
+
+def test_parse_answer_maps_free_text_to_vocabulary_phrases():
+    assert parse_answer("The red block.") == "red block"
+    assert parse_answer("the Yellow   bowl") == "yellow bowl"
+    assert parse_answer("It is a block, red in colour") == "red block"
+    assert parse_answer("two green apples") == "green apple"
+    assert parse_answer("a shiny thing") is None
+    assert parse_answer("the red thing") is None
+    assert parse_answer("the red bowl", category_names=["block"]) is None
+
+
+def test_prompt_lists_every_colour_and_category():
+    prompt = closed_vocabulary_prompt()
+    for w in list(COLOURS) + list(CATEGORIES):
+        assert w in prompt
+    assert "the <colour> <object>" in prompt
+
+
+# ---- LLaVA backend with a tiny randomly initialised model ---------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_llava_dir(tmp_path_factory):
+    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
+    from transformers import (
+        CLIPImageProcessor,
+        CLIPVisionConfig,
+        LlamaConfig,
+        LlavaConfig,
+        LlavaForConditionalGeneration,
+        LlavaProcessor,
+        PreTrainedTokenizerFast,
+    )
+
+    torch.manual_seed(0)
+    words = ["<unk>", "<pad>", "<s>", "</s>", "<image>", "USER:", "ASSISTANT:"]
+    words += closed_vocabulary_prompt().replace(",", " ").replace(".", " ").split()
+    words += list(COLOURS) + list(CATEGORIES) + ["the"]
+    vocab = {w: i for i, w in enumerate(dict.fromkeys(words))}
+    backend = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
+    backend.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
+    backend.decoder = decoders.WordPiece(prefix="##")
+    tokenizer = PreTrainedTokenizerFast(tokenizer_object=backend, unk_token="<unk>",
+                                        pad_token="<pad>", bos_token="<s>", eos_token="</s>",
+                                        extra_special_tokens={"image_token": "<image>"})
+    image_processor = CLIPImageProcessor(size={"shortest_edge": 32},
+                                         crop_size={"height": 32, "width": 32})
+    processor = LlavaProcessor(image_processor=image_processor, tokenizer=tokenizer,
+                               patch_size=8, vision_feature_select_strategy="default",
+                               num_additional_image_tokens=1)
+    config = LlavaConfig(
+        vision_config=CLIPVisionConfig(hidden_size=16, intermediate_size=32, num_hidden_layers=1,
+                                       num_attention_heads=2, image_size=32, patch_size=8),
+        text_config=LlamaConfig(vocab_size=len(vocab), hidden_size=16, intermediate_size=32,
+                                num_hidden_layers=1, num_attention_heads=2,
+                                num_key_value_heads=2, max_position_embeddings=256),
+        image_token_id=vocab["<image>"], vision_feature_layer=-1,
+        vision_feature_select_strategy="default")
+    d = tmp_path_factory.mktemp("tiny_llava")
+    LlavaForConditionalGeneration(config).save_pretrained(d)
+    processor.save_pretrained(d)
+    return d, vocab
+
+
+def test_llava_namer_loads_locally_prompts_and_parses_a_forced_answer(tiny_llava_dir):
+    d, vocab = tiny_llava_dir
+    answer = [vocab["the"], vocab["red"], vocab["block"], vocab["</s>"]]
+
+    def force(batch_id, input_ids):  # make the random model say "the red block"
+        n_new = len(input_ids) - prompt_len[0]
+        return [answer[min(n_new, len(answer) - 1)]]
+
+    namer = LlavaNamer.load(d, generate_kwargs={"prefix_allowed_tokens_fn": force})
+    crops = [np.zeros((30, 40, 3), np.uint8), np.full((20, 20, 3), 200, np.uint8)]
+    prompt_len = [len(namer.processor(images=[crops[0]], text=[namer.prompt()])["input_ids"][0])]
+    assert "yellow" in namer.prompt() and "basket" in namer.prompt()
+    texts = namer.answer(crops[:1])
+    assert texts[0][0] == "the red block"
+    assert 0.0 < texts[0][1] <= 1.0
+    assert namer.name(crops[:1]) == [("red block", texts[0][1])]
+
+
+def test_llava_namer_random_answers_are_phrases_or_unnamed(tiny_llava_dir):
+    d, _ = tiny_llava_dir
+    namer = LlavaNamer.load(d)
+    out = namer.name([np.zeros((30, 40, 3), np.uint8)] * 2, roles=["pickable", "placeable"])
+    assert len(out) == 2
+    for phrase, score in out:
+        assert phrase == UNNAMED or parse_answer(phrase) == phrase
+        assert 0.0 <= score <= 1.0
+
+
+def test_llava_namer_load_names_missing_directory(tmp_path):
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        LlavaNamer.load(tmp_path)
