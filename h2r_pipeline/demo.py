@@ -6,22 +6,43 @@ so everything the demo materialised shows up in ``make ui`` afterwards.
 
 from __future__ import annotations
 
+import os
 import time
+from dataclasses import dataclass
 
 import dagster as dg
 
 from h2r_pipeline.settings import DataPaths
 
-#: The embedded sample batch: small enough to render and process in a few minutes on 2 cores.
-SAMPLE_VIDEOS = 20
-SAMPLE_SEED = 7
+
+@dataclass(frozen=True)
+class DemoBatch:
+    """One batch of the embedded default data: how to render it and what it is for."""
+
+    suffix: str
+    n_videos: int
+    seed: int
+    object_set: str
+    size: tuple[int, int]
+    test_fraction: float
+    purpose: str
 
 
-def ensure_sample_batch(paths: DataPaths, batch: str) -> None:
-    """Render the sample batch of synthetic demonstrations unless it already exists."""
-    folder = paths.batch_dir(batch)
+#: The embedded default data: small enough to render and process in minutes on 2 cores.
+#: ``<batch>`` is held out (all test) on standard objects, ``<batch>_novel`` uses only the novel
+#: object set (zero-shot naming), ``<batch>_train`` trains the object namer and the baseline.
+DEMO_BATCHES = (
+    DemoBatch("", 20, 7, "standard", (640, 480), 1.0, "evaluation, standard objects"),
+    DemoBatch("_novel", 10, 8, "novel", (640, 480), 1.0, "evaluation, novel objects"),
+    DemoBatch("_train", 80, 9, "standard", (320, 240), 0.0, "training the namer and baseline"),
+)
+
+
+def ensure_batch(paths: DataPaths, name: str, spec: DemoBatch) -> None:
+    """Render a batch of synthetic demonstrations unless it already exists."""
+    folder = paths.batch_dir(name)
     if (folder / "annotations.csv").is_file():
-        print(f"sample batch: {folder} (exists)")
+        print(f"batch {name}: {folder} (exists)")
         return
     from h2r_pipeline.cli import _progress_bar
     from h2r_pipeline.synthetic import SynthConfig, generate_batch
@@ -29,10 +50,12 @@ def ensure_sample_batch(paths: DataPaths, batch: str) -> None:
     t0 = time.time()
     generate_batch(
         folder,
-        SynthConfig(n_videos=SAMPLE_VIDEOS, seed=SAMPLE_SEED, object_set="standard"),
-        progress=_progress_bar(f"rendering {batch}"),
+        SynthConfig(n_videos=spec.n_videos, seed=spec.seed, object_set=spec.object_set,
+                    size=spec.size, test_fraction=spec.test_fraction),
+        progress=_progress_bar(f"rendering {name}"),
     )
-    print(f"sample batch: rendered {SAMPLE_VIDEOS} videos into {folder} in {time.time() - t0:.0f} s")
+    print(f"batch {name}: rendered {spec.n_videos} videos ({spec.purpose}) in "
+          f"{time.time() - t0:.0f} s")
 
 
 def _instance() -> dg.DagsterInstance:
@@ -50,10 +73,15 @@ def run_demo(
     from h2r_pipeline.defs.common import video_batches
 
     t0 = time.time()
-    ensure_sample_batch(paths, batch)
+    # the profile resource reads it, in this process and in any run it launches
+    os.environ["H2R_PROFILE"] = profile
+    names = [batch + b.suffix for b in DEMO_BATCHES]
+    for name, spec in zip(names, DEMO_BATCHES, strict=True):
+        ensure_batch(paths, name, spec)
     instance = _instance()
-    if not instance.has_dynamic_partition(video_batches.name, batch):
-        instance.add_dynamic_partitions(video_batches.name, [batch])
+    for name in names:
+        if not instance.has_dynamic_partition(video_batches.name, name):
+            instance.add_dynamic_partitions(video_batches.name, [name])
 
     for step in demo_steps(batch, profile):
         job = defs.resolve_job_def(step["job"])
@@ -80,8 +108,21 @@ def run_demo(
 
 def demo_steps(batch: str, profile: str) -> list[dict]:
     """The jobs the demo runs, in order, with their partitions and config."""
-    del profile
-    return [{"job": "video_batch_job", "partition": batch}]
+    evaluated = [batch, batch + "_novel"]
+    train = batch + "_train"
+    models_config = {
+        "ops": {
+            "tsm_model": {"config": {"train_batches": [train]}},
+            "object_namer_model": {"config": {"train_batches": [train]}},
+            "video2command_model": {"config": {"train_batches": [train]}},
+        },
+    }
+    return [
+        *({"job": "video_prep_job", "partition": b} for b in [*evaluated, train]),
+        {"job": "models_job", "run_config": models_config},
+        *({"job": "video_batch_job", "partition": b} for b in evaluated),
+        {"job": "video_evaluation_job"},
+    ]
 
 
 def print_summary(paths: DataPaths, summary: list[tuple[str, str]]) -> None:

@@ -1,0 +1,416 @@
+"""Interacted-objects assets (Sec. 3.4.1), commands (Eq. 3) and their BLEU (Tables 5-6)."""
+
+import json
+from pathlib import Path
+
+import cv2
+import dagster as dg
+import numpy as np
+import pandas as pd
+
+from h2r_pipeline.defs.common import (
+    GROUP_EVAL,
+    GROUP_VIDEO,
+    H2RPaths,
+    H2RProfile,
+    artifact_metadata,
+    code_version,
+    file_artifact_metadata,
+    markdown_preview,
+    video_batches,
+)
+from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
+from h2r_pipeline.storage.atomic import sha256_file
+from h2r_pipeline.video_understanding import (
+    hoi,
+    metrics,
+    object_naming,
+    object_selection,
+    video2command,
+)
+from h2r_pipeline.video_understanding import interacted_objects as ioum
+from h2r_pipeline.video_understanding.captioning import CommandResult, fuse_command
+from h2r_pipeline.video_understanding.clips import read_frame
+from h2r_pipeline.video_understanding.object_selection import SelectionConfig
+from h2r_pipeline.vocabulary import ACTION_NAMES
+
+HOI_VERSION = code_version("h2r_pipeline.video_understanding.hoi")
+SELECTION_VERSION = code_version("h2r_pipeline.video_understanding.object_selection")
+NAMING_VERSION = code_version("h2r_pipeline.video_understanding.object_naming")
+CAPTION_VERSION = code_version(
+    "h2r_pipeline.video_understanding.captioning",
+    "h2r_pipeline.video_understanding.interacted_objects",
+)
+BLEU_VERSION = code_version(
+    "h2r_pipeline.video_understanding.metrics", "h2r_pipeline.video_understanding.video2command",
+    "h2r_pipeline.video_understanding.interacted_objects",
+)
+FRAME_TRUTH = "frame_truth.parquet"
+DETECTION_COLUMNS = ["video_id", "frame_index", "kind", "x1", "y1", "x2", "y2", "score",
+                     "contact", "crop_path"]
+#: epochs of the attribute namer and steps of the Video2Command baseline per profile
+NAMER_EPOCHS = {"smoke": 1, "quick": 15, "paper": 40}
+V2C_STEPS = {"smoke": 5, "quick": 600, "paper": 5000}
+
+
+class HOIParams(dg.Config):
+    """The hand-object detector: ``classical`` (embedded, no weights) or ``torchvision`` (a
+    Faster R-CNN checkpoint trained by ``hoi.train_hoi_detector`` or supplied by the user)."""
+
+    backend: str = "classical"
+    checkpoint: str = ""
+
+
+def make_detector(params: HOIParams) -> hoi.HandObjectDetector:
+    if params.backend == "classical":
+        return hoi.ClassicalHOIDetector()
+    if params.backend == "torchvision":
+        if not params.checkpoint:
+            raise dg.Failure("HOI backend 'torchvision' needs a checkpoint path")
+        return hoi.TorchvisionHOIDetector.load(params.checkpoint)
+    raise dg.Failure(f"unknown HOI backend {params.backend!r}: expected classical or torchvision")
+
+
+def _clip_frames(clips: pd.DataFrame, video_id: str) -> tuple[list[np.ndarray], list[int]]:
+    g = clips[clips["video_id"] == video_id].sort_values("frame_index")
+    return [read_frame(p) for p in g["path"]], [int(i) for i in g["frame_index"]]
+
+
+def _frame_truth(paths: H2RPaths, batch: str) -> pd.DataFrame | None:
+    f = paths.data.batch_dir(batch) / FRAME_TRUTH
+    return pd.read_parquet(f) if f.is_file() else None
+
+
+@dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=HOI_VERSION)
+def hand_object_crops(
+    context: dg.AssetExecutionContext,
+    config: HOIParams,
+    paths: H2RPaths,
+    downsampled_clips: pd.DataFrame,
+    keyframes: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """Each row is one hand or object box detected in a keyframe, with contact and its crop."""
+    batch = context.partition_key
+    detector = make_detector(config)
+    root = paths.data.artifact_dir("hand_object_crops", batch)
+    rows, folders, per_video = [], [], {}
+    for video_id, kf in keyframes.groupby("video_id", sort=True):
+        frames, indices = _clip_frames(downsampled_clips, str(video_id))
+        positions = [int(p) for p in kf.sort_values("position")["position"]]
+        out_dir = root / str(video_id)
+        key = cache_key(frames=[str(i) for i in indices], positions=positions, cfg=config.dict(),
+                        code=HOI_VERSION)
+        if is_cached(out_dir, key):
+            video_rows = pd.read_json(out_dir / "detections.json").to_dict("records")
+        else:
+            dets = ioum.detect_interactions(detector, frames, indices, positions)
+            video_rows = []
+            with atomic_dir(out_dir, key) as tmp:
+                for det, pos in zip(dets, positions, strict=True):
+                    for k, rec in enumerate(det.to_records()):
+                        name = f"{det.frame_index:06d}_{k}_{rec['kind']}.png"
+                        cv2.imwrite(str(tmp / name), hoi.crop(frames[pos], (rec["x1"], rec["y1"],
+                                                                            rec["x2"], rec["y2"])))
+                        video_rows.append({"video_id": str(video_id), **rec,
+                                           "crop_path": str(out_dir / name)})
+                pd.DataFrame(video_rows, columns=DETECTION_COLUMNS).to_json(
+                    tmp / "detections.json", orient="records")
+        per_video[str(video_id)] = hoi.detections_from_records(
+            pd.DataFrame(video_rows, columns=DETECTION_COLUMNS))
+        rows.extend(video_rows)
+        folders.append(out_dir)
+    df = pd.DataFrame(rows, columns=DETECTION_COLUMNS)
+    meta = {"detections": len(df), "hands": int((df["kind"] == "hand").sum()),
+            "objects": int((df["kind"] == "object").sum()), "backend": config.backend,
+            "preview": markdown_preview(df.drop(columns=["crop_path"])),
+            **artifact_metadata(folders)}
+    truth = _frame_truth(paths, batch)
+    if truth is not None and per_video:
+        for kind in ("hand", "object"):
+            ap = hoi.average_precision(per_video, truth[truth["video_id"].isin(per_video)], kind)
+            meta[f"ap50_{kind}"] = float(ap)
+            context.log.info(f"AP@0.5 {kind} against the synthetic ground truth: {ap:.3f}")
+    return dg.Output(df, metadata=meta)
+
+
+SELECTED_COLUMNS = ["video_id", "role", "track_id", "frame_index", "x1", "y1", "x2", "y2", "blur",
+                    "overlap", "score", "crop_path"]
+
+
+class SelectionParams(dg.Config):
+    """Object selection; ``enabled=False`` is the "w/o object selection" ablation."""
+
+    enabled: bool = True
+    blur_weight: float = SelectionConfig.blur_weight
+    overlap_weight: float = SelectionConfig.overlap_weight
+
+    def to_domain(self) -> SelectionConfig:
+        return SelectionConfig(enabled=self.enabled, blur_weight=self.blur_weight,
+                               overlap_weight=self.overlap_weight)
+
+
+@dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=SELECTION_VERSION)
+def selected_objects(
+    context: dg.AssetExecutionContext,
+    config: SelectionParams,
+    paths: H2RPaths,
+    hand_object_crops: pd.DataFrame,
+    keyframes: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """Each row is the chosen instance of a video's pickable or placeable object (least blur,
+    least hand overlap) with its crop."""
+    batch = context.partition_key
+    root = paths.data.artifact_dir("selected_objects", batch)
+    root.mkdir(parents=True, exist_ok=True)
+    cfg = config.to_domain()
+    rows = []
+    for video_id, kf in keyframes.groupby("video_id", sort=True):
+        kf = kf.sort_values("position")
+        dets_df = hand_object_crops[hand_object_crops["video_id"] == video_id]
+        by_index = {d.frame_index: d for d in hoi.detections_from_records(dets_df)}
+        dets = [by_index.get(int(i), hoi.FrameDetections(int(i))) for i in kf["frame_index"]]
+        frames = [read_frame(p) for p in kf["path"]]
+        for s in object_selection.select_objects(frames, dets, cfg):
+            out = root / f"{video_id}_{s.role}.png"
+            cv2.imwrite(str(out), s.crop)
+            rows.append({"video_id": str(video_id), "role": s.role, "track_id": s.track_id,
+                         "frame_index": s.frame_index, "x1": s.box[0], "y1": s.box[1],
+                         "x2": s.box[2], "y2": s.box[3], "blur": s.blur, "overlap": s.overlap,
+                         "score": s.score, "crop_path": str(out)})
+    df = pd.DataFrame(rows, columns=SELECTED_COLUMNS)
+    n_videos = keyframes["video_id"].nunique()
+    context.log.info(f"{len(df)} objects selected in {n_videos} videos")
+    return dg.Output(df, metadata={
+        "selected": len(df), "videos": int(n_videos), "selection_enabled": cfg.enabled,
+        "videos_with_pickable": int(df[df["role"] == "pickable"]["video_id"].nunique()),
+        "videos_with_placeable": int(df[df["role"] == "placeable"]["video_id"].nunique()),
+        "preview": markdown_preview(df.drop(columns=["crop_path"])),
+        **file_artifact_metadata([Path(p) for p in df["crop_path"]]),
+    })
+
+
+class ModelParams(dg.Config):
+    """Reuse a committed model from ``data/models/`` when present, else train on the batches'
+    ``train`` split (synthetic batches carry per-frame ground truth)."""
+
+    reuse_committed: bool = True
+    train_batches: list[str] = []
+
+
+def _train_videos(paths: H2RPaths, raw_videos: pd.DataFrame, batches: list[str]) -> pd.DataFrame:
+    rv = raw_videos[raw_videos["split"] == "train"]
+    if batches:
+        rv = rv[rv["partition"].isin(batches)]
+    return rv
+
+
+@dg.asset(
+    group_name=GROUP_VIDEO,
+    code_version=NAMING_VERSION,
+    ins={"raw_videos": dg.AssetIn(partition_mapping=dg.AllPartitionMapping())},
+)
+def object_namer_model(
+    context: dg.AssetExecutionContext, config: ModelParams, paths: H2RPaths,
+    profile: H2RProfile, raw_videos: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """One row: the embedded object namer (colour x category CNN) and its checkpoint."""
+    prof = profile.value
+    committed = paths.data.models / f"namer_{prof}" / "model.pt"
+    if config.reuse_committed and committed.is_file():
+        checkpoint, source, n = committed, "committed", 0
+    else:
+        train = _train_videos(paths, raw_videos, list(config.train_batches))
+        data = object_naming.LabelledCrops()
+        for batch, group in train.groupby("partition"):
+            truth = _frame_truth(paths, str(batch))
+            if truth is None:
+                continue
+            for v in group.itertuples():
+                data.extend(object_naming.crops_from_truth(v.path, truth[truth["video_id"] == v.video_id]))
+        if not len(data):
+            raise dg.Failure("object_namer_model: no training crops: needs a synthetic batch with "
+                             f"a 'train' split and {FRAME_TRUTH}")
+        out = paths.data.artifact_dir("object_namer_model") / "namer.pt"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        epochs = NAMER_EPOCHS[prof]
+        object_naming.train_attribute_namer(
+            data.crops, data.colours, data.categories, epochs, out, seed=0,
+            progress=lambda e, loss: context.log.info(f"namer epoch {e}/{epochs}: loss {loss:.3f}"))
+        checkpoint, source, n = out, "trained", len(data)
+    card = pd.DataFrame([{"model": "attribute_namer", "source": source,
+                          "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
+                          "train_crops": n, "profile": prof}])
+    return dg.Output(card, metadata={"source": source, "train_crops": n,
+                                     **file_artifact_metadata([Path(checkpoint)])})
+
+
+NAME_COLUMNS = ["video_id", "role", "phrase", "score", "candidates"]
+
+
+@dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=NAMING_VERSION)
+def object_names(
+    context: dg.AssetExecutionContext, selected_objects: pd.DataFrame,
+    object_namer_model: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """Each row names a selected object, e.g. ``red block``, with the top-3 candidates."""
+    namer = object_naming.AttributeNamer.load(object_namer_model.iloc[0]["checkpoint"])
+    rows = []
+    if len(selected_objects):
+        crops = [read_frame(p) for p in selected_objects["crop_path"]]
+        cands = namer.candidates(crops, k=3, roles=list(selected_objects["role"]))
+        for r, c in zip(selected_objects.itertuples(), cands, strict=True):
+            rows.append({"video_id": r.video_id, "role": r.role, "phrase": c[0][0],
+                         "score": c[0][1], "candidates": json.dumps(c)})
+    df = pd.DataFrame(rows, columns=NAME_COLUMNS)
+    return dg.Output(df, metadata={"named": len(df),
+                                   "preview": markdown_preview(df.drop(columns=["candidates"]))})
+
+
+COMMAND_COLUMNS = ["video_id", "command", "score", "alternatives", "reason", "action",
+                   "pickable", "placeable"]
+
+
+@dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=CAPTION_VERSION)
+def commands(
+    context: dg.AssetExecutionContext, raw_videos: pd.DataFrame, action_labels: pd.DataFrame,
+    object_names: pd.DataFrame, hand_object_crops: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """Each row is one video's fused grammar-free command S = A + I (Eq. 3), e.g. ``put red
+    block into yellow bowl``, with its score and top-3 alternatives (``none`` with a reason when
+    no hand or object was found)."""
+    rows = []
+    probs_by_video = action_labels.set_index("video_id")
+    for vid in sorted(raw_videos["video_id"]):
+        if vid not in probs_by_video.index:
+            res = CommandResult.none("no action label (clip missing)")
+            action = None
+        else:
+            p = probs_by_video.loc[vid, [f"p_{a}" for a in ACTION_NAMES]].to_numpy(dtype=float)
+            action = str(probs_by_video.loc[vid, "action"])
+            names = object_names[object_names["video_id"] == vid]
+            cands = {r.role: [tuple(x) for x in json.loads(r.candidates)] for r in names.itertuples()}
+            hands = hand_object_crops[(hand_object_crops["video_id"] == vid)
+                                      & (hand_object_crops["kind"] == "hand")]
+            if hands.empty:
+                res = CommandResult.none("no hand detected in the keyframes")
+            else:
+                res = fuse_command(p, cands)
+        picks = object_names[(object_names["video_id"] == vid) & (object_names["role"] == "pickable")]
+        places = object_names[(object_names["video_id"] == vid) & (object_names["role"] == "placeable")]
+        rows.append({"video_id": vid, "command": res.command, "score": res.score,
+                     "alternatives": json.dumps(res.alternatives), "reason": res.reason,
+                     "action": action,
+                     "pickable": picks["phrase"].iloc[0] if len(picks) else None,
+                     "placeable": places["phrase"].iloc[0] if len(places) else None})
+    df = pd.DataFrame(rows, columns=COMMAND_COLUMNS)
+    gt = raw_videos.set_index("video_id")["command"]
+    exact = float((df["command"] == df["video_id"].map(gt)).mean()) if len(df) else float("nan")
+    context.log.info(f"{len(df)} commands; exact match with ground truth {exact:.2f}")
+    shown = df[["video_id", "command", "score", "reason"]].assign(
+        ground_truth=df["video_id"].map(gt))
+    return dg.Output(df, metadata={"commands": len(df), "exact_match": exact,
+                                   "none": int((df["command"] == "none").sum()),
+                                   "preview": markdown_preview(shown, 20)})
+
+
+@dg.asset(
+    group_name=GROUP_VIDEO,
+    code_version=BLEU_VERSION,
+    ins={
+        "raw_videos": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
+        "downsampled_clips": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
+    },
+)
+def video2command_model(
+    context: dg.AssetExecutionContext, config: ModelParams, paths: H2RPaths,
+    profile: H2RProfile, raw_videos: pd.DataFrame, downsampled_clips: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """One row: the Video2Command-style seq2seq baseline (CNN features + LSTM encoder-decoder)."""
+    prof = profile.value
+    committed = paths.data.models / f"video2command_{prof}" / "model.pt"
+    if config.reuse_committed and committed.is_file():
+        checkpoint, source, n = committed, "committed", 0
+    else:
+        train = _train_videos(paths, raw_videos, list(config.train_batches))
+        clips = [_clip_frames(downsampled_clips[downsampled_clips["partition"] == b], v)[0]
+                 for b, v in zip(train["partition"], train["video_id"], strict=True)]
+        if not clips:
+            raise dg.Failure("video2command_model: no clips with split 'train'")
+        out = paths.data.artifact_dir("video2command_model") / "video2command.pt"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        steps = V2C_STEPS[prof]
+        video2command.train_video2command(
+            clips, list(train["command"]), steps, out, seed=0,
+            progress=lambda s, loss: (s % 100 == 0) and context.log.info(
+                f"video2command step {s}/{steps}: loss {loss:.3f}"))
+        checkpoint, source, n = out, "trained", len(clips)
+    card = pd.DataFrame([{"model": "video2command", "source": source,
+                          "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
+                          "train_clips": n, "profile": prof}])
+    return dg.Output(card, metadata={"source": source, "train_clips": n,
+                                     **file_artifact_metadata([Path(checkpoint)])})
+
+
+BLEU_SPLITS = {"test": "standard", "novel": "novel"}
+
+
+@dg.asset(
+    group_name=GROUP_EVAL,
+    code_version=BLEU_VERSION,
+    ins={name: dg.AssetIn(partition_mapping=dg.AllPartitionMapping())
+         for name in ("raw_videos", "commands", "downsampled_clips", "keyframes", "action_labels")},
+)
+def command_bleu(
+    context: dg.AssetExecutionContext,
+    raw_videos: pd.DataFrame,
+    commands: pd.DataFrame,
+    downsampled_clips: pd.DataFrame,
+    keyframes: pd.DataFrame,
+    action_labels: pd.DataFrame,
+    object_namer_model: pd.DataFrame,
+    video2command_model: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """Each row is BLEU-1..4 of one method on one split in one style, shaped like Tables 5-6:
+    ours, ours w/o keyframes, ours w/o object selection, and the Video2Command baseline."""
+    namer = object_naming.AttributeNamer.load(object_namer_model.iloc[0]["checkpoint"])
+    v2c = video2command.Video2Command.load(video2command_model.iloc[0]["checkpoint"])
+    evaluated = raw_videos[raw_videos["split"].isin(list(BLEU_SPLITS))]
+    ablations = {
+        "ours w/o key frame": ioum.IOUMConfig(use_keyframes=False),
+        "ours w/o object sel.": ioum.IOUMConfig(selection=SelectionConfig(enabled=False)),
+    }
+    hyps: dict[str, dict[str, str]] = {m: {} for m in ["ours", *ablations, "video2command"]}
+    ours = commands.set_index(["partition", "video_id"])["command"]
+    labels = action_labels.set_index(["partition", "video_id"])
+    for i, v in enumerate(evaluated.itertuples(), start=1):
+        key = (v.partition, v.video_id)
+        hyps["ours"][key] = ours.get(key, "none")
+        clip = downsampled_clips[downsampled_clips["partition"] == v.partition]
+        frames, indices = _clip_frames(clip, v.video_id)
+        if not frames:
+            for m in [*ablations, "video2command"]:
+                hyps[m][key] = "none"
+            continue
+        kf = keyframes[(keyframes["partition"] == v.partition) & (keyframes["video_id"] == v.video_id)]
+        positions = sorted(int(p) for p in kf["position"])
+        probs = labels.loc[key, [f"p_{a}" for a in ACTION_NAMES]].to_numpy(dtype=float)
+        for name, cfg in ablations.items():
+            objs = ioum.understand_objects(frames, indices, positions, hoi.ClassicalHOIDetector(),
+                                           namer, cfg)
+            hyps[name][key] = ioum.describe(probs, objs).command
+        hyps["video2command"][key] = v2c.generate([frames])[0]
+        if i % 10 == 0:
+            context.log.info(f"BLEU ablations: {i}/{len(evaluated)} videos")
+    rows = []
+    for split, split_name in BLEU_SPLITS.items():
+        sub = evaluated[evaluated["split"] == split]
+        if sub.empty:
+            continue
+        keys = list(zip(sub["partition"], sub["video_id"], strict=True))
+        refs = list(sub["command"])
+        for method, h in hyps.items():
+            rows.extend(metrics.bleu_rows(method, split_name, refs, [h[k] for k in keys]))
+    df = pd.DataFrame(rows, columns=["method", "split", "style", "bleu1", "bleu2", "bleu3",
+                                     "bleu4", "videos"])
+    return dg.Output(df, metadata={"table": markdown_preview(df, 40),
+                                   "videos": len(evaluated)})

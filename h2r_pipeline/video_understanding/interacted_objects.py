@@ -1,0 +1,105 @@
+"""The Interacted-Objects Understanding Module (IOUM, Sec. 3.4.1) of one video, end to end.
+
+keyframes F^ -> hand-object detection -> object selection (tracker, roles, blur, overlap) ->
+object naming. The per-batch assets run the steps one by one so each is materialised; the BLEU
+ablations ("w/o keyframes", "w/o object selection") rerun the whole module with another
+``IOUMConfig`` through :func:`understand_objects`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from h2r_pipeline.video_understanding.captioning import CommandResult, fuse_command
+from h2r_pipeline.video_understanding.hoi import FrameDetections, HandObjectDetector
+from h2r_pipeline.video_understanding.object_naming import ObjectNamer
+from h2r_pipeline.video_understanding.object_selection import (
+    SelectedObject,
+    SelectionConfig,
+    select_objects,
+)
+
+Candidates = dict[str, list[tuple[str, float]]]
+
+
+@dataclass(frozen=True)
+class IOUMConfig:
+    """Switches of the module; the defaults are the paper's full method."""
+
+    #: detect on keyframes only (False: every downsampled frame, the "w/o key frame" ablation)
+    use_keyframes: bool = True
+    #: object selection settings (``enabled=False``: the "w/o object sel." ablation)
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+    #: object phrases kept per role for the fusion of Eq. (3)
+    name_candidates: int = 3
+
+
+@dataclass
+class VideoObjects:
+    """What the IOUM found in one video."""
+
+    detections: list[FrameDetections]
+    selected: list[SelectedObject]
+    names: Candidates
+
+
+def detect_interactions(
+    detector: HandObjectDetector,
+    clip_frames: Sequence[np.ndarray],
+    clip_indices: Sequence[int],
+    positions: Sequence[int],
+) -> list[FrameDetections]:
+    """Run the detector on the frames at ``positions`` of a clip.
+
+    Detectors that model the static scene (``fit_background``) see the whole clip first.
+    """
+    fit = getattr(detector, "fit_background", None)
+    if callable(fit):
+        fit(list(clip_frames))
+    frames = [clip_frames[p] for p in positions]
+    return detector.detect(frames, [int(clip_indices[p]) for p in positions])
+
+
+def name_selected(namer: ObjectNamer, selected: Sequence[SelectedObject], k: int) -> Candidates:
+    """Top-``k`` phrases per role for the selected crops (a single phrase if the namer has no
+    ``candidates`` method)."""
+    if not selected:
+        return {}
+    crops = [s.crop for s in selected]
+    roles = [s.role for s in selected]
+    top_k = getattr(namer, "candidates", None)
+    if callable(top_k):
+        per_crop = top_k(crops, k=k, roles=roles)
+    else:
+        per_crop = [[p] for p in namer.name(crops, roles=roles)]
+    names: Candidates = {}
+    for role, cands in zip(roles, per_crop, strict=True):
+        names.setdefault(role, []).extend((str(p), float(s)) for p, s in cands if p)
+    return names
+
+
+def understand_objects(
+    clip_frames: Sequence[np.ndarray],
+    clip_indices: Sequence[int],
+    keyframe_positions: Sequence[int],
+    detector: HandObjectDetector,
+    namer: ObjectNamer,
+    config: IOUMConfig | None = None,
+) -> VideoObjects:
+    """Detect, select and name the interacted objects of one clip."""
+    cfg = config or IOUMConfig()
+    positions = list(keyframe_positions) if cfg.use_keyframes else list(range(len(clip_frames)))
+    detections = detect_interactions(detector, clip_frames, clip_indices, positions)
+    frames = [clip_frames[p] for p in positions]
+    selected = select_objects(frames, detections, cfg.selection)
+    return VideoObjects(detections, selected, name_selected(namer, selected, cfg.name_candidates))
+
+
+def describe(action_probs: Sequence[float] | np.ndarray, objects: VideoObjects) -> CommandResult:
+    """The grammar-free command S = A + I (Eq. 3) of one video."""
+    if not any(d.hands for d in objects.detections):
+        return CommandResult.none("no hand detected in the keyframes")
+    return fuse_command(np.asarray(action_probs, dtype=float), objects.names)

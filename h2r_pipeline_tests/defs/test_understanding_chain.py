@@ -1,0 +1,89 @@
+"""The whole video-understanding chain on tiny synthetic batches, through the real jobs."""
+
+import dagster as dg
+import pytest
+
+from h2r_pipeline.defs.common import video_batches
+from h2r_pipeline.storage.catalog import Catalog
+from h2r_pipeline.synthetic import SynthConfig, generate_batch
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    import os
+
+    root = tmp_path_factory.mktemp("chain") / "data"
+    generate_batch(root / "raw" / "tr", SynthConfig(n_videos=10, seed=1, size=(160, 120), fps=10,
+                                                    test_fraction=0.0))
+    generate_batch(root / "raw" / "ev", SynthConfig(n_videos=4, seed=2, size=(160, 120), fps=10,
+                                                    test_fraction=1.0))
+    old = {k: os.environ.get(k) for k in ("H2R_DATA_ROOT", "H2R_PROFILE")}
+    os.environ.update(H2R_DATA_ROOT=str(root), H2R_PROFILE="smoke")
+    try:
+        from h2r_pipeline.definitions import defs
+
+        instance = dg.DagsterInstance.ephemeral()
+        instance.add_dynamic_partitions(video_batches.name, ["tr", "ev"])
+        train_cfg = {"config": {"train_batches": ["tr"], "reuse_committed": False}}
+        steps = [
+            ("video_prep_job", "tr", None),
+            ("video_prep_job", "ev", None),
+            ("models_job", None, {"ops": {"tsm_model": train_cfg, "object_namer_model": train_cfg,
+                                          "video2command_model": train_cfg}}),
+            ("video_batch_job", "ev", None),
+            ("video_evaluation_job", None, None),
+        ]
+        results = {}
+        for job, part, cfg in steps:
+            res = defs.resolve_job_def(job).execute_in_process(
+                instance=instance, partition_key=part, run_config=cfg, raise_on_error=False)
+            results[(job, part)] = res
+            assert res.success, f"{job} [{part}] failed"
+        yield root, results
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def test_every_video_gets_a_command_or_none_with_a_reason(chain):
+    root, _ = chain
+    cat = Catalog(root / "h2r.duckdb", root / "warehouse")
+    cmds = cat.query("SELECT * FROM commands WHERE partition = 'ev'")
+    assert len(cmds) == 4
+    for r in cmds.itertuples():
+        assert r.command == "none" and r.reason or len(r.command.split()) <= 8
+
+
+def test_action_labels_have_top5_and_a_primitive(chain):
+    root, _ = chain
+    cat = Catalog(root / "h2r.duckdb", root / "warehouse")
+    labels = cat.query("SELECT * FROM action_labels")
+    assert len(labels) == 4
+    assert set(labels["primitive"]) <= {"reach", "pick", "move", "put", "none"}
+    assert all(len(t) == 5 for t in labels["top_actions"])
+
+
+def test_bleu_table_has_every_method_and_both_styles(chain):
+    root, _ = chain
+    cat = Catalog(root / "h2r.duckdb", root / "warehouse")
+    bleu = cat.query("SELECT * FROM command_bleu")
+    assert set(bleu["method"]) == {"ours", "ours w/o key frame", "ours w/o object sel.",
+                                   "video2command"}
+    assert set(bleu["style"]) == {"sentence", "corpus"}
+    assert bleu[["bleu1", "bleu2", "bleu3", "bleu4"]].apply(lambda c: c.between(0, 1)).all().all()
+    acc = cat.query("SELECT * FROM action_accuracy")
+    assert acc["test_set"].tolist() == ["test set 1"] and acc["clips"].tolist() == [4]
+
+
+def test_model_cards_point_at_existing_checkpoints(chain):
+    root, _ = chain
+    cat = Catalog(root / "h2r.duckdb", root / "warehouse")
+    for view in ("tsm_model", "object_namer_model", "video2command_model"):
+        card = cat.query(f"SELECT checkpoint, source FROM {view}")
+        assert card["source"].tolist() == ["trained"]
+        from pathlib import Path
+
+        assert Path(card["checkpoint"][0]).is_file()
