@@ -52,11 +52,11 @@ def atomic_write_with(target: str | os.PathLike[str], write: Callable[[Path], ob
     return Path(target)
 
 
-def sha256_file(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
+def sha256_file(path: str | os.PathLike[str], chunk_size: int = 1 << 20) -> str:
     """Hex sha256 of a file, streamed."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
-        while block := fh.read(chunk):
+        while block := fh.read(chunk_size):
             h.update(block)
     return h.hexdigest()
 
@@ -73,3 +73,12 @@ def remove_stale_temporaries(folder: str | os.PathLike[str]) -> int:
             p.unlink(missing_ok=True)
             n += 1
     return n
+
+
+def atomic_torch_save(obj: object, target: str | os.PathLike[str]) -> Path:
+    """``torch.save`` to ``target`` atomically (checkpoints are never seen half-written)."""
+    import torch
+
+    with atomic_path(target) as tmp:
+        torch.save(obj, tmp)
+    return Path(target)

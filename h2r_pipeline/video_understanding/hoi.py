@@ -20,8 +20,6 @@ Boxes are ``(x1, y1, x2, y2)`` float pixels in corner format, x to the right, y 
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +29,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from h2r_pipeline.storage.atomic import atomic_torch_save
 from h2r_pipeline.vocabulary import COLOURS
 
 Box = tuple[float, float, float, float]
@@ -460,20 +459,6 @@ def _to_tensor(frame: np.ndarray):
     return torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)
 
 
-def _atomic_torch_save(obj, out_path: Path) -> None:
-    import torch
-
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out_path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, out_path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def detection_targets(truth: pd.DataFrame, frame_index: int) -> dict[str, np.ndarray]:
     """Training target of one frame from ``frame_truth`` rows of its video: visible boxes with
     labels 1 = hand, 2 = object (the format :func:`train_hoi_detector` takes)."""
@@ -524,7 +509,7 @@ def train_hoi_detector(images: Sequence[np.ndarray], targets: Sequence[Mapping[s
             progress(step, float(loss.detach()))
     model.eval()
     out_path = Path(out_path)
-    _atomic_torch_save({"state_dict": model.state_dict(), "config": asdict(cfg)}, out_path)
+    atomic_torch_save({"state_dict": model.state_dict(), "config": asdict(cfg)}, out_path)
     return TorchvisionHOIDetector(model, cfg)
 
 

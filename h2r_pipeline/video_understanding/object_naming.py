@@ -18,9 +18,7 @@ cannot be parsed, which the captioner treats as a missing object.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -30,6 +28,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from h2r_pipeline.storage.atomic import atomic_torch_save
 from h2r_pipeline.video_understanding.video_io import iter_frames
 from h2r_pipeline.vocabulary import CATEGORIES, COLOURS, categories
 
@@ -208,20 +207,6 @@ def _build_attribute_net(n_colours: int, n_categories: int, width: int):
     return AttributeNet()
 
 
-def _atomic_torch_save(obj, out_path: Path) -> None:
-    import torch
-
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out_path.parent, suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, out_path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _augment(batch: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Flips, brightness/contrast jitter and small shifts of a uint8 NHWC batch."""
     out = batch.astype(np.float32)
@@ -309,7 +294,7 @@ class AttributeNamer:
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
-        _atomic_torch_save({"state_dict": self.net.state_dict(), "config": asdict(self.config),
+        atomic_torch_save({"state_dict": self.net.state_dict(), "config": asdict(self.config),
                             "colours": list(self.colours), "categories": list(self.categories)},
                            path)
         return path

@@ -20,7 +20,6 @@ How ``probe_video`` stays cheap (it never decodes the whole video of a healthy f
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import struct
@@ -31,6 +30,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from h2r_pipeline.storage.atomic import sha256_file  # noqa: F401  (re-exported)
 
 #: Extensions the pipeline accepts as videos (all read by OpenCV's FFmpeg backend).
 VIDEO_EXTENSIONS: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".webm")
@@ -372,12 +373,3 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
             writer.release()
         if os.path.exists(tmp):
             os.unlink(tmp)
-
-
-def sha256_file(path: str | os.PathLike[str], chunk_size: int = 1 << 20) -> str:
-    """Hex SHA-256 of a file, read in chunks."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        while chunk := fh.read(chunk_size):
-            digest.update(chunk)
-    return digest.hexdigest()
