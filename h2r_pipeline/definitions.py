@@ -2,14 +2,14 @@
 
 import dagster as dg
 
-from h2r_pipeline.defs import actions, ingest, objects, video
-from h2r_pipeline.defs.common import H2RPaths, H2RProfile, video_batches
+from h2r_pipeline.defs import actions, ingest, objects, robot, video
+from h2r_pipeline.defs.common import H2RPaths, H2RProfile, robot_actions, video_batches
 from h2r_pipeline.defs.sensors import make_batch_sensor
 from h2r_pipeline.storage.io_manager import ParquetIOManager
 
 #: modules whose assets are all partitioned by video batch, or that feed them
 BATCH_ASSET_MODULES = [ingest, video]
-ALL_MODULES = [ingest, video, actions, objects]
+ALL_MODULES = [ingest, video, actions, objects, robot]
 
 all_assets = dg.load_assets_from_modules(ALL_MODULES)
 
@@ -46,9 +46,54 @@ video_evaluation_job = dg.define_asset_job(
     description="Table 3 (action accuracy) and Tables 5-6 (command BLEU) over all batches.",
 )
 
+td3_policies_job = dg.define_asset_job(
+    "td3_policies_job", selection=dg.AssetSelection.assets(robot.td3_policies),
+    partitions_def=robot_actions,
+    description="Train (or reuse committed) the TD3 policy of one action.",
+)
+baseline_policies_job = dg.define_asset_job(
+    "baseline_policies_job", selection=dg.AssetSelection.assets(robot.baseline_policies),
+    partitions_def=robot.baseline_partitions,
+    description="Train (or reuse committed) one RL baseline (SAC, DDPG, PPO, Asym-PPO) for one action.",
+)
+#: re-scored nightly: every policy, Table 3 and Tables 5-6 over all batches
+reevaluation_job = dg.define_asset_job(
+    "reevaluation_job",
+    selection=dg.AssetSelection.assets(robot.policy_evaluation) | video_evaluation,
+    description="Re-evaluate every policy (Table 7) and re-score action accuracy and BLEU.",
+)
+#: re-scored nightly per batch: the fused commands and their execution in simulation
+batch_rescoring_job = dg.define_asset_job(
+    "batch_rescoring_job",
+    selection=dg.AssetSelection.assets(objects.commands, robot.command_execution),
+    partitions_def=video_batches,
+    description="Re-fuse a batch's commands and execute them in simulation with the current policies.",
+)
+
+NIGHTLY = "0 2 * * *"
+
+
+@dg.schedule(job=reevaluation_job, cron_schedule=NIGHTLY, execution_timezone="UTC",
+             description="Nightly re-evaluation of all policies and of the video-understanding tables.")
+def nightly_reevaluation(context: dg.ScheduleEvaluationContext):
+    return dg.RunRequest(run_key=f"reevaluation-{context.scheduled_execution_time:%Y-%m-%d}")
+
+
+@dg.schedule(job=batch_rescoring_job, cron_schedule=NIGHTLY, execution_timezone="UTC",
+             description="Nightly re-scoring of every materialised video batch.")
+def nightly_batch_rescoring(context: dg.ScheduleEvaluationContext):
+    day = f"{context.scheduled_execution_time:%Y-%m-%d}"
+    batches = context.instance.get_dynamic_partitions(video_batches.name)
+    if not batches:
+        return dg.SkipReason("no video batches yet")
+    return [dg.RunRequest(run_key=f"rescore-{b}-{day}", partition_key=b) for b in sorted(batches)]
+
+
 defs = dg.Definitions(
     assets=[*all_assets],
-    jobs=[video_batch_job, video_prep_job, models_job, video_evaluation_job],
+    jobs=[video_batch_job, video_prep_job, models_job, video_evaluation_job, td3_policies_job,
+          baseline_policies_job, reevaluation_job, batch_rescoring_job],
+    schedules=[nightly_reevaluation, nightly_batch_rescoring],
     sensors=[make_batch_sensor(video_batch_job)],
     resources={
         "io_manager": ParquetIOManager(),

@@ -122,7 +122,10 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             keys = [None]
         # fan-in (an unpartitioned asset reading every batch) skips batches not materialised
         # yet; a single partition that is missing is an error naming the file
-        fan_in = len(keys) > 1
+        same_partition = (
+            len(keys) == 1 and context.has_partition_key and keys[0] == context.partition_key
+        )
+        fan_in = context.has_asset_partitions and not same_partition
         frames, consumed, missing = [], [], []
         for key in keys:
             path = partition_file(warehouse, asset, key)
@@ -146,9 +149,9 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                 + ", ".join(missing[:10])
             )
         if fan_in and not frames:
-            raise FileNotFoundError(
-                f"{warehouse / asset}: no partition of asset {asset} has been materialised yet"
-            )
+            # e.g. no baseline trained yet: the consumer gets an empty table and decides
+            context.log.warning(f"{warehouse / asset}: no partition materialised yet")
+            return pd.DataFrame()
         if len(frames) == 1:
             return frames[0]
         return pd.concat(frames, ignore_index=True)
