@@ -28,9 +28,37 @@ SUMMARY_QUERIES: list[tuple[str, str]] = [
         "FROM downsampled_clips d GROUP BY d.partition ORDER BY batch",
     ),
     (
+        "Action recognition (Table 3)",
+        "SELECT backbone, test_set, description, round(top1, 1) AS top1, round(top5, 1) AS top5, "
+        "clips FROM action_accuracy ORDER BY test_set",
+    ),
+    (
+        "Fused commands of the sample batch (first 10)",
+        "SELECT c.video_id, c.command, round(c.score, 2) AS score, r.command AS ground_truth "
+        "FROM commands c JOIN raw_videos r USING (partition, video_id) "
+        "WHERE c.partition = 'sample' ORDER BY c.video_id LIMIT 10",
+    ),
+    (
+        "Command BLEU (Tables 5-6, sentence style)",
+        "SELECT split, method, round(bleu1, 3) AS bleu1, round(bleu2, 3) AS bleu2, "
+        "round(bleu3, 3) AS bleu3, round(bleu4, 3) AS bleu4, videos FROM command_bleu "
+        "WHERE style = 'sentence' ORDER BY split DESC, method",
+    ),
+    (
+        "Policy success rate by threshold (Table 7, %)",
+        "PIVOT (SELECT algorithm, action, threshold_cm, round(100 * success_rate) AS success "
+        "FROM policy_evaluation) ON threshold_cm USING first(success) ORDER BY algorithm, action",
+    ),
+    (
+        "Commands executed in simulation",
+        "SELECT partition AS batch, used, count(*) AS commands, "
+        "round(avg(CASE WHEN success THEN 1 ELSE 0 END), 2) AS success_rate "
+        "FROM command_execution WHERE primitive <> 'none' GROUP BY ALL ORDER BY batch, used",
+    ),
+    (
         "Lineage: latest materialisation of each asset",
-        "SELECT asset, partition, max(finished_at) AS finished, sum(row_count) AS rows "
-        "FROM lineage WHERE kind = 'table' GROUP BY asset, partition ORDER BY finished",
+        "SELECT asset, count(DISTINCT partition) AS partitions, max(finished_at) AS finished, "
+        "sum(row_count) AS rows FROM lineage WHERE kind = 'table' GROUP BY asset ORDER BY finished",
     ),
 ]
 

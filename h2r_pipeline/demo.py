@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import dagster as dg
 
 from h2r_pipeline.settings import DataPaths
+from h2r_pipeline.vocabulary import PRIMITIVES
 
 
 @dataclass(frozen=True)
@@ -120,8 +121,9 @@ def demo_steps(batch: str, profile: str) -> list[dict]:
     return [
         *({"job": "video_prep_job", "partition": b} for b in [*evaluated, train]),
         {"job": "models_job", "run_config": models_config},
+        *({"job": "td3_policies_job", "partition": a} for a in PRIMITIVES),
         *({"job": "video_batch_job", "partition": b} for b in evaluated),
-        {"job": "video_evaluation_job"},
+        {"job": "reevaluation_job"},
     ]
 
 
