@@ -107,6 +107,34 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return demo.run_demo(paths, batch=args.batch, profile=args.profile, summary=SUMMARY_QUERIES)
 
 
+def cmd_export_models(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from h2r_pipeline.model_store import MODEL_ASSETS, export_model
+    from h2r_pipeline.storage.io_manager import partition_file
+
+    paths = _paths(args)
+    done = 0
+    for asset in args.assets or list(MODEL_ASSETS):
+        f = partition_file(paths.warehouse, asset, None)
+        if not f.is_file():
+            print(f"{asset}: not materialised ({f}); skipped", file=sys.stderr)
+            continue
+        card = pd.read_parquet(f).iloc[0]
+        if card["source"] != "trained":
+            print(f"{asset}: the materialised model is itself a committed one; skipped")
+            continue
+        evaluation = {}
+        acc = partition_file(paths.warehouse, "action_accuracy", None)
+        if asset == "tsm_model" and acc.is_file():
+            evaluation["action_accuracy"] = pd.read_parquet(acc).drop(
+                columns=["partition"]).to_dict("records")
+        target = export_model(paths, asset, card, args.made_by, evaluation)
+        print(f"{asset}: exported to {target} ({target.stat().st_size / 1e6:.1f} MB)")
+        done += 1
+    return 0 if done else 1
+
+
 def _print_frame(df, fmt: str = "table") -> None:
     import pandas as pd
 
@@ -157,6 +185,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--batch", default=SAMPLE_BATCH)
     d.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
     d.set_defaults(func=cmd_demo)
+    e = sub.add_parser("export-models",
+                       help="copy trained models into data/models/ (with a manifest) for reuse")
+    e.add_argument("assets", nargs="*", help="tsm_model, object_namer_model, video2command_model")
+    e.add_argument("--made-by", required=True,
+                   help="the command that trained them, recorded in the manifest")
+    e.set_defaults(func=cmd_export_models)
     return p
 
 

@@ -59,6 +59,13 @@ def ensure_batch(paths: DataPaths, name: str, spec: DemoBatch) -> None:
           f"{time.time() - t0:.0f} s")
 
 
+def all_models_committed(paths: DataPaths, profile: str) -> bool:
+    """True when data/models/ holds every model the chain needs for this profile."""
+    from h2r_pipeline.model_store import MODEL_ASSETS, committed_dir
+
+    return all((committed_dir(paths, a, profile) / "model.pt").is_file() for a in MODEL_ASSETS)
+
+
 def _instance() -> dg.DagsterInstance:
     try:
         return dg.DagsterInstance.get()
@@ -78,13 +85,17 @@ def run_demo(
     os.environ["H2R_PROFILE"] = profile
     names = [batch + b.suffix for b in DEMO_BATCHES]
     for name, spec in zip(names, DEMO_BATCHES, strict=True):
+        if spec.suffix == "_train" and all_models_committed(paths, profile):
+            print(f"batch {name}: not needed (every model is committed in {paths.models})")
+            names.remove(name)
+            continue
         ensure_batch(paths, name, spec)
     instance = _instance()
     for name in names:
         if not instance.has_dynamic_partition(video_batches.name, name):
             instance.add_dynamic_partitions(video_batches.name, [name])
 
-    for step in demo_steps(batch, profile):
+    for step in demo_steps(batch, profile, train=batch + "_train" in names):
         job = defs.resolve_job_def(step["job"])
         label = step["job"] + (f" [{step['partition']}]" if step.get("partition") else "")
         print(f"--> {label}")
@@ -107,9 +118,10 @@ def run_demo(
     return 0
 
 
-def demo_steps(batch: str, profile: str) -> list[dict]:
+def demo_steps(batch: str, profile: str, train: bool = True) -> list[dict]:
     """The jobs the demo runs, in order, with their partitions and config."""
     evaluated = [batch, batch + "_novel"]
+    prep = [*evaluated, batch + "_train"] if train else evaluated
     train = batch + "_train"
     models_config = {
         "ops": {
@@ -119,7 +131,7 @@ def demo_steps(batch: str, profile: str) -> list[dict]:
         },
     }
     return [
-        *({"job": "video_prep_job", "partition": b} for b in [*evaluated, train]),
+        *({"job": "video_prep_job", "partition": b} for b in prep),
         {"job": "models_job", "run_config": models_config},
         *({"job": "td3_policies_job", "partition": a} for a in PRIMITIVES),
         *({"job": "video_batch_job", "partition": b} for b in evaluated),

@@ -16,6 +16,7 @@ from h2r_pipeline.defs.common import (
     markdown_preview,
     video_batches,
 )
+from h2r_pipeline.model_store import committed_dir
 from h2r_pipeline.storage.artifacts import cache_key
 from h2r_pipeline.storage.atomic import sha256_file
 from h2r_pipeline.video_understanding import action_understanding as aum
@@ -43,10 +44,6 @@ class TSMParams(dg.Config):
     pretrained_path: str = ""
 
 
-def committed_tsm(paths: H2RPaths, profile: str) -> Path:
-    return paths.data.models / f"tsm_{profile}" / "model.pt"
-
-
 def _records(raw_videos: pd.DataFrame, clips: pd.DataFrame, batches: list[str]):
     if batches:
         raw_videos = raw_videos[raw_videos["partition"].isin(batches)]
@@ -72,7 +69,7 @@ def tsm_model(
 ) -> dg.Output[pd.DataFrame]:
     """One row: the TSM action classifier (Sec. 3.4.2), its checkpoint and validation accuracy."""
     prof = profile.value
-    committed = committed_tsm(paths, prof)
+    committed = committed_dir(paths.data, "tsm_model", prof) / "model.pt"
     out_dir = paths.data.artifact_dir("tsm_model")
     out_dir.mkdir(parents=True, exist_ok=True)
     if config.reuse_committed and committed.is_file():

@@ -19,6 +19,7 @@ from h2r_pipeline.defs.common import (
     markdown_preview,
     video_batches,
 )
+from h2r_pipeline.model_store import committed_dir
 from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
 from h2r_pipeline.storage.atomic import sha256_file
 from h2r_pipeline.video_understanding import (
@@ -215,7 +216,7 @@ def object_namer_model(
 ) -> dg.Output[pd.DataFrame]:
     """One row: the embedded object namer (colour x category CNN) and its checkpoint."""
     prof = profile.value
-    committed = paths.data.models / f"namer_{prof}" / "model.pt"
+    committed = committed_dir(paths.data, "object_namer_model", prof) / "model.pt"
     if config.reuse_committed and committed.is_file():
         checkpoint, source, n = committed, "committed", 0
     else:
@@ -327,7 +328,7 @@ def video2command_model(
 ) -> dg.Output[pd.DataFrame]:
     """One row: the Video2Command-style seq2seq baseline (CNN features + LSTM encoder-decoder)."""
     prof = profile.value
-    committed = paths.data.models / f"video2command_{prof}" / "model.pt"
+    committed = committed_dir(paths.data, "video2command_model", prof) / "model.pt"
     if config.reuse_committed and committed.is_file():
         checkpoint, source, n = committed, "committed", 0
     else:

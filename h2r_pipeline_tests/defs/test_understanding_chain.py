@@ -87,3 +87,22 @@ def test_model_cards_point_at_existing_checkpoints(chain):
         from pathlib import Path
 
         assert Path(card["checkpoint"][0]).is_file()
+
+
+def test_exported_models_are_reused_instead_of_retrained(chain):
+    import json
+
+    from h2r_pipeline import cli
+    from h2r_pipeline.definitions import defs
+
+    root, _ = chain
+    assert cli.main(["--data-root", str(root), "export-models", "--made-by", "pytest"]) == 0
+    for name in ("tsm_smoke", "namer_smoke", "video2command_smoke"):
+        manifest = json.loads((root / "models" / name / "manifest.json").read_text())
+        assert manifest["made_by"] == "pytest" and manifest["size_bytes"] > 0
+    res = defs.resolve_job_def("models_job").execute_in_process(
+        instance=dg.DagsterInstance.ephemeral(), raise_on_error=False)
+    assert res.success
+    cat = Catalog(root / "h2r.duckdb", root / "warehouse")
+    for view in ("tsm_model", "object_namer_model", "video2command_model"):
+        assert cat.query(f"SELECT source FROM {view}")["source"].tolist() == ["committed"]

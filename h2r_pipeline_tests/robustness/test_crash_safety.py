@@ -1,0 +1,135 @@
+"""SIGKILL in the middle of a write leaves nothing half-written, and a re-run finishes the job.
+
+The video test kills the per-batch materialisation as soon as the first clip folder of
+``downsampled_clips`` lands, then checks the warehouse, the artifact folders and DuckDB, and
+that a re-run gives the same tables and artifacts as an uninterrupted run on a copy of the
+batch. The training test kills TSM training while a checkpoint is being written.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import torch
+from robustness_checks import (
+    artifact_contents,
+    assert_artifact_folders_complete,
+    assert_duckdb_opens,
+    assert_no_visible_temporaries,
+    assert_parquet_readable,
+    finish,
+    kill_when,
+    normalised_table,
+    start_batch_run,
+    visible,
+    visible_dirs,
+    write_batch,
+)
+
+from h2r_pipeline.settings import DataPaths
+
+BATCH = "crash"
+
+
+def test_sigkill_during_video_processing_leaves_no_partial_output_and_rerun_matches(tmp_path):
+    killed_root, clean_root = tmp_path / "killed", tmp_path / "clean"
+    videos = write_batch(killed_root / "raw" / BATCH, n_videos=10, n_frames=48, size=(240, 180))
+    shutil.copytree(killed_root / "raw", clean_root / "raw")
+    clips_dir = DataPaths(killed_root).artifact_dir("downsampled_clips", BATCH)
+
+    proc = start_batch_run(killed_root, BATCH)
+    assert kill_when(proc, lambda: bool(visible_dirs(clips_dir))), \
+        "the run finished before its first clip folder was seen"
+    n_clips = assert_artifact_folders_complete(clips_dir)
+    assert 1 <= n_clips < len(videos), f"killed after {n_clips} of {len(videos)} clips"
+    assert_artifact_folders_complete(DataPaths(killed_root).artifact_dir("keyframes", BATCH))
+    assert_parquet_readable(killed_root)
+    assert_no_visible_temporaries(killed_root)
+    assert_duckdb_opens(killed_root)
+
+    # the re-run of the killed batch and an uninterrupted run of its copy, side by side
+    rerun, reference = start_batch_run(killed_root, BATCH), start_batch_run(clean_root, BATCH)
+    finish(rerun), finish(reference)
+    tables = assert_parquet_readable(killed_root)
+    assert set(tables) == set(assert_parquet_readable(clean_root))
+    for asset, files in tables.items():
+        assert [f.name for f in files] == [f"{BATCH}.parquet"], files
+        got = normalised_table(files[0], killed_root)
+        want = normalised_table(clean_root / "warehouse" / asset / f"{BATCH}.parquet", clean_root)
+        assert got.equals(want), f"{asset}: re-run after SIGKILL differs from a clean run"
+    for asset in ("downsampled_clips", "keyframes"):
+        folder = DataPaths(killed_root).artifact_dir(asset, BATCH)
+        assert assert_artifact_folders_complete(folder) == len(videos)
+        assert artifact_contents(folder, killed_root) == artifact_contents(
+            DataPaths(clean_root).artifact_dir(asset, BATCH), clean_root)
+    assert_no_visible_temporaries(killed_root)
+    cat = assert_duckdb_opens(killed_root)
+    assert cat.query("SELECT count(*) AS n FROM raw_videos")["n"].tolist() == [len(videos)]
+
+
+TRAIN = textwrap.dedent(
+    """
+    import sys
+    from tsm_records import smoke_config, tiny_records
+    from h2r_pipeline.video_understanding.action_understanding import train_tsm
+    train_tsm(tiny_records(sys.argv[1]), [], smoke_config(int(sys.argv[3])), sys.argv[2])
+    """
+)
+
+
+def _trained_weights(checkpoint: Path) -> dict[str, torch.Tensor]:
+    from h2r_pipeline.video_understanding.action_understanding import load_tsm
+
+    model, meta = load_tsm(checkpoint, device="cpu")
+    return {"epoch": meta["epoch"], **model.state_dict()}
+
+
+def test_sigkill_while_a_tsm_checkpoint_is_written_keeps_the_last_complete_one(tmp_path):
+    from tsm_records import smoke_config, tiny_records
+
+    from h2r_pipeline.video_understanding.action_understanding import load_tsm, train_tsm
+
+    epochs, frames, run = 3, tmp_path / "frames", tmp_path / "run"
+    records = tiny_records(frames)
+
+    def writing_a_checkpoint_after_the_first() -> bool:
+        # last.pt of epoch 1 is complete and a hidden temporary file beside it is half-written
+        if not (run / "last.pt").is_file():
+            return False
+        for p in run.iterdir():
+            try:
+                if not visible(p) and p.stat().st_size > 0:
+                    return True
+            except FileNotFoundError:  # renamed into place meanwhile
+                pass
+        return False
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", TRAIN, str(frames), str(run), str(epochs)],
+        cwd=Path(__file__).parent, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
+    fired = kill_when(proc, writing_a_checkpoint_after_the_first, poll_s=0.001)
+    assert fired, f"training ended before the kill: {proc.stdout.read().decode()[-2000:]}"
+    names = {p.name for p in run.iterdir() if visible(p)}
+    assert names <= {"last.pt", "best.pt"}, names
+    for name in names:  # either absent or complete: every visible checkpoint loads
+        _, meta = load_tsm(run / name, device="cpu")
+        assert meta["epoch"] >= 1
+
+    threads = torch.get_num_threads()
+    try:
+        resumed = train_tsm(records, [], smoke_config(epochs), run)
+        clean = train_tsm(records, [], smoke_config(epochs), tmp_path / "clean")
+    finally:
+        torch.set_num_threads(threads)
+    assert resumed.resumed_from_epoch >= 1 and resumed.epochs_completed == epochs
+    got, want = _trained_weights(resumed.last_checkpoint), _trained_weights(clean.last_checkpoint)
+    assert got.pop("epoch") == want.pop("epoch") == epochs
+    for key, value in want.items():
+        torch.testing.assert_close(got[key], value, rtol=1e-4, atol=1e-5, msg=key)
+    assert {p.name for p in run.iterdir() if visible(p)} == {"last.pt", "best.pt"}

@@ -1,0 +1,358 @@
+"""The Dagster UI, driven in Chromium the way a researcher meets it.
+
+One ``dagster dev`` (own process group, temporary DAGSTER_HOME and data root) serves the
+pipeline's Definitions plus a test-only code location with a plot asset. While it starts, one
+batch is materialised into the same instance, so the UI shows runs, partitions and metadata.
+Every step saves a screenshot under ``test-artifacts/ui/``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import cv2
+import dagster as dg
+import numpy as np
+import pandas as pd
+import pytest
+from plot_location import PLOT_ASSET, PLOT_METADATA_KEY, keyframe_score_plot
+
+from h2r_pipeline import definitions
+from h2r_pipeline.definitions import defs
+from h2r_pipeline.defs.common import H2RPaths, H2RProfile, video_batches
+from h2r_pipeline.storage.io_manager import ParquetIOManager
+
+sync_api = pytest.importorskip("playwright.sync_api")
+
+REPO = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+SHOTS = REPO / "test-artifacts" / "ui"
+BATCH = "tiny"
+PLOT_MODULE = "h2r_pipeline_tests.ui.plot_location"
+CHROMIUM_ARGS = [
+    "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--no-first-run",
+]
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
+                                "(make sysdeps installs Debian's chromium)")
+
+
+# --------------------------------------------------------------------------------------------
+# the site: a data root with one materialised batch, and dagster dev serving it
+
+
+def _write_tiny_batch(raw: Path) -> None:
+    """Two real mp4 demonstrations (a square crossing a grey table) and their annotations."""
+    folder = raw / BATCH
+    folder.mkdir(parents=True)
+    rows = []
+    for i, (action, obj, command) in enumerate(
+        [("pick", "red block", "pick red block up"), ("reach", "blue cup", "reach blue cup")]
+    ):
+        vid = f"{BATCH}_{i:04d}"
+        writer = cv2.VideoWriter(str(folder / f"{vid}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                                 12.0, (96, 72))
+        for k in range(24):
+            frame = np.full((72, 96, 3), 120, np.uint8)
+            cv2.rectangle(frame, (5 + 3 * k, 24), (25 + 3 * k, 44), (40 + 80 * i, 200, 90), -1)
+            writer.write(frame)
+        writer.release()
+        rows.append(dict(video_id=vid, file=f"{vid}.mp4", action=action, object=obj, target="",
+                         command=command, split="test"))
+    pd.DataFrame(rows).to_csv(folder / "annotations.csv", index=False)
+
+
+def _add_batch_partition(home: Path):
+    """The batch's partition in the UI's instance, before the sensor could add it (and launch
+    the whole per-batch job on its own)."""
+
+
+    instance = dg.DagsterInstance.from_config(str(home))
+    instance.add_dynamic_partitions(video_batches.name, [BATCH])
+    return instance
+
+
+def _materialise_batch(instance, root: Path) -> None:
+    """Ingest, clips and keyframes of the batch, and the plot asset, into the UI's instance."""
+
+
+    resources = {"io_manager": ParquetIOManager(root=str(root)), "paths": H2RPaths(root=str(root)),
+                 "profile": H2RProfile(name="smoke")}
+    prep = dg.load_assets_from_modules(definitions.BATCH_ASSET_MODULES)
+    assert dg.materialize(prep, partition_key=BATCH, instance=instance,
+                          resources=resources).success
+    assert dg.materialize([keyframe_score_plot], instance=instance,
+                          resources={"paths": H2RPaths(root=str(root))}).success
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Site:
+    """A running ``dagster dev`` and how to talk to it."""
+
+    def __init__(self, url: str, root: Path, log: Path):
+        self.url, self.root, self.log = url, root, log
+
+    def graphql(self, query: str, variables: dict | None = None) -> dict:
+        body = json.dumps({"query": query, "variables": variables or {}}).encode()
+        req = urllib.request.Request(f"{self.url}/graphql", data=body,
+                                     headers={"Content-Type": "application/json"})
+        out = json.loads(urllib.request.urlopen(req, timeout=20).read())
+        if out.get("errors"):
+            raise AssertionError(f"GraphQL errors: {out['errors']}")
+        return out["data"]
+
+    def location_of(self, asset: str) -> str:
+        """The code location that serves ``asset``."""
+        nodes = self.graphql("{ assetNodes { assetKey { path } repository { location { name } } } }")
+        for n in nodes["assetNodes"]:
+            if "/".join(n["assetKey"]["path"]) == asset:
+                return n["repository"]["location"]["name"]
+        raise AssertionError(f"no code location serves {asset}")
+
+    def asset_keys(self) -> set[str]:
+        nodes = self.graphql("{ assetNodes { assetKey { path } } }")["assetNodes"]
+        return {"/".join(n["assetKey"]["path"]) for n in nodes}
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Site:
+
+    base = tmp_path_factory.mktemp("ui")
+    home, root = base / "dagster_home", base / "data"
+    home.mkdir()
+    (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
+    _write_tiny_batch(root / "raw")
+    instance = _add_batch_partition(home)
+    if SHOTS.exists():
+        shutil.rmtree(SHOTS)
+    SHOTS.mkdir(parents=True)
+
+    port = _free_port()
+    env = {**os.environ, "DAGSTER_HOME": str(home), "H2R_DATA_ROOT": str(root),
+           "H2R_PROFILE": "smoke", "DAGSTER_DISABLE_TELEMETRY": "1"}
+    log = SHOTS / "dagster_dev.log"
+    with open(log, "wb") as fh:
+        # its own process group: `dagster dev` in the background ignores SIGINT/SIGTERM
+        proc = subprocess.Popen(
+            [str(Path(sys.executable).parent / "dagster"), "dev", "-m", "h2r_pipeline.definitions",
+             "-m", PLOT_MODULE, "-h", "127.0.0.1", "-p", str(port)],
+            cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
+        )
+    s = Site(f"http://127.0.0.1:{port}", root, log)
+    wanted = {k.to_user_string() for k in defs.resolve_asset_graph().get_all_asset_keys()}
+    wanted.add(PLOT_ASSET)
+    try:
+        # while the UI starts (13-23 s), materialise the batch into its instance
+        _materialise_batch(instance, root)
+        deadline, seen = time.time() + 240, set()
+        while time.time() < deadline and not wanted <= seen:
+            if proc.poll() is not None:
+                raise AssertionError(f"dagster dev exited with {proc.returncode}; see {log}")
+            try:
+                seen = s.asset_keys()
+            except (OSError, AssertionError, ValueError):
+                pass
+            time.sleep(1.0)
+        assert wanted <= seen, f"dagster dev did not serve {sorted(wanted - seen)}; see {log}"
+        yield s
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def page(site):
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        pg = browser.new_page(viewport={"width": 1920, "height": 1200})
+        pg.set_default_timeout(60_000)
+        # the first-run "Join the Dagster community" pop-up of a fresh instance: skip it when
+        # it comes on the first page, and whenever it shows up again later
+        popup = pg.get_by_text("Join the Dagster community")
+        pg.goto(f"{site.url}/overview")
+        try:
+            popup.wait_for(timeout=15_000)
+            shot(pg, "00_first_run_popup")
+            pg.get_by_role("button", name="Skip").click()
+        except sync_api.TimeoutError:
+            pass
+        pg.add_locator_handler(popup, lambda _: pg.get_by_role("button", name="Skip").click())
+        try:
+            yield pg
+        finally:
+            browser.close()
+
+
+def shot(pg, name: str) -> None:
+    pg.screenshot(path=str(SHOTS / f"{name}.png"), full_page=True)
+
+
+# --------------------------------------------------------------------------------------------
+# the steps
+
+
+def _drawn_labels(pg) -> list[str]:
+    """Every line of text drawn inside the lineage graph's SVG nodes (asset and group boxes)."""
+    texts = pg.locator("svg foreignObject").evaluate_all("els => els.map(e => (e.firstElementChild && e.firstElementChild.innerText) || '')")
+    return [line.strip() for t in texts for line in t.splitlines() if line.strip()]
+
+
+def _shown_as(name: str, label: str) -> bool:
+    """A node label shows ``name`` in full or middle-truncated (``video2comma…_model``)."""
+    if label == name:
+        return True
+    head, sep, tail = label.partition("…")
+    return bool(sep) and len(head) + len(tail) < len(name) and name.startswith(head) \
+        and name.endswith(tail)
+
+
+def _wait_for_labels(pg, wanted: list[str]) -> list[str]:
+    """The graph's labels once every wanted name is drawn (the layout settles over a few
+    frames), or the last labels seen after about 15 s."""
+    labels: list[str] = []
+    for _ in range(30):
+        labels = _drawn_labels(pg)
+        if all(any(_shown_as(n, lab) for lab in labels) for n in wanted):
+            break
+        pg.wait_for_timeout(500)
+    return labels
+
+
+def test_asset_graph_draws_every_group_and_every_asset(site, page):
+
+    graph = defs.resolve_asset_graph()
+    by_group: dict[str, list[str]] = {}
+    for key in graph.get_all_asset_keys():
+        by_group.setdefault(graph.get(key).group_name, []).append(key.to_user_string())
+    groups = sorted(by_group)
+
+    # the global lineage opens with one folded box per group
+    page.goto(f"{site.url}/asset-groups")
+    labels = _wait_for_labels(page, groups)
+    shot(page, "01_asset_graph_groups")
+    assert set(groups) <= set(labels), f"group boxes missing from the lineage graph: {labels}"
+    # unfold them all from the graph's context menu (the picture a user sees of the chain)
+    expand = page.get_by_role("menuitem", name="Expand all groups")
+    for attempt in range(3):  # a pop-up arriving meanwhile closes the menu: open it again
+        page.mouse.click(1800, 1100, button="right")
+        try:
+            expand.click(timeout=10_000)
+            break
+        except sync_api.TimeoutError:
+            if attempt == 2:
+                raise
+    _wait_for_labels(page, by_group[groups[0]])
+    shot(page, "02_asset_graph_expanded")
+
+    # the whole graph no longer fits one screen, and nodes off screen are not drawn: check
+    # every asset on its group's own lineage page
+    location = site.location_of(by_group[groups[0]][0])
+    for i, group in enumerate(groups):
+        page.goto(f"{site.url}/locations/{location}/asset-groups/{group}/lineage")
+        labels = _wait_for_labels(page, by_group[group])
+        shot(page, f"02_{i + 1}_group_{group}")
+        missing = [n for n in by_group[group] if not any(_shown_as(n, lab) for lab in labels)]
+        assert not missing, f"group {group}: assets not drawn: {missing}; labels: {labels}"
+
+
+def test_partitioned_asset_lists_the_batch_partition(site, page):
+    page.goto(f"{site.url}/assets/keyframes?view=partitions")
+    sync_api.expect(page.get_by_text("Materialized (1)")).to_be_visible()
+    sync_api.expect(page.get_by_text(BATCH, exact=True).first).to_be_visible()
+    shot(page, "03_keyframes_partitions")
+
+
+LATEST_METADATA = """
+query($key: AssetKeyInput!) { assetOrError(assetKey: $key) { ... on Asset {
+    assetMaterializations(limit: 1) { partition metadataEntries { label } }
+} } }
+"""
+
+
+def test_materialised_batch_assets_show_row_counts_previews_and_paths(site, page):
+    names = sorted(k.to_user_string() for a in dg.load_assets_from_modules(
+        definitions.BATCH_ASSET_MODULES) for k in a.keys)
+    for name in names:
+        data = site.graphql(LATEST_METADATA, {"key": {"path": [name]}})
+        (latest,) = data["assetOrError"]["assetMaterializations"]
+        labels = {e["label"] for e in latest["metadataEntries"]}
+        assert latest["partition"] == BATCH
+        assert {"dagster/row_count", "preview", "path"} <= labels, f"{name}: {sorted(labels)}"
+    page.goto(f"{site.url}/assets/raw_videos?partition={BATCH}")
+    sync_api.expect(page.get_by_text("preview", exact=True).first).to_be_visible()
+    shot(page, "03b_raw_videos_metadata")
+
+
+RUNS = """
+{ runsOrError { ... on Runs { results {
+    runId status tags { key value } assetSelection { path }
+} } } }
+"""
+RUN_ERRORS = """
+query($id: ID!) { logsForRun(runId: $id) { ... on EventConnection { events {
+    ... on ExecutionStepFailureEvent { error { message } }
+    ... on RunFailureEvent { error { message } }
+} } } }
+"""
+
+
+def _ui_runs(site: Site) -> list[dict]:
+    runs = site.graphql(RUNS)["runsOrError"]["results"]
+    return [r for r in runs if {"key": "dagster/from_ui", "value": "true"} in r["tags"]]
+
+
+def test_materialising_one_partition_from_the_ui_succeeds(site, page):
+    before = {r["runId"] for r in _ui_runs(site)}
+    page.goto(f"{site.url}/assets/keyframes?view=partitions")
+    page.get_by_role("button", name="Materialize…").click()
+    dialog = page.get_by_role("dialog")
+    dialog.get_by_role("button", name="All", exact=True).click()
+    sync_api.expect(dialog.get_by_text("1 partition", exact=True)).to_be_visible()
+    shot(page, "04_materialize_partition_dialog")
+    dialog.get_by_role("button", name="Launch 1 run").click()
+
+    run, deadline = None, time.time() + 180
+    while time.time() < deadline:
+        new = [r for r in _ui_runs(site) if r["runId"] not in before]
+        if new and new[0]["status"] in ("SUCCESS", "FAILURE", "CANCELED"):
+            run = new[0]
+            break
+        time.sleep(1.0)
+    assert run is not None, "the run launched from the UI did not finish within 180 s"
+    assert {"key": "dagster/partition", "value": BATCH} in run["tags"]
+    assert run["assetSelection"] == [{"path": ["keyframes"]}]
+    if run["status"] != "SUCCESS":
+        events = site.graphql(RUN_ERRORS, {"id": run["runId"]})["logsForRun"]["events"]
+        errors = [e["error"]["message"][:2000] for e in events if e.get("error")]
+        raise AssertionError(f"run {run['runId']} ended {run['status']}: {errors}")
+    page.goto(f"{site.url}/runs/{run['runId']}")
+    sync_api.expect(page.get_by_text("Success").first).to_be_visible()
+    sync_api.expect(page.get_by_text("Loading run logs…")).to_have_count(0)
+    shot(page, "05_run_succeeded")
+
+
+def test_plot_in_asset_metadata_is_shown_as_an_image(site, page):
+
+    page.goto(f"{site.url}/assets/{PLOT_ASSET}")
+    row = page.get_by_role("row").filter(has=page.get_by_text(PLOT_METADATA_KEY, exact=True))
+    row.get_by_text("[Show Markdown]").click()
+    image = page.get_by_role("dialog").locator("img[src^='data:image/png']")
+    sync_api.expect(image).to_be_visible()
+    width, height = image.evaluate("img => [img.naturalWidth, img.naturalHeight]")
+    assert width > 100 and height > 100, (width, height)  # a decoded plot, not a broken icon
+    shot(page, "06_plot_metadata_image")
