@@ -1,0 +1,137 @@
+"""Time to success of a primitive: wall-clock, CPU time and steps until each threshold's bar.
+
+Trains in stages (each stage resumes the previous checkpoint), evaluates the policy after each
+stage on seeded episodes with 19 objects, and prints success at 1-4 cm per stage with the
+training wall-clock, CPU seconds, steps and the machine load. The bar of the issue: reach >= 95 %
+at 2 cm within 20 minutes; pick, move, put >= 90 % within 2 hours.
+
+    python benchmarks/rl_time_to_success.py --action reach --config fast \
+        --stages 2000,10000,30000 --episodes 100 --out /tmp/rl_reach
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from h2r_pipeline.robot_imitation import evaluation as E
+from h2r_pipeline.robot_imitation import training as T
+
+BAR = {"reach": 0.95, "pick": 0.90, "move": 0.90, "put": 0.90}
+BUDGET_S = {"reach": 20 * 60, "pick": 2 * 3600, "move": 2 * 3600, "put": 2 * 3600}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--action", default="reach", choices=list(BAR))
+    ap.add_argument("--algorithm", default="td3", choices=list(T.ALGORITHMS))
+    ap.add_argument("--config", default="fast", help="TD3 configuration: paper, authors, fast")
+    ap.add_argument("--stages", default="2000,10000,30000", help="cumulative training steps")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--eval-seed", type=int, default=100_000)
+    ap.add_argument("--out", default="/tmp/rl_time_to_success")
+    ap.add_argument("--commit-to", default=None,
+                    help="copy the final policy here (e.g. data/policies/reach) with a manifest")
+    ap.add_argument("--evaluate-policy", default=None,
+                    help="skip training: evaluate this policy folder (and commit it with "
+                         "--commit-to; --made-by names the command that trained it)")
+    ap.add_argument("--made-by", default=None)
+    args = ap.parse_args()
+    if args.evaluate_policy:
+        evaluate_and_commit(args)
+        return
+
+    config = (T.default_config(args.algorithm, args.config) if args.algorithm == "td3"
+              else T.default_config(args.algorithm))
+    out = Path(args.out)
+    stages = [int(s) for s in args.stages.split(",")]
+    rows = []
+    table = None
+    for steps in stages:
+        res = T.train_policy(args.action, args.algorithm, config, out, seed=args.seed,
+                             total_steps=steps,
+                             progress=lambda d: print("  progress", json.dumps(d), flush=True))
+        meta = json.loads((res.policy_path / "policy.json").read_text())
+        t0 = time.perf_counter()
+        policy = T.load_policy(res.policy_path)
+        table = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(args.action),
+                                             n_episodes=args.episodes, seed=args.eval_seed)
+        row = {"steps": res.steps, "train_wall_s": round(meta["seconds"], 1),
+               "train_cpu_s": round(meta["cpu_seconds"], 1),
+               "eval_wall_s": round(time.perf_counter() - t0, 1),
+               "load_1min": round(os.getloadavg()[0], 2),
+               **{f"success_{int(r.threshold_cm)}cm": r.success_rate for r in table.itertuples()},
+               "wilson_2cm": [round(table.iloc[1].wilson_low, 3),
+                              round(table.iloc[1].wilson_high, 3)],
+               "avg_return_2cm": round(table.iloc[1].avg_discounted_return, 3)}
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        table.to_csv(out / f"evaluation_{steps}.csv", index=False)
+
+    bar, budget = BAR[args.action], BUDGET_S[args.action]
+    print(f"\n{args.action} {args.algorithm}/{args.config}: bar {bar:.0%} within {budget} s")
+    print(f"{'steps':>8} {'wall s':>8} {'cpu s':>8} {'load':>5} "
+          + " ".join(f"{t}cm".rjust(6) for t in (1, 2, 3, 4)))
+    for r in rows:
+        print(f"{r['steps']:>8} {r['train_wall_s']:>8} {r['train_cpu_s']:>8} {r['load_1min']:>5} "
+              + " ".join(f"{r[f'success_{t}cm']:6.2f}" for t in (1, 2, 3, 4)))
+    for t in (1, 2, 3, 4):
+        hit = next((r for r in rows if r[f"success_{t}cm"] >= bar), None)
+        what = (f"{hit['steps']} steps, {hit['train_wall_s']} s wall, {hit['train_cpu_s']} s CPU"
+                if hit else "not reached")
+        print(f"time to {bar:.0%} at {t} cm: {what}")
+    (out / "time_to_success.json").write_text(json.dumps(rows, indent=2))
+    if args.commit_to and table is not None:
+        dest = Path(args.commit_to)
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in ("actor.pt", "policy.json"):
+            shutil.copyfile(res.policy_path / name, dest / name)
+        curve = T.read_curve(res.curve_path)
+        E.plot_training_curves({args.algorithm: curve}, dest / "training_curve.png",
+                               title=f"{args.action} ({args.config})")
+        command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
+        T.write_manifest(dest, command=command, evaluation=table,
+                         extra={"stages": rows, "eval_seed": args.eval_seed,
+                                "eval_episodes": args.episodes, "n_objects": 19,
+                                "machine": f"{os.cpu_count()} CPUs, shared; load in stages"})
+        print(f"committed policy to {dest}")
+
+
+def evaluate_and_commit(args: argparse.Namespace) -> None:
+    """Evaluate a trained policy on ``--episodes`` seeded episodes and optionally commit it."""
+    src = Path(args.evaluate_policy)
+    policy = T.load_policy(src)
+    t0 = time.perf_counter()
+    table = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(args.action),
+                                         n_episodes=args.episodes, seed=args.eval_seed)
+    print(table.to_string(index=False))
+    print(f"evaluation: {time.perf_counter() - t0:.1f} s, load {os.getloadavg()[0]:.2f}")
+    if not args.commit_to:
+        return
+    dest = Path(args.commit_to)
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("actor.pt", "policy.json"):
+        shutil.copyfile(src / name, dest / name)
+    if (src / "curve.csv").exists():
+        E.plot_training_curves({policy.algorithm: T.read_curve(src / "curve.csv")},
+                               dest / "training_curve.png", title=f"{args.action}")
+    T.write_manifest(dest, command=args.made_by or "unknown", evaluation=table,
+                     extra={"evaluation_command": "python " + " ".join(
+                         shlex.quote(a) for a in sys.argv),
+                            "eval_seed": args.eval_seed, "eval_episodes": args.episodes,
+                            "n_objects": 19, "success_definition": (
+                                "all sub-goals done (reach: cup touches the target; others: "
+                                "target held by suction) and task error <= threshold"),
+                            "machine": f"{os.cpu_count()} CPUs shared with other jobs"})
+    print(f"committed policy to {dest}")
+
+
+if __name__ == "__main__":
+    main()

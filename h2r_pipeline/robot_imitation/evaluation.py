@@ -1,0 +1,297 @@
+"""Evaluation of trained primitives: success rate per threshold and discounted return (Sec. 4).
+
+Definitions (the paper's "Evaluation Metrics"):
+
+* **Success at tau** - the episode completes every sub-goal (reach: the cup touches the target;
+  pick, move, put: the target is held by suction) and, while they are complete, the task error
+  (reach: tip to grasp point; otherwise object to goal) falls to tau or below. The env ends an
+  episode at the first such step, so success is decided from the error at the episode's last
+  step. One rollout set serves every threshold: the episodes run in an env whose own tau_d is
+  the strictest threshold, and for a looser tau the episode is cut where the env at tau would
+  have ended it (the first step whose best sub-goal-complete error, ``info["best_distance"]``,
+  is <= tau). Up to that step both envs see identical states, so this equals running one env
+  per threshold (exact while ``success_hold_steps`` is 1, the paper's setting).
+* **Average reward** - the discounted return R = sum_t gamma^t r_t of the episode as cut at tau.
+* A 95% Wilson score interval accompanies each success rate.
+
+Rows look like Table 7 (success per threshold) and carry what Figs. 13-14 plot.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+TABLE_COLUMNS: tuple[str, ...] = (
+    "algorithm", "action", "threshold_cm", "success_rate", "wilson_low", "wilson_high",
+    "avg_discounted_return", "mean_episode_length", "episodes", "checkpoint_sha256")
+
+
+class ActsOnObservations(Protocol):
+    def act(self, obs: np.ndarray) -> np.ndarray: ...
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion k / n (95% for z = 1.96)."""
+    if n < 0 or k < 0 or k > n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    if n == 0:
+        return 0.0, 1.0
+    phat = k / n
+    denom = 1.0 + z * z / n
+    centre = (phat + z * z / (2 * n)) / denom
+    half = z / denom * math.sqrt(phat * (1 - phat) / n + z * z / (4 * n * n))
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return lo, hi
+
+
+def discounted_return(rewards: Sequence[float], gamma: float = 0.99) -> float:
+    """R = sum_t gamma^t r_t."""
+    r = np.asarray(rewards, dtype=float)
+    return float(np.sum(r * gamma ** np.arange(len(r))))
+
+
+def episode_threshold_outcomes(rewards: Sequence[float], best_distances: Sequence[float],
+                               thresholds_m: Sequence[float], gamma: float = 0.99
+                               ) -> dict[float, dict[str, Any]]:
+    """Success, return and length of one episode at each threshold (see the module docstring).
+
+    ``best_distances[t]`` is the smallest sub-goal-complete error up to step t (inf while the
+    sub-goals are not complete). The episode counts as ended at the first step where it is
+    <= tau; otherwise it keeps its full length and fails.
+    """
+    r = np.asarray(rewards, dtype=float)
+    best = np.asarray(best_distances, dtype=float)
+    if r.shape != best.shape:
+        raise ValueError(f"rewards and best_distances differ in length: {r.shape} vs {best.shape}")
+    out = {}
+    for tau in thresholds_m:
+        hits = np.flatnonzero(best <= tau + 1e-12)
+        if hits.size:
+            end = int(hits[0]) + 1
+            out[tau] = {"success": True, "length": end,
+                        "return": discounted_return(r[:end], gamma)}
+        else:
+            out[tau] = {"success": False, "length": len(r), "return": discounted_return(r, gamma)}
+    return out
+
+
+def _check_env_threshold(env: gym.Env, thresholds_m: Sequence[float]) -> None:
+    cfg = getattr(env.unwrapped, "config", None)
+    if cfg is None:
+        return
+    tau_d = getattr(cfg, "tau_d", None)
+    if tau_d is not None and tau_d > min(thresholds_m) + 1e-9:
+        raise ValueError(f"evaluation env has tau_d={tau_d} m, looser than the strictest "
+                         f"threshold {min(thresholds_m)} m: its episodes end too early; make "
+                         "the env with tau_d <= the smallest threshold")
+    hold = getattr(cfg, "success_hold_steps", 1)
+    if hold != 1:
+        raise ValueError(f"thresholds applied after the fact need success_hold_steps=1, "
+                         f"got {hold}")
+
+
+def rollout_episodes(policy: ActsOnObservations | Callable[[np.ndarray], np.ndarray],
+                     make_env: Callable[[], gym.Env], n_episodes: int = 100, seed: int = 0,
+                     thresholds_cm: Sequence[float] = (1, 2, 3, 4), gamma: float = 0.99
+                     ) -> pd.DataFrame:
+    """Run ``n_episodes`` seeded episodes (seed + i) and score each at every threshold.
+
+    One row per episode: seed, steps, return, discounted_return, env success and termination
+    reason, final and best distance, and ``success_<t>cm``/``return_<t>cm``/``length_<t>cm``.
+    """
+    act = policy.act if hasattr(policy, "act") else policy
+    taus = [t / 100.0 for t in thresholds_cm]
+    env = make_env()
+    _check_env_threshold(env, taus)
+    rows = []
+    try:
+        for i in range(n_episodes):
+            obs, info = env.reset(seed=seed + i)
+            rewards, best = [], []
+            while True:
+                obs, reward, terminated, truncated, info = env.step(act(obs))
+                rewards.append(float(reward))
+                best.append(float(info.get("best_distance", math.inf)))
+                if terminated or truncated:
+                    break
+            outcome = episode_threshold_outcomes(rewards, best, taus, gamma)
+            row: dict[str, Any] = {
+                "episode": i, "seed": seed + i, "steps": len(rewards),
+                "return": float(np.sum(rewards)),
+                "discounted_return": discounted_return(rewards, gamma),
+                "env_success": bool(info.get("is_success", False)),
+                "termination_reason": info.get("termination_reason"),
+                "final_distance": float(info.get("final_distance", math.nan)),
+                "best_distance": float(info.get("best_distance", math.inf))}
+            for t_cm, tau in zip(thresholds_cm, taus, strict=True):
+                o = outcome[tau]
+                key = _cm_key(t_cm)
+                row[f"success_{key}"] = o["success"]
+                row[f"return_{key}"] = o["return"]
+                row[f"length_{key}"] = o["length"]
+            rows.append(row)
+    finally:
+        env.close()
+    return pd.DataFrame(rows)
+
+
+def _cm_key(t_cm: float) -> str:
+    return f"{t_cm:g}cm"
+
+
+def threshold_table(episodes: pd.DataFrame, thresholds_cm: Sequence[float] = (1, 2, 3, 4),
+                    algorithm: str = "td3", action: str = "reach",
+                    checkpoint_sha256: str | None = None) -> pd.DataFrame:
+    """Aggregate per-episode outcomes into Table-7 rows (one per threshold)."""
+    n = len(episodes)
+    rows = []
+    for t_cm in thresholds_cm:
+        key = _cm_key(t_cm)
+        k = int(episodes[f"success_{key}"].sum()) if n else 0
+        lo, hi = wilson_interval(k, n)
+        rows.append({
+            "algorithm": algorithm, "action": action, "threshold_cm": float(t_cm),
+            "success_rate": k / n if n else math.nan, "wilson_low": lo, "wilson_high": hi,
+            "avg_discounted_return": float(episodes[f"return_{key}"].mean()) if n else math.nan,
+            "mean_episode_length": float(episodes[f"length_{key}"].mean()) if n else math.nan,
+            "episodes": n, "checkpoint_sha256": checkpoint_sha256})
+    return pd.DataFrame(rows, columns=list(TABLE_COLUMNS))
+
+
+def evaluate_policy_thresholds(policy: ActsOnObservations, make_env: Callable[[], gym.Env],
+                               n_episodes: int = 100, seed: int = 0,
+                               thresholds_cm: Sequence[float] = (1, 2, 3, 4),
+                               gamma: float = 0.99, *, algorithm: str | None = None,
+                               action: str | None = None, checkpoint_sha256: str | None = None,
+                               return_episodes: bool = False
+                               ) -> pd.DataFrame | tuple[pd.DataFrame, pd.DataFrame]:
+    """Success rate (with Wilson interval), average discounted return and episode length per
+    threshold, from one set of ``n_episodes`` seeded rollouts (Table 7, Fig. 14).
+
+    ``make_env`` must build the env with ``tau_d`` at most the smallest threshold (see
+    ``evaluation_env_factory``). Algorithm, action and hash default to the policy's own.
+    """
+    episodes = rollout_episodes(policy, make_env, n_episodes, seed, thresholds_cm, gamma)
+    table = threshold_table(
+        episodes, thresholds_cm,
+        algorithm=algorithm or str(getattr(policy, "algorithm", "unknown")),
+        action=action or str(getattr(policy, "action", "unknown")),
+        checkpoint_sha256=checkpoint_sha256 or getattr(policy, "sha256", None))
+    return (table, episodes) if return_episodes else table
+
+
+def evaluation_env_factory(action: str, n_objects: int = 19, tau_d: float = 0.01,
+                           **env_kwargs: Any) -> Callable[[], gym.Env]:
+    """A ``make_env`` for ``evaluate_policy_thresholds``: the paper's env at the strictest tau."""
+    from h2r_pipeline.robot_imitation.training import make_env
+
+    def _make() -> gym.Env:
+        return make_env(action, n_objects=n_objects, tau_d=tau_d, **env_kwargs)
+
+    return _make
+
+
+# ---------------------------------------------------------------------------------------------
+# figures (matplotlib Agg, PNG)
+# ---------------------------------------------------------------------------------------------
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: str | Path) -> Path:
+    from h2r_pipeline.robot_imitation.training import atomic_write_bytes
+
+    out = Path(path)
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(out, buf.getvalue())
+    return out
+
+
+def moving_average(values: Sequence[float], window: int) -> np.ndarray:
+    """Trailing mean over up to ``window`` values (the first points average what exists)."""
+    v = np.asarray(values, dtype=float)
+    if window <= 1 or v.size == 0:
+        return v
+    c = np.cumsum(np.insert(v, 0, 0.0))
+    idx = np.arange(1, v.size + 1)
+    lo = np.maximum(0, idx - window)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def plot_training_curves(curves: Mapping[str, pd.DataFrame | Sequence[Mapping[str, Any]]],
+                         path: str | Path, title: str = "", x: str = "episode",
+                         y: str = "return", window: int = 50) -> Path:
+    """Average episode return against training episodes per algorithm (like Fig. 12)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for label, curve in curves.items():
+        df = pd.DataFrame(curve)
+        if df.empty:
+            continue
+        ax.plot(df[x], moving_average(df[y], window), label=label, linewidth=1.4)
+    ax.set_xlabel("Training episodes" if x == "episode" else x)
+    ax.set_ylabel("Average reward")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def plot_return_boxplots(returns: Mapping[str, Sequence[float]], path: str | Path,
+                         title: str = "", xlabel: str = "Models") -> Path:
+    """Box plots of per-episode returns per algorithm (Fig. 13) or per threshold (Fig. 14)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    labels = list(returns)
+    ax.boxplot([np.asarray(returns[k], dtype=float) for k in labels], tick_labels=labels)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("Average reward")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, axis="y")
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def plot_success_rates(table: pd.DataFrame, path: str | Path, title: str = "") -> Path:
+    """Success rate per threshold and action with Wilson intervals (Table 7 as bars)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    groups = list(dict.fromkeys(zip(table["algorithm"], table["action"], strict=True)))
+    thresholds = sorted(table["threshold_cm"].unique())
+    width = 0.8 / max(1, len(groups))
+    for gi, (alg, act) in enumerate(groups):
+        sub = table[(table["algorithm"] == alg) & (table["action"] == act)]
+        sub = sub.set_index("threshold_cm").reindex(thresholds)
+        xs = np.arange(len(thresholds)) + gi * width
+        rate = sub["success_rate"].to_numpy() * 100
+        err = np.vstack([rate - sub["wilson_low"].to_numpy() * 100,
+                         sub["wilson_high"].to_numpy() * 100 - rate])
+        ax.bar(xs, rate, width, yerr=err, capsize=3, label=f"{alg} {act}")
+    ax.set_xticks(np.arange(len(thresholds)) + width * (len(groups) - 1) / 2)
+    ax.set_xticklabels([f"{t:g} cm" for t in thresholds])
+    ax.set_ylabel("Success rate (%)")
+    ax.set_ylim(0, 105)
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
