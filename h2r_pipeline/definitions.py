@@ -95,6 +95,9 @@ defs = dg.Definitions(
           baseline_policies_job, reevaluation_job, batch_rescoring_job],
     schedules=[nightly_reevaluation, nightly_batch_rescoring],
     sensors=[make_batch_sensor(video_batch_job)],
+    # one process per run: on a laptop the steps of a run share 2 cores anyway, and a process
+    # per step would re-import torch for each (docs/scaling-out.md has the distributed engines)
+    executor=dg.in_process_executor,
     resources={
         "io_manager": ParquetIOManager(),
         "paths": H2RPaths(),

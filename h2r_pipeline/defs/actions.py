@@ -19,7 +19,6 @@ from h2r_pipeline.defs.common import (
 from h2r_pipeline.model_store import committed_dir
 from h2r_pipeline.storage.artifacts import cache_key
 from h2r_pipeline.storage.atomic import sha256_file
-from h2r_pipeline.video_understanding import action_understanding as aum
 from h2r_pipeline.vocabulary import ACTION_NAMES
 
 TSM_VERSION = code_version(
@@ -45,6 +44,8 @@ class TSMParams(dg.Config):
 
 
 def _records(raw_videos: pd.DataFrame, clips: pd.DataFrame, batches: list[str]):
+    from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
+
     if batches:
         raw_videos = raw_videos[raw_videos["partition"].isin(batches)]
         clips = clips[clips["partition"].isin(batches)]
@@ -68,6 +69,8 @@ def tsm_model(
     downsampled_clips: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """One row: the TSM action classifier (Sec. 3.4.2), its checkpoint and validation accuracy."""
+    from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
+
     prof = profile.value
     committed = committed_dir(paths.data, "tsm_model", prof) / "model.pt"
     out_dir = paths.data.artifact_dir("tsm_model")
@@ -145,6 +148,8 @@ def action_labels(
     downsampled_clips: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one video: its top-5 action classes with probabilities and the robot primitive."""
+    from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
+
     checkpoint = tsm_model.iloc[0]["checkpoint"]
     model, meta = aum.load_tsm(checkpoint)
     cfg = meta["config"]
@@ -178,6 +183,8 @@ def action_accuracy(
     action_labels: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one (backbone, test set): top-1 and top-5 accuracy, shaped like Table 3."""
+    from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
+
     backbone = str(tsm_model.iloc[0]["backbone"])
     labelled = action_labels.dropna(subset=["true_action"])
     rows, cms = [], []

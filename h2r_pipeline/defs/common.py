@@ -2,8 +2,7 @@
 
 
 import hashlib
-import importlib
-import inspect
+import importlib.util
 from pathlib import Path
 
 import dagster as dg
@@ -47,15 +46,19 @@ class H2RProfile(dg.ConfigurableResource):
 
 
 def code_version(*module_names: str) -> str:
-    """A code version from the source of the domain modules an asset calls.
+    """A code version from the source files of the domain modules an asset calls.
 
     Changing any of those modules changes the version, so Dagster marks the asset stale and the
-    caches keyed on it are invalidated; unrelated edits leave it unchanged.
+    caches keyed on it are invalidated; unrelated edits leave it unchanged. The files are read,
+    not imported, so loading the definitions stays cheap (torch is imported only by the steps
+    that need it).
     """
     h = hashlib.sha256()
     for name in module_names:
-        module = importlib.import_module(name)
-        h.update(inspect.getsource(module).encode())
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ModuleNotFoundError(f"code_version: no module named {name!r}")
+        h.update(Path(spec.origin).read_bytes())
     return h.hexdigest()[:12]
 
 

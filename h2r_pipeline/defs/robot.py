@@ -17,7 +17,6 @@ from h2r_pipeline.defs.common import (
     robot_actions,
     video_batches,
 )
-from h2r_pipeline.robot_imitation import evaluation, execution, training
 from h2r_pipeline.storage.artifacts import cache_key
 from h2r_pipeline.vocabulary import PRIMITIVES
 
@@ -51,6 +50,8 @@ class PolicyParams(dg.Config):
 
 def _policy_card(context, paths: H2RPaths, profile: str, action: str, algorithm: str,
                  params: PolicyParams, asset: str) -> tuple[pd.DataFrame, dict]:
+    from h2r_pipeline.robot_imitation import evaluation, training  # torch: lazy
+
     committed = training.committed_policy_dir(action, algorithm, root=paths.data.policies)
     if params.reuse_committed and committed is not None:
         policy = training.load_policy(committed)
@@ -140,6 +141,8 @@ def policy_evaluation(
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one (algorithm, action, threshold 1-4 cm): success rate with its 95% Wilson
     interval, average discounted return and episode length, like Table 7 and Fig. 14."""
+    from h2r_pipeline.robot_imitation import evaluation, training  # torch: lazy
+
     n = config.episodes or EVAL_EPISODES[profile.value]
     cards = pd.concat([td3_policies, baseline_policies], ignore_index=True)
     tables, returns = [], {}
@@ -192,6 +195,8 @@ def command_execution(
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one fused command of the batch run in simulation: the primitive's TD3 policy
     (the scripted planner when none is available), success, final error and steps."""
+    from h2r_pipeline.robot_imitation import execution, training  # torch: lazy
+
     batch = context.partition_key
     policies = {r.action: training.load_policy(r.policy_path) for r in td3_policies.itertuples()}
     out_dir = paths.data.artifact_dir("command_execution", batch)

@@ -18,6 +18,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from filelock import FileLock
+
 from h2r_pipeline.storage.atomic import TMP_PREFIX, atomic_write_bytes, sha256_file
 
 MANIFEST = "manifest.json"
@@ -51,7 +53,10 @@ def atomic_dir(target: Path, key: str, extra: Mapping[str, Any] | None = None) -
     """Yield a temporary folder; on success write its manifest and swap it onto ``target``.
 
     If the body raises (or the process dies), ``target`` keeps its previous complete content
-    and the temporary folder is removed (or left hidden with the ``.tmp-`` prefix).
+    and the temporary folder is removed (or left hidden with the ``.tmp-`` prefix). The swap
+    runs under a per-target file lock, so two runs writing the same folder at once (the same
+    batch materialised twice) serialise; if the other run already left a complete folder made
+    from the same ``key``, it is kept and this one's copy is dropped.
     """
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{target.name}-", dir=target.parent))
@@ -64,13 +69,17 @@ def atomic_dir(target: Path, key: str, extra: Mapping[str, Any] | None = None) -
         }
         manifest = {"cache_key": key, "files": files, **(extra or {})}
         atomic_write_bytes(tmp / MANIFEST, json.dumps(manifest, indent=1).encode())
-        old = None
-        if target.exists():
-            old = target.parent / f"{TMP_PREFIX}old-{target.name}-{os.getpid()}"
-            os.replace(target, old)
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        with FileLock(str(target.parent / f"{TMP_PREFIX}{target.name}.lock")):
+            if is_cached(target, key):
+                shutil.rmtree(tmp, ignore_errors=True)
+                return
+            old = None
+            if target.exists():
+                old = target.parent / f"{TMP_PREFIX}old-{target.name}-{os.getpid()}"
+                os.replace(target, old)
+            os.replace(tmp, target)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

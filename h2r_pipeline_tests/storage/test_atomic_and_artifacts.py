@@ -71,4 +71,25 @@ def test_atomic_dir_failure_keeps_old_folder(tmp_path):
             raise ValueError("boom")
     assert (folder / "a.txt").read_text() == "old"
     assert is_cached(folder, "k1")
-    assert [p.name for p in tmp_path.iterdir()] == ["clip"]
+    # only the folder is visible (the hidden per-target lock file may stay)
+    assert [p.name for p in tmp_path.iterdir() if not p.name.startswith(".")] == ["clip"]
+
+
+def test_two_processes_writing_one_folder_never_fail(tmp_path):
+    code = textwrap.dedent(
+        f"""
+        from pathlib import Path
+        from h2r_pipeline.storage.artifacts import atomic_dir
+        target = Path({str(tmp_path / "clip")!r})
+        for i in range(150):
+            with atomic_dir(target, f"k{{i % 3}}") as tmp:
+                (tmp / "a.txt").write_text(str(i))
+        """
+    )
+    procs = [subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE)
+             for _ in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err.decode()[-2000:]
+    manifest = read_manifest(tmp_path / "clip")
+    assert manifest is not None and (tmp_path / "clip" / "a.txt").is_file()
