@@ -135,6 +135,41 @@ def cmd_export_models(args: argparse.Namespace) -> int:
     return 0 if done else 1
 
 
+def cmd_train_models(args: argparse.Namespace) -> int:
+    """Train the vision models on a batch's train split and export them to data/models/."""
+    import dagster as dg
+
+    from h2r_pipeline import demo
+    from h2r_pipeline.definitions import defs
+    from h2r_pipeline.defs.common import video_batches
+
+    paths = _paths(args)
+    os.environ["H2R_DATA_ROOT"] = str(paths.root)
+    os.environ["H2R_PROFILE"] = args.profile
+    instance = demo._instance()
+    for b in args.train_batch:
+        if not instance.has_dynamic_partition(video_batches.name, b):
+            instance.add_dynamic_partitions(video_batches.name, [b])
+        res = defs.resolve_job_def("video_prep_job").execute_in_process(
+            instance=instance, partition_key=b, raise_on_error=False)
+        if not res.success:
+            print(f"video_prep_job failed for batch {b}", file=sys.stderr)
+            return 1
+    cfg = {"config": {"train_batches": list(args.train_batch), "reuse_committed": False}}
+    selection = args.assets or ["tsm_model", "object_namer_model", "video2command_model"]
+    res = defs.resolve_job_def("models_job").execute_in_process(
+        instance=instance, run_config={"ops": {a: cfg for a in selection}},
+        asset_selection=[dg.AssetKey(a) for a in selection],
+        raise_on_error=False)
+    if not res.success:
+        print("models_job failed", file=sys.stderr)
+        return 1
+    made_by = "h2r train-models --profile {} --train-batch {}{}".format(
+        args.profile, " ".join(args.train_batch), "".join(f" {a}" for a in args.assets))
+    return cmd_export_models(argparse.Namespace(data_root=args.data_root, assets=selection,
+                                                made_by=made_by))
+
+
 def _print_frame(df, fmt: str = "table") -> None:
     import pandas as pd
 
@@ -191,6 +226,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--made-by", required=True,
                    help="the command that trained them, recorded in the manifest")
     e.set_defaults(func=cmd_export_models)
+    t = sub.add_parser("train-models",
+                       help="train the vision models on batches' train split and export them")
+    t.add_argument("assets", nargs="*", help="default: all three models")
+    t.add_argument("--train-batch", nargs="+", required=True)
+    t.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
+    t.set_defaults(func=cmd_train_models)
     return p
 
 

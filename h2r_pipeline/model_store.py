@@ -25,6 +25,7 @@ MODEL_ASSETS = {"tsm_model": "tsm", "object_namer_model": "namer",
 
 
 def committed_dir(paths: DataPaths, asset: str, profile: str) -> Path:
+    """Where the committed model of ``asset`` for ``profile`` is looked up."""
     return paths.models / f"{MODEL_ASSETS[asset]}_{profile}"
 
 
@@ -36,7 +37,8 @@ def export_model(paths: DataPaths, asset: str, card: pd.Series, command: str,
     their training metadata (``action_understanding.export_compact``).
     """
     profile = str(card["profile"])
-    dest = committed_dir(paths, asset, profile)
+    # always into this data root's own models/ (a custom root never writes into the repo)
+    dest = paths.root / "models" / f"{MODEL_ASSETS[asset]}_{profile}"
     dest.mkdir(parents=True, exist_ok=True)
     source = Path(card["checkpoint"])
     if not source.is_file():

@@ -48,13 +48,17 @@ class DataPaths:
 
     @property
     def policies(self) -> Path:
-        """Committed policy checkpoints (with a manifest), reused instead of retraining."""
-        return self.root / "policies"
+        """Committed policy checkpoints (with a manifest), reused instead of retraining.
+
+        ``<root>/policies`` when the data root has its own, else the ones committed in the
+        repository's ``data/policies`` (so a data root elsewhere still finds them).
+        """
+        return _own_or_committed(self.root, "policies")
 
     @property
     def models(self) -> Path:
-        """Committed small vision models (with a manifest)."""
-        return self.root / "models"
+        """Committed small vision models (with a manifest); same lookup as ``policies``."""
+        return _own_or_committed(self.root, "models")
 
     def batch_dir(self, batch: str) -> Path:
         return self.raw / batch
@@ -65,6 +69,12 @@ class DataPaths:
     @classmethod
     def default(cls) -> DataPaths:
         return cls(data_root())
+
+
+def _own_or_committed(root: Path, name: str) -> Path:
+    own = root / name
+    committed = REPO_ROOT / "data" / name
+    return own if own.is_dir() or not committed.is_dir() else committed
 
 
 def default_profile() -> str:
