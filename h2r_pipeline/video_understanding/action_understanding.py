@@ -9,7 +9,8 @@ mapped to our classes as the paper's "modified SSv2" does.
 
 Training follows the TSM recipe (SGD, lr 0.01 per 64 clips scaled linearly, weight decay 1e-4,
 dropout 0.5, gradient clip 20, step or cosine schedule); it writes a checkpoint per epoch and
-resumes from it after a kill.
+resumes from it after a kill. The ``quick`` CPU profile trains from scratch and deviates where
+measurements said so (AdamW, bf16 autocast, lighter augmentation; see :meth:`TrainConfig.profile`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import json
 import math
 import os
 import re
+import sys
 import tempfile
 import time
 import warnings
@@ -512,11 +514,16 @@ class TrainConfig:
     dropout: float = 0.5
     #: local torchvision ImageNet state dict; None trains from scratch
     pretrained_path: str | None = None
+    #: zero-initialise the last BN of each residual branch (helps training from scratch)
+    zero_init_residual: bool = False
     epochs: int = 50
     batch_size: int = 64
     #: learning rate for a batch of ``lr_reference_batch`` clips, scaled linearly to batch_size
     base_lr: float = 0.01
     lr_reference_batch: int = 64
+    #: "sgd" (the reference recipe, momentum below) or "adamw" (a documented deviation for
+    #: training from scratch on a CPU budget, where SGD needs far more epochs)
+    optimizer: str = "sgd"
     momentum: float = 0.9
     weight_decay: float = 1e-4
     #: gradient norm clip
@@ -542,10 +549,15 @@ class TrainConfig:
     num_workers: int = 0
     #: channels-last memory format (faster convolutions on CPU)
     channels_last: bool = True
+    #: bfloat16 autocast for the forward pass (about 2x faster on CPUs with AMX/AVX-512 bf16;
+    #: weights, optimiser state and the loss stay float32)
+    bf16: bool = False
     #: class names, in label order
     class_names: tuple[str, ...] = field(default=ACTION_NAMES)
 
     def __post_init__(self) -> None:
+        if self.optimizer not in ("sgd", "adamw"):
+            raise ValueError(f"optimizer must be 'sgd' or 'adamw', got {self.optimizer!r}")
         if self.schedule not in ("step", "cosine"):
             raise ValueError(f"schedule must be 'step' or 'cosine', got {self.schedule!r}")
         if self.epochs < 1 or self.batch_size < 1:
@@ -566,11 +578,15 @@ class TrainConfig:
             base = cls(backbone="resnet18", n_segments=4, size=32, epochs=1, batch_size=4,
                        base_lr=0.05, schedule="cosine", num_threads=1, channels_last=False)
         elif name == "quick":
-            # trained from scratch on CPU (no ImageNet weights here): cosine with a short
-            # warm-up; lr 0.02 at batch 8 (base_lr 0.16) diverged, 0.006 is stable. Not yet shown
-            # to reach the issue's 90% bar (see the AUM report)
+            # from scratch on a shared 2-core CPU (no ImageNet weights here), deviating from the
+            # reference recipe: AdamW (SGD at lr 0.006-0.02 per 8 clips stayed at chance or
+            # diverged), bf16 autocast (2x faster on AMX CPUs), lighter crops, dropout 0.2.
+            # NOT shown to reach the issue's 90% bar: on the 400-video synthetic batch this
+            # recipe (epochs=16) reached 19% top-1 after 9 epochs / 18 min (see the AUM report)
             base = cls(backbone="resnet18", n_segments=8, size=112, epochs=10, batch_size=8,
-                       base_lr=0.05, schedule="cosine", warmup_epochs=0.5, min_crop_area=0.7)
+                       optimizer="adamw", base_lr=0.008, weight_decay=0.01, schedule="cosine",
+                       warmup_epochs=1.0, dropout=0.2, min_crop_area=0.85, max_aspect_jitter=1.15,
+                       colour_jitter=0.2, num_threads=1, bf16=True)
         elif name == "paper":
             base = cls(backbone="resnet50", n_segments=8, size=224, epochs=50, batch_size=64,
                        base_lr=0.01, schedule="step", lr_steps=(20, 40), test_clips=8,
@@ -595,7 +611,7 @@ def build_model(config: TrainConfig) -> TSM:
     """The TSM (or TSN) network a config describes."""
     return make_tsm(config.backbone, len(config.class_names), config.n_segments, config.shift,
                     config.dropout, config.pretrained_path, config.fold_div,
-                    config.shift_every_other_in_layer3)
+                    config.shift_every_other_in_layer3, config.zero_init_residual)
 
 
 # --------------------------------------------------------------------------------------------
@@ -646,6 +662,19 @@ def _param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
             (decay if p.ndim > 1 else no_decay).append(p)
     return [{"params": decay, "weight_decay": weight_decay},
             {"params": no_decay, "weight_decay": 0.0}]
+
+
+def make_optimiser(model: nn.Module, config: TrainConfig) -> torch.optim.Optimizer:
+    """SGD with momentum (reference recipe) or AdamW, at the batch-scaled ``config.lr``."""
+    groups = _param_groups(model, config.weight_decay)
+    if config.optimizer == "adamw":
+        return torch.optim.AdamW(groups, lr=config.lr)
+    return torch.optim.SGD(groups, lr=config.lr, momentum=config.momentum)
+
+
+def _autocast(config: TrainConfig, device: torch.device):
+    """bf16 autocast context when ``config.bf16`` (a no-op context otherwise)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16)
 
 
 def _atomic_torch_save(obj: Any, path: Path) -> None:
@@ -713,8 +742,7 @@ def train_tsm(
                           max_aspect_jitter=config.max_aspect_jitter,
                           colour_jitter=config.colour_jitter)
     steps_per_epoch = math.ceil(len(dataset) / config.batch_size)
-    optimiser = torch.optim.SGD(_param_groups(model, config.weight_decay), lr=config.lr,
-                                momentum=config.momentum)
+    optimiser = make_optimiser(model, config)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, _lr_lambda(config, steps_per_epoch))
 
     start_epoch, steps, history, best = 0, 0, [], -1.0
@@ -749,7 +777,8 @@ def train_tsm(
             x = clips.to(device, non_blocking=True).flatten(0, 1)
             x = x.contiguous(memory_format=memory_format)
             labels = labels.to(device)
-            logits = model(x)
+            with _autocast(config, device):
+                logits = model(x).float()
             loss = nn.functional.cross_entropy(logits, labels)
             # optimise: clipped SGD step, per-step schedule
             optimiser.zero_grad(set_to_none=True)
@@ -880,7 +909,9 @@ def predict(model: TSM, records: Sequence[ClipRecord], config: TrainConfig,
             clips = clips.unsqueeze(1)
         n, v = clips.shape[:2]
         x = clips.to(device).flatten(0, 2).contiguous(memory_format=memory_format)
-        probs = torch.softmax(model(x).float(), dim=1).view(n, v, -1).mean(dim=1)
+        with _autocast(config, device):
+            logits = model(x).float()
+        probs = torch.softmax(logits, dim=1).view(n, v, -1).mean(dim=1)
         out.append(probs.cpu().numpy())
     model.train(was_training)
     return np.concatenate(out).astype(np.float32)
@@ -1070,20 +1101,37 @@ def _main(argv: Sequence[str] | None = None) -> None:
     train_seconds = sum(h["seconds"] for h in result.history)
     print(f"training seconds (all epochs) {train_seconds:.0f}, steps {result.steps}", flush=True)
     if args.export:
-        out = export_compact(result.last_checkpoint, args.export, {"evaluation": table})
+        command = ("python -m h2r_pipeline.video_understanding.action_understanding "
+                   + " ".join(argv if argv is not None else sys.argv[1:]))
+        info = {"train_seconds": round(train_seconds, 1), "train_clips": len(train),
+                "evaluation": table, "command": command,
+                "load_average": [round(x, 2) for x in os.getloadavg()]}
+        out = export_compact(result.last_checkpoint, args.export, info)
         manifest = {
-            "command": "python -m h2r_pipeline.video_understanding.action_understanding "
-                       + " ".join(argv if argv is not None else __import__("sys").argv[1:]),
-            "profile": args.profile, "overrides": overrides, "seed": config.seed,
+            **info, "profile": args.profile, "overrides": overrides, "seed": config.seed,
             "epochs": result.epochs_completed, "steps": result.steps,
-            "train_seconds": round(train_seconds, 1), "train_clips": len(train),
-            "dataset": json.loads((Path(args.batch) / "batch.json").read_text())["config"]
-            if (Path(args.batch) / "batch.json").is_file() else str(args.batch),
-            "evaluation": table, "torch": torch.__version__,
+            "history": result.history, "torch": torch.__version__, "cpu_count": os.cpu_count(),
+            "datasets": {name: _batch_description(path) for name, path in
+                         (("train_and_test", args.batch), ("novel", args.novel)) if path},
+            "file_bytes": out.stat().st_size,
         }
         _atomic_write_bytes(out.parent / "manifest.json",
                             json.dumps(manifest, indent=2, sort_keys=True).encode())
         print(f"exported {out} ({out.stat().st_size / 1e6:.1f} MB)")
+
+
+def _batch_description(batch_dir: str | Path) -> dict[str, Any]:
+    """The generator config of a synthetic batch folder (``batch.json``), or just its path."""
+    meta = Path(batch_dir) / "batch.json"
+    if not meta.is_file():
+        return {"path": str(batch_dir)}
+    info = json.loads(meta.read_text())
+    c = info.get("config", {})
+    if {"n_videos", "seed", "object_set", "size", "fps"} <= set(c):
+        info["made_by"] = (f"h2r synth --batch {Path(batch_dir).name} --videos {c['n_videos']} "
+                           f"--seed {c['seed']} --objects {c['object_set']} "
+                           f"--size {c['size'][0]}x{c['size'][1]} --fps {c['fps']}")
+    return {"path": str(batch_dir), **info}
 
 
 if __name__ == "__main__":

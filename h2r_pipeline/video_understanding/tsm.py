@@ -161,6 +161,10 @@ class TSM(nn.Module):
         self.base = base
         self.dropout = nn.Dropout(p=dropout)
         self.fc = nn.Linear(feature_dim, num_classes)
+        # as the reference TSM: a near-zero classifier, so training starts at the uniform
+        # prediction (loss ln(classes)) instead of confidently wrong logits
+        nn.init.normal_(self.fc.weight, 0.0, 0.001)
+        nn.init.zeros_(self.fc.bias)
         self.n_segments = n_segments
         self.num_classes = num_classes
         self.backbone = backbone
@@ -224,18 +228,21 @@ def make_tsm(
     pretrained_path: str | Path | None = None,
     fold_div: int = 8,
     shift_every_other_in_layer3: bool = False,
+    zero_init_residual: bool = False,
 ) -> TSM:
     """Build a TSM (``shift=True``) or its TSN baseline (``shift=False``) on a torchvision ResNet.
 
     ``backbone`` is one of ``resnet18``, ``resnet34``, ``resnet50``, ``resnet101``;
     ``n_segments`` is the frames per clip (8 in the paper, 16 in the authors' SSv2 model);
-    ``pretrained_path`` is an optional local torchvision ImageNet state dict (the fc is skipped).
+    ``pretrained_path`` is an optional local torchvision ImageNet state dict (the fc is skipped);
+    ``zero_init_residual`` starts each residual branch's last BN at zero (every block begins as
+    the identity: Goyal et al., 2017), which speeds up training from scratch.
     """
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {', '.join(BACKBONES)}")
     if num_classes < 1 or n_segments < 1:
         raise ValueError(f"num_classes and n_segments must be positive, got {num_classes}, {n_segments}")
-    base = BACKBONES[backbone](weights=None)
+    base = BACKBONES[backbone](weights=None, zero_init_residual=zero_init_residual)
     if pretrained_path is not None:
         load_imagenet_state_dict(base, pretrained_path)
     if shift:

@@ -23,6 +23,7 @@ from h2r_pipeline.video_understanding.action_understanding import (
     extract_clip_frames,
     load_ssv2,
     load_tsm,
+    make_optimiser,
     plot_confusion_matrix,
     plot_training_curve,
     predict,
@@ -314,6 +315,7 @@ def test_profiles_follow_the_issue_and_scale_lr_with_the_batch():
     assert (paper.backbone, paper.size, paper.n_segments) == ("resnet50", 224, 8)
     assert paper.lr == pytest.approx(0.01) and paper.lr_steps == (20, 40) and paper.epochs == 50
     assert (paper.weight_decay, paper.dropout, paper.clip_grad) == (1e-4, 0.5, 20.0)
+    assert (paper.optimizer, paper.momentum, paper.bf16) == ("sgd", 0.9, False)
     assert replace(paper, batch_size=16).lr == pytest.approx(0.0025)
     assert TrainConfig.profile("paper", backbone="resnet101").backbone == "resnet101"
     with pytest.raises(ValueError, match="unknown profile"):
@@ -360,6 +362,22 @@ def test_training_is_reproducible_with_a_seed(tmp_path):
     wa = torch.load(a.last_checkpoint, weights_only=True)["model"]["fc.weight"]
     wb = torch.load(b.last_checkpoint, weights_only=True)["model"]["fc.weight"]
     assert torch.allclose(wa, wb, atol=1e-6)
+
+
+def test_adamw_and_bf16_options_train_a_loadable_model(tmp_path):
+    with pytest.raises(ValueError, match="optimizer"):
+        TrainConfig(optimizer="lbfgs")
+    model = torch.nn.Linear(3, 2)
+    assert isinstance(make_optimiser(model, _smoke(optimizer="adamw")), torch.optim.AdamW)
+    sgd = make_optimiser(model, _smoke())
+    assert isinstance(sgd, torch.optim.SGD) and sgd.param_groups[0]["momentum"] == 0.9
+    recs = _direction_records(tmp_path / "clips", 2)
+    config = _smoke(epochs=1, batch_size=2, optimizer="adamw", base_lr=0.01, bf16=True, zero_init_residual=True)
+    result = train_tsm(recs, recs, config, tmp_path / "run")
+    assert np.isfinite(result.history[0]["train_loss"])
+    model, meta = load_tsm(result.last_checkpoint, device="cpu")
+    assert meta["config"].optimizer == "adamw" and meta["config"].bf16
+    assert np.allclose(predict(model, recs, meta["config"]).sum(axis=1), 1.0, atol=1e-3)
 
 
 def test_training_rejects_unlabelled_records(tmp_path):

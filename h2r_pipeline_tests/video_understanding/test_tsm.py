@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from torchvision.models import resnet18, resnet34
@@ -124,9 +126,31 @@ def test_tsm_sees_frame_order_and_tsn_does_not():
     reverse = x.flip(1)
     tsn = make_tsm("resnet18", 10, shift=False).eval()
     tsm = make_tsm("resnet18", 10, shift=True).eval()
+    with torch.no_grad():  # per-frame features, as the new classifier starts near zero
+        f_tsn, f_tsn_rev = tsn.base(x.flatten(0, 1)), tsn.base(reverse.flatten(0, 1))
+        f_tsm, f_tsm_rev = tsm.base(x.flatten(0, 1)), tsm.base(reverse.flatten(0, 1))
+    assert torch.allclose(f_tsn.mean(0), f_tsn_rev.mean(0), atol=1e-5)
+    assert not torch.allclose(f_tsm.mean(0), f_tsm_rev.mean(0), atol=1e-3)
+
+
+def test_new_classifier_starts_at_the_uniform_prediction():
+    # the reference TSM initialises its new fc with std 0.001: the first loss is ln(classes),
+    # not the confidently wrong ~2.5-3 of a default-initialised head on a from-scratch backbone
+    torch.manual_seed(0)
+    model = make_tsm("resnet18", 10, n_segments=4).train()
+    assert model.fc.weight.std() < 0.002 and torch.all(model.fc.bias == 0)
+    x = torch.randn(3, 4, 3, 32, 32)
     with torch.no_grad():
-        assert torch.allclose(tsn(x), tsn(reverse), atol=1e-5)
-        assert not torch.allclose(tsm(x), tsm(reverse), atol=1e-4)
+        loss = torch.nn.functional.cross_entropy(model(x), torch.tensor([0, 4, 9]))
+    assert loss.item() == pytest.approx(math.log(10), abs=0.02)
+
+
+def test_zero_init_residual_makes_every_block_start_as_the_identity():
+    model = make_tsm("resnet18", 10, zero_init_residual=True)
+    assert all(torch.all(blk.bn2.weight == 0) for layer in
+               (model.base.layer1, model.base.layer2, model.base.layer3, model.base.layer4)
+               for blk in layer)
+    assert torch.all(make_tsm("resnet18", 10).base.layer1[0].bn2.weight == 1)
 
 
 def test_imagenet_state_dict_from_a_local_file_initialises_the_backbone(tmp_path):
