@@ -39,6 +39,11 @@ DEMO_BATCHES = (
 )
 
 
+#: epochs of the demo's TSM when no checkpoint is committed for the profile (the quick profile's
+#: own 10 epochs take 12-30 minutes on 2 cores; `h2r train-models` trains the full profile)
+DEMO_TSM_EPOCHS = 2
+
+
 def ensure_batch(paths: DataPaths, name: str, spec: DemoBatch) -> None:
     """Render a batch of synthetic demonstrations unless it already exists."""
     folder = paths.batch_dir(name)
@@ -125,7 +130,9 @@ def demo_steps(batch: str, profile: str, train: bool = True) -> list[dict]:
     train = batch + "_train"
     models_config = {
         "ops": {
-            "tsm_model": {"config": {"train_batches": [train]}},
+            # without a committed TSM the demo trains a short one (DEMO_TSM_EPOCHS) so it stays
+            # within minutes; its accuracy is then near chance (see action_accuracy)
+            "tsm_model": {"config": {"train_batches": [train], "epochs": DEMO_TSM_EPOCHS}},
             "object_namer_model": {"config": {"train_batches": [train]}},
             "video2command_model": {"config": {"train_batches": [train]}},
         },
