@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TEST_STAMP := $(VENV)/.installed-test
 export DAGSTER_HOME := $(CURDIR)/.dagster
 
 SHELL := /bin/bash
@@ -13,6 +14,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade "pip>=24"
 	$(BIN)/python -m pip install -q -e ".[dev]"
 	touch $(STAMP)
+
+# the test suite also drives the optional scale-out engines (Ray, Celery, k8s config)
+$(TEST_STAMP): $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[dev,ray,celery,k8s]"
+	touch $(TEST_STAMP)
 
 venv: $(STAMP)
 
@@ -31,7 +37,7 @@ sysdeps:
 	fi
 
 ## test: set up and run the whole suite
-test: $(STAMP) sysdeps
+test: $(TEST_STAMP) sysdeps
 	$(BIN)/python -m pytest -q h2r_pipeline_tests
 
 ## ui: the Dagster web UI on http://127.0.0.1:3000

@@ -20,8 +20,16 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
 def data_root() -> Path:
-    """The data root: ``$H2R_DATA_ROOT`` if set, else ``<repo>/data``."""
-    return Path(os.environ.get("H2R_DATA_ROOT", REPO_ROOT / "data")).resolve()
+    """The data root: ``$H2R_DATA_ROOT`` if set, else ``<repo>/data``.
+
+    Only local (or mounted shared) folders are supported; an object-store URI is refused
+    instead of silently becoming a local folder named ``s3:`` (docs/scaling-out.md).
+    """
+    raw = os.environ.get("H2R_DATA_ROOT", str(REPO_ROOT / "data"))
+    if "://" in raw:
+        raise ValueError(f"H2R_DATA_ROOT={raw!r}: object-store URIs are not supported; "
+                         "use a local or mounted shared folder")
+    return Path(raw).resolve()
 
 
 @dataclass(frozen=True)
