@@ -20,10 +20,16 @@ $(TEST_STAMP): $(STAMP)
 	$(BIN)/python -m pip install -q -e ".[dev,ray,celery,k8s]"
 	touch $(TEST_STAMP)
 
+# DAGSTER_HOME for `make ui` / `make demo`: telemetry off; runs, event logs, schedules and
+# compute logs are kept under .dagster/ (Dagster's defaults inside its home)
+$(DAGSTER_HOME)/dagster.yaml:
+	mkdir -p $(DAGSTER_HOME)
+	printf 'telemetry:\n  enabled: false\n' > $@
+
 venv: $(STAMP)
 
 ## demo: set up, generate the embedded sample batch if missing, materialise every asset, print a summary
-demo: $(STAMP)
+demo: $(STAMP) $(DAGSTER_HOME)/dagster.yaml
 	$(BIN)/h2r demo
 
 ## sysdeps: Debian packages the tests drive for real (browser UI tests, Celery's broker)
@@ -41,7 +47,7 @@ test: $(TEST_STAMP) sysdeps
 	$(BIN)/python -m pytest -q h2r_pipeline_tests
 
 ## ui: the Dagster web UI on http://127.0.0.1:3000
-ui: $(STAMP)
+ui: $(STAMP) $(DAGSTER_HOME)/dagster.yaml
 	$(BIN)/dagster dev -m h2r_pipeline.definitions -h 127.0.0.1 -p 3000
 
 lint: $(STAMP)
