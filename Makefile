@@ -43,7 +43,7 @@ sysdeps:
 	fi
 
 ## test: set up and run the whole suite
-test: $(TEST_STAMP) sysdeps
+test: $(TEST_STAMP) sysdeps $(DAGSTER_HOME)/dagster.yaml
 	$(BIN)/python -m pytest -q h2r_pipeline_tests
 
 ## ui: the Dagster web UI on http://127.0.0.1:3000

@@ -21,11 +21,13 @@ def test_definitions_load_with_the_whole_chain():
     assert defs.resolve_job_def("video_batch_job") is not None
 
 
-def test_dagster_definitions_validate_cli():
+def test_dagster_definitions_validate_cli(tmp_path):
+    env = {**os.environ, "DAGSTER_HOME": str(tmp_path)}
+    (tmp_path / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
     out = subprocess.run(
         [str(Path(sys.executable).parent / "dagster"), "definitions", "validate",
          "-m", "h2r_pipeline.definitions"],
-        cwd=REPO, capture_output=True, text=True, timeout=240,
+        cwd=REPO, capture_output=True, text=True, timeout=240, env=env,
     )
     assert out.returncode == 0, out.stdout + out.stderr
 
