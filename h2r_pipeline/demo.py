@@ -88,13 +88,14 @@ def run_demo(
     t0 = time.time()
     # the profile resource reads it, in this process and in any run it launches
     os.environ["H2R_PROFILE"] = profile
-    names = [batch + b.suffix for b in DEMO_BATCHES]
-    for name, spec in zip(names, DEMO_BATCHES, strict=True):
-        if spec.suffix == "_train" and all_models_committed(paths, profile):
-            print(f"batch {name}: not needed (every model is committed in {paths.models})")
-            names.remove(name)
-            continue
+    skip_train = all_models_committed(paths, profile)
+    if skip_train:
+        print(f"batch {batch}_train: not needed (every model is committed in {paths.models})")
+    batches = [(batch + b.suffix, b) for b in DEMO_BATCHES
+               if not (skip_train and b.suffix == "_train")]
+    for name, spec in batches:
         ensure_batch(paths, name, spec)
+    names = [name for name, _ in batches]
     instance = _instance()
     for name in names:
         if not instance.has_dynamic_partition(video_batches.name, name):

@@ -44,6 +44,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy, PrivilegedObservation
 from h2r_pipeline.robot_imitation.normalization import WelfordNormalize
+from h2r_pipeline.storage.atomic import (  # noqa: F401  (atomic_write_bytes re-exported)
+    atomic_torch_save,
+    atomic_write_bytes,
+    atomic_write_text,
+    sha256_file,
+)
 
 ALGORITHMS: tuple[str, ...] = ("td3", "sac", "ddpg", "ppo", "asym_ppo")
 ENV_ID = "h2r/UR5eSuction-v0"
@@ -652,7 +658,7 @@ class Policy:
         """Write ``actor.pt`` and ``policy.json`` atomically into ``directory``."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        _atomic_torch_save({"spec": _layer_spec(self.actor), "state_dict": self.actor.state_dict()},
+        atomic_torch_save({"spec": _layer_spec(self.actor), "state_dict": self.actor.state_dict()},
                            d / "actor.pt")
         doc = {"format": POLICY_FORMAT, **self.meta, "normalizer": self.normalizer,
                "sha256": self.sha256}
@@ -722,55 +728,6 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write text to a temp file beside ``path`` and rename it into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write bytes to a temp file beside ``path`` and rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        th.save(obj, tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def sha256_file(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 CURVE_COLUMNS = ("episode", "steps", "seconds", "return", "discounted_return", "length",

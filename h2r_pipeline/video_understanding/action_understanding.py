@@ -35,6 +35,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from h2r_pipeline.storage.atomic import atomic_torch_save, atomic_write_bytes
 from h2r_pipeline.video_understanding.tsm import TSM, make_tsm
 from h2r_pipeline.vocabulary import ACTION_NAMES, ACTIONS
 
@@ -145,23 +146,11 @@ def extract_clip_frames(
         if not ok:
             raise RuntimeError(f"{video_path}: frame {index} could not be encoded as JPEG")
         path = out_dir / f"{index:06d}.jpg"
-        _atomic_write_bytes(path, buf.tobytes())
+        atomic_write_bytes(path, buf.tobytes())
         paths.append(str(path))
     if not paths:
         raise ValueError(f"{video_path}: no frames decoded")
     return paths
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # --------------------------------------------------------------------------------------------
@@ -677,19 +666,6 @@ def _autocast(config: TrainConfig, device: torch.device):
     return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16)
 
 
-def _atomic_torch_save(obj: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def _check_resumable(ckpt: dict, config: TrainConfig, path: Path) -> None:
     old = ckpt.get("config", {})
     for key in ("backbone", "n_segments", "shift", "fold_div", "shift_every_other_in_layer3"):
@@ -815,14 +791,14 @@ def train_tsm(
             "history": history,
             "best_val_top1": best,
         }
-        _atomic_torch_save(ckpt, last_path)
+        atomic_torch_save(ckpt, last_path)
         if improved:
-            _atomic_torch_save(ckpt, best_path)
+            atomic_torch_save(ckpt, best_path)
         if progress is not None:
             progress(dict(entry))
 
     if not best_path.exists() and last_path.exists():  # resumed a finished run made elsewhere
-        _atomic_torch_save(torch.load(last_path, map_location="cpu", weights_only=True), best_path)
+        atomic_torch_save(torch.load(last_path, map_location="cpu", weights_only=True), best_path)
     return TrainResult(best_path, last_path, history, best, len(history), steps,
                        time.perf_counter() - call_start, start_epoch)
 
@@ -879,7 +855,7 @@ def export_compact(checkpoint_path: str | Path, out_path: str | Path,
             "steps": ckpt["steps"], "history": ckpt["history"],
             "best_val_top1": ckpt["best_val_top1"], **(extra_meta or {})}
     out_path = Path(out_path)
-    _atomic_torch_save({"format": COMPACT_FORMAT, "model": state, "meta": meta}, out_path)
+    atomic_torch_save({"format": COMPACT_FORMAT, "model": state, "meta": meta}, out_path)
     return out_path
 
 
@@ -1115,7 +1091,7 @@ def _main(argv: Sequence[str] | None = None) -> None:
                          (("train_and_test", args.batch), ("novel", args.novel)) if path},
             "file_bytes": out.stat().st_size,
         }
-        _atomic_write_bytes(out.parent / "manifest.json",
+        atomic_write_bytes(out.parent / "manifest.json",
                             json.dumps(manifest, indent=2, sort_keys=True).encode())
         print(f"exported {out} ({out.stat().st_size / 1e6:.1f} MB)")
 
