@@ -292,13 +292,16 @@ class _Scene:
 def _build_scene(r: _Renderer, rng: np.random.Generator, spec: VideoSpec,
                  config: SynthConfig) -> _Scene:
     action = spec.action
-    for _ in range(50):
+    for attempt in range(60):
         obj, target, distractors = _choose_objects(rng, action, config.object_set)
+        if attempt >= 30:  # a crowded draw (large objects): shed distractors one by one
+            distractors = distractors[:max(0, len(distractors) - (attempt - 29))]
         lay = _layout(rng, action, obj, target, distractors)
         if lay is not None:
             break
-    else:  # pragma: no cover - the layout region fits 7 objects easily
-        raise RuntimeError(f"video {spec.video_id}: could not lay out the scene")
+    else:
+        raise RuntimeError(f"video {spec.video_id}: could not lay out the scene even without "
+                           "distractors")
     push_dir, push_len = None, 0.0
     c = r.client
     objects: list[motion.SceneObject] = []

@@ -174,3 +174,24 @@ def test_bad_config_is_rejected_with_the_field_named(tmp_path, kwargs, message):
     base = {"n_videos": 1, "seed": 0}
     with pytest.raises(ValueError, match=message):
         generate_batch(tmp_path, SynthConfig(**{**base, **kwargs}))
+
+
+def test_a_crowded_draw_sheds_distractors_instead_of_failing_the_batch(tmp_path, monkeypatch):
+    """Large objects can leave no room for every distractor (seed 21, video 295 once killed a
+    1200-video batch): the generator then lays the scene out with fewer distractors."""
+    import h2r_pipeline.synthetic.generate as gen
+
+    real_layout = gen._layout
+    seen: list[int] = []
+
+    def crowded(rng, action, obj, target, distractors):
+        seen.append(len(distractors))
+        return None if distractors else real_layout(rng, action, obj, target, distractors)
+
+    monkeypatch.setattr(gen, "_layout", crowded)
+    out = tmp_path / "crowded"
+    generate_batch(out, SynthConfig(n_videos=1, seed=3, size=(64, 48), fps=5,
+                                    actions=("put_onto",)))
+    ann = pd.read_csv(out / "annotations.csv")
+    assert len(ann) == 1 and (out / ann.loc[0, "file"]).is_file()
+    assert seen[-1] == 0 and max(seen) > 0  # it tried the full scene first
