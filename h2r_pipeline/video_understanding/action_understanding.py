@@ -308,6 +308,24 @@ def sample_indices(
     return np.clip(idx.astype(np.int64), 0, n_frames - 1)
 
 
+#: network inputs: ``rgb`` frames (the paper), or ``gray_diff``: per sampled frame t the
+#: channels (gray_t, gray_t - gray_t-1, gray_t+1 - gray_t), appearance and motion in the three
+#: channels a ResNet stem takes (after TSN's RGB-difference modality; a CPU-profile option)
+MODALITIES = ("rgb", "gray_diff")
+
+
+def gray_diff_frames(triples: np.ndarray) -> np.ndarray:
+    """(T, 3, H, W, 3) RGB frame triples (t-1, t, t+1; 0-255) -> (T, H, W, 3) gray_diff input.
+
+    Channel 0 is the luma of frame t, channels 1-2 the backward and forward luma differences,
+    doubled and centred on 128 so that all three share the 0-255 scale of the normalisation.
+    """
+    luma = triples @ np.array([0.299, 0.587, 0.114], np.float32)  # (T, 3, H, W)
+    back = 128.0 + 2.0 * (luma[:, 1] - luma[:, 0])
+    fwd = 128.0 + 2.0 * (luma[:, 2] - luma[:, 1])
+    return np.clip(np.stack([luma[:, 1], back, fwd], axis=-1), 0.0, 255.0)
+
+
 def _read_image(path: str) -> np.ndarray:
     img = cv2.imread(path, cv2.IMREAD_COLOR)
     if img is None:
@@ -357,7 +375,10 @@ class ClipDataset(Dataset):
         min_crop_area: float = 0.6,
         max_aspect_jitter: float = 4 / 3,
         colour_jitter: float = 0.3,
+        modality: str = "rgb",
     ):
+        if modality not in MODALITIES:
+            raise ValueError(f"modality must be one of {', '.join(MODALITIES)}, got {modality!r}")
         if not records:
             raise ValueError("ClipDataset needs at least one record")
         if train and (n_clips != 1 or three_crop):
@@ -375,6 +396,7 @@ class ClipDataset(Dataset):
         self.min_crop_area = min_crop_area
         self.max_aspect_jitter = max_aspect_jitter
         self.colour_jitter = colour_jitter
+        self.modality = modality
         self.epoch = 0
         self._mean = np.array(IMAGENET_MEAN, np.float32) * 255.0
         self._std = np.array(IMAGENET_STD, np.float32) * 255.0
@@ -400,9 +422,22 @@ class ClipDataset(Dataset):
             return len(_read_video(record.frame_paths[0]))
         return len(record.frame_paths)
 
+    def _expand(self, idx: np.ndarray, n_frames: int) -> np.ndarray:
+        """The frames each sampled index needs: itself (rgb) or its neighbours too (gray_diff)."""
+        if self.modality == "rgb":
+            return idx
+        return np.clip(idx[..., None] + np.array([-1, 0, 1]), 0, n_frames - 1).reshape(
+            *idx.shape[:-1], -1)
+
+    def _compose(self, x: np.ndarray) -> np.ndarray:
+        """(T*k, H, W, 3) frames -> (T, H, W, 3) network input of the modality (0-255 scale)."""
+        if self.modality == "rgb":
+            return x
+        return gray_diff_frames(x.reshape(-1, 3, *x.shape[1:]))
+
     def _normalise(self, x: np.ndarray) -> torch.Tensor:
-        """(T, H, W, 3) RGB in 0-255 -> ImageNet-normalised (T, 3, H, W) float32 tensor."""
-        x = (x.astype(np.float32, copy=False) - self._mean) / self._std
+        """(T, H, W, 3) in 0-255 -> ImageNet-normalised (T, 3, H, W) float32 tensor."""
+        x = (self._compose(x.astype(np.float32, copy=False)) - self._mean) / self._std
         return torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2)))
 
     def _to_tensor(self, frames: list[np.ndarray]) -> torch.Tensor:
@@ -411,10 +446,12 @@ class ClipDataset(Dataset):
     def _train_item(self, record: ClipRecord, rng: np.random.Generator) -> torch.Tensor:
         if _is_video(record):
             video = _read_video(record.frame_paths[0])
-            idx = sample_indices(len(video), self.n_segments, "train", rng)
+            idx = self._expand(sample_indices(len(video), self.n_segments, "train", rng),
+                               len(video))
             frames = [video[i] for i in idx]
         else:
-            idx = sample_indices(len(record.frame_paths), self.n_segments, "train", rng)
+            n = len(record.frame_paths)
+            idx = self._expand(sample_indices(n, self.n_segments, "train", rng), n)
             frames = self._frames(record, idx)
         h, w = frames[0].shape[:2]
         area = h * w * rng.uniform(self.min_crop_area, 1.0)
@@ -441,14 +478,16 @@ class ClipDataset(Dataset):
         if _is_video(record):
             video = _read_video(record.frame_paths[0])
             idx = sample_indices(len(video), self.n_segments, "test", n_clips=self.n_clips)
-            frames = [video[i] for i in np.atleast_2d(idx).ravel()]
+            idx = self._expand(np.atleast_2d(idx), len(video))
+            frames = [video[i] for i in idx.ravel()]
         else:
-            idx = sample_indices(len(record.frame_paths), self.n_segments, "test",
-                                 n_clips=self.n_clips)
-            frames = self._frames(record, np.atleast_2d(idx))
+            n = len(record.frame_paths)
+            idx = sample_indices(n, self.n_segments, "test", n_clips=self.n_clips)
+            frames = self._frames(record, self._expand(np.atleast_2d(idx), n))
+        per_clip = len(frames) // self.n_clips
         views = []
         for clip in range(self.n_clips):
-            clip_frames = frames[clip * self.n_segments:(clip + 1) * self.n_segments]
+            clip_frames = frames[clip * per_clip:(clip + 1) * per_clip]
             if not self.three_crop:
                 views.append([cv2.resize(f, (self.size, self.size), interpolation=cv2.INTER_AREA)
                               for f in clip_frames])
@@ -541,12 +580,17 @@ class TrainConfig:
     #: bfloat16 autocast for the forward pass (about 2x faster on CPUs with AMX/AVX-512 bf16;
     #: weights, optimiser state and the loss stay float32)
     bf16: bool = False
+    #: network input (see MODALITIES): the paper's ``rgb``, or ``gray_diff`` for CPU training
+    modality: str = "rgb"
     #: class names, in label order
     class_names: tuple[str, ...] = field(default=ACTION_NAMES)
 
     def __post_init__(self) -> None:
         if self.optimizer not in ("sgd", "adamw"):
             raise ValueError(f"optimizer must be 'sgd' or 'adamw', got {self.optimizer!r}")
+        if self.modality not in MODALITIES:
+            raise ValueError(f"modality must be one of {', '.join(MODALITIES)}, "
+                             f"got {self.modality!r}")
         if self.schedule not in ("step", "cosine"):
             raise ValueError(f"schedule must be 'step' or 'cosine', got {self.schedule!r}")
         if self.epochs < 1 or self.batch_size < 1:
@@ -716,7 +760,7 @@ def train_tsm(
     dataset = ClipDataset(train_records, config.n_segments, config.size, train=True,
                           seed=config.seed, min_crop_area=config.min_crop_area,
                           max_aspect_jitter=config.max_aspect_jitter,
-                          colour_jitter=config.colour_jitter)
+                          colour_jitter=config.colour_jitter, modality=config.modality)
     steps_per_epoch = math.ceil(len(dataset) / config.batch_size)
     optimiser = make_optimiser(model, config)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, _lr_lambda(config, steps_per_epoch))
@@ -876,7 +920,8 @@ def predict(model: TSM, records: Sequence[ClipRecord], config: TrainConfig,
     device = next(model.parameters()).device
     memory_format = torch.channels_last if config.channels_last else torch.contiguous_format
     dataset = ClipDataset(records, config.n_segments, config.size, train=False,
-                          n_clips=config.test_clips, three_crop=config.three_crop)
+                          n_clips=config.test_clips, three_crop=config.three_crop,
+                          modality=config.modality)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False,
                         num_workers=config.num_workers)
     out = []

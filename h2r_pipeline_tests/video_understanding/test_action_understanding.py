@@ -21,6 +21,7 @@ from h2r_pipeline.video_understanding.action_understanding import (
     confusion_matrix,
     export_compact,
     extract_clip_frames,
+    gray_diff_frames,
     load_ssv2,
     load_tsm,
     make_optimiser,
@@ -233,6 +234,37 @@ def test_multi_clip_three_crop_views(tmp_path):
         ClipDataset(recs, 4, 24, train=True, three_crop=True)
 
 
+def test_gray_diff_input_holds_luma_and_its_backward_and_forward_differences():
+    triples = np.zeros((2, 3, 4, 4, 3), np.float32)
+    triples[0, 0], triples[0, 1], triples[0, 2] = 100.0, 110.0, 90.0  # t-1, t, t+1 (gray)
+    x = gray_diff_frames(triples)
+    assert x.shape == (2, 4, 4, 3)
+    assert np.allclose(x[0, ..., 0], 110.0, atol=1e-3)  # luma of t
+    assert np.allclose(x[0, ..., 1], 128.0 + 2 * 10.0, atol=1e-3)  # t - (t-1)
+    assert np.allclose(x[0, ..., 2], 128.0 - 2 * 20.0, atol=1e-3)  # (t+1) - t
+    assert np.allclose(x[1, ..., 1:], 128.0)  # a still frame has no motion
+
+
+def test_gray_diff_dataset_shows_motion_and_keeps_shapes_in_every_view(tmp_path):
+    recs = _direction_records(tmp_path, 2, n_frames=12)
+    still = _write_clip(tmp_path / "still", [_moving_square_frames(1, 12)[0]] * 12)
+    recs.append(ClipRecord("still", still, PUSH_LEFT, "train"))
+    train = ClipDataset(recs, n_segments=4, size=32, train=True, modality="gray_diff",
+                        colour_jitter=0.0, min_crop_area=1.0, max_aspect_jitter=1.0)
+    x, _ = train[0]
+    assert x.shape == (4, 3, 32, 32)
+    def motion(clip: torch.Tensor) -> float:  # spread of the difference channels
+        return max(float(clip[:, c].std()) for c in (1, 2))
+
+    assert motion(x) > 0.1 and motion(train[2][0]) < 1e-4  # only moving clips show motion
+    test = ClipDataset(recs, 4, 24, train=False, n_clips=2, three_crop=True, modality="gray_diff")
+    assert test[0][0].shape == (6, 4, 3, 24, 24)
+    with pytest.raises(ValueError, match="modality"):
+        ClipDataset(recs, 4, 24, train=False, modality="flow")
+    with pytest.raises(ValueError, match="modality"):
+        TrainConfig(modality="depth")
+
+
 def test_a_video_file_record_is_decoded(tmp_path):
     webm = tmp_path / "clip.webm"
     _write_webm(webm, _moving_square_frames(1, n_frames=10))
@@ -393,6 +425,16 @@ def test_tsm_learns_motion_direction_from_identical_frame_sets(tmp_path):
                     colour_jitter=0.0, warmup_epochs=0.0, dropout=0.0)
     result = train_tsm(recs, recs, config, tmp_path / "run")
     assert result.history[-1]["val_top1"] == 1.0
+
+
+def test_gray_diff_tsm_learns_motion_direction(tmp_path):
+    recs = _direction_records(tmp_path / "clips", 8)
+    config = _smoke(epochs=10, batch_size=4, base_lr=0.1, min_crop_area=1.0, max_aspect_jitter=1.0,
+                    colour_jitter=0.0, warmup_epochs=0.0, dropout=0.0, modality="gray_diff")
+    result = train_tsm(recs, recs, config, tmp_path / "run")
+    assert result.history[-1]["val_top1"] == 1.0
+    _, meta = load_tsm(result.last_checkpoint)
+    assert meta["config"].modality == "gray_diff"  # prediction rebuilds the same input
 
 
 def test_loaded_and_compact_models_predict_the_same_probabilities(tmp_path):
