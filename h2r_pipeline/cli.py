@@ -142,7 +142,19 @@ def cmd_train_models(args: argparse.Namespace) -> int:
     from h2r_pipeline import demo
     from h2r_pipeline.definitions import defs
     from h2r_pipeline.defs.common import video_batches
+    from h2r_pipeline.model_store import MODEL_ASSETS
 
+    swallowed = [b for b in args.train_batch if b in MODEL_ASSETS]
+    if swallowed:  # argparse gives trailing positionals to --train-batch's list
+        print(f"h2r train-models: {', '.join(swallowed)} is a model, not a batch; name the models "
+              "before --train-batch, e.g. h2r train-models tsm_model --train-batch std400",
+              file=sys.stderr)
+        return 2
+    unknown = [a for a in args.assets if a not in MODEL_ASSETS]
+    if unknown:
+        print(f"h2r train-models: unknown model {', '.join(unknown)}; expected "
+              f"{', '.join(MODEL_ASSETS)}", file=sys.stderr)
+        return 2
     paths = _paths(args)
     os.environ["H2R_DATA_ROOT"] = str(paths.root)
     os.environ["H2R_PROFILE"] = args.profile

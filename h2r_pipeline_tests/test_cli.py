@@ -27,3 +27,11 @@ def test_query_prints_a_table_and_reports_sql_errors(tiny_batch, capsys):
     assert "row_count" in capsys.readouterr().out
     assert cli.main(["--data-root", str(root), "query", "SELECT * FROM nowhere"]) == 1
     assert "query failed" in capsys.readouterr().err
+
+
+def test_train_models_refuses_a_model_name_swallowed_by_the_batch_list(tmp_path, capsys):
+    args = ["--data-root", str(tmp_path), "train-models", "--train-batch", "b1", "tsm_model"]
+    assert cli.main(args) == 2
+    assert "tsm_model is a model, not a batch" in capsys.readouterr().err
+    assert cli.main(["--data-root", str(tmp_path), "train-models", "tsn", "--train-batch", "b1"]) == 2
+    assert "unknown model tsn" in capsys.readouterr().err
