@@ -14,6 +14,7 @@ from h2r_pipeline.defs.common import (
     file_artifact_metadata,
     image_metadata,
     markdown_preview,
+    reuse_stored,
     video_batches,
 )
 from h2r_pipeline.model_store import committed_dir
@@ -148,6 +149,8 @@ def action_labels(
     downsampled_clips: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one video: its top-5 action classes with probabilities and the robot primitive."""
+    if (hit := reuse_stored(context, files=[tsm_model.iloc[0]["checkpoint"]])) is not None:
+        return hit
     from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
 
     checkpoint = tsm_model.iloc[0]["checkpoint"]

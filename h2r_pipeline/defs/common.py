@@ -90,3 +90,102 @@ def image_metadata(path: Path) -> dg.MetadataValue:
 
     data = base64.b64encode(Path(path).read_bytes()).decode()
     return dg.MetadataValue.md(f"![{Path(path).stem}](data:image/png;base64,{data})")
+
+
+def reuse_stored(
+    context: dg.AssetExecutionContext,
+    files: list | tuple = (),
+    sources: dict[str, str] | None = None,
+    output_name: str | None = None,
+) -> dg.Output | None:
+    """The partition's stored output when nothing it is a function of has changed, else None.
+
+    Call it at the top of an asset body, after Dagster loaded the inputs: the key is the sha256 of
+    every upstream partition the IO manager read, of each model/policy file in ``files``, each
+    fingerprint in ``sources`` (``{name: digest}``, e.g. a raw folder's), the asset's code version
+    and its run config. On a hit (equal to the latest lineage row of the partition, table and
+    artifacts intact) the stored table is returned with the previous materialisation's metadata
+    and ``reused_from_run``; the IO manager records lineage without rewriting it and sets
+    ``reused: True``. ``files`` and ``sources`` are recorded as inputs either way.
+    ``$H2R_RECOMPUTE`` or the run tag ``h2r/recompute`` (``1`` or asset names) forces a recompute.
+    """
+    import os
+
+    from h2r_pipeline.storage import reuse
+    from h2r_pipeline.storage.io_manager import (
+        ParquetIOManager,
+        add_consumed,
+        consumed_inputs,
+        read_table,
+    )
+
+    step = context.get_step_execution_context()
+    run_id, step_key = context.run.run_id, step.step.key
+    extra = [{"asset": "file", "partition": str(Path(f).resolve()), "sha256": reuse.file_sha256(f)}
+             for f in files]
+    extra += [{"asset": "source", "partition": name, "sha256": digest}
+              for name, digest in (sources or {}).items()]
+    add_consumed(run_id, step_key, extra)
+
+    key = (context.assets_def.keys_by_output_name[output_name] if output_name
+           else context.asset_key)
+    asset = key.to_python_identifier()
+    io_manager = getattr(context.resources, "io_manager", None)
+    if not isinstance(io_manager, ParquetIOManager):
+        return None
+    if reuse.force_recompute(asset, os.environ.get(reuse.RECOMPUTE_ENV)) or reuse.force_recompute(
+            asset, context.run.tags.get(reuse.RECOMPUTE_TAG)):
+        context.log.info(f"{asset}: recompute forced")
+        return None
+    partition = context.partition_key if context.has_partition_key else None
+    config = json_config(step.op_config)
+    stored = reuse.latest_stored(io_manager.catalog, asset, partition)
+    why = reuse.miss_reason(stored, context.assets_def.code_versions_by_key.get(key), config,
+                            consumed_inputs(run_id, step_key))
+    if why is not None:
+        context.log.info(f"{asset}: computing ({why})")
+        return None
+    df = read_table(stored.path)
+    df.attrs[reuse.REUSED_ATTR] = stored.sha256
+    meta = _previous_metadata(context, key, partition)
+    origin = meta.pop("reused_from_run", None)
+    origin = getattr(origin, "value", origin) or stored.run_id
+    meta.update({
+        "reused_from_run": origin,
+        ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": stored.artifacts}),
+    })
+    context.log.info(f"{asset}: inputs, code version, config and model files unchanged; "
+                     f"reusing {stored.path} from run {origin[:8]}")
+    return dg.Output(df, output_name=output_name or "result", metadata=meta)
+
+
+#: metadata the IO manager adds itself on every write
+_IO_MANAGER_KEYS = {"path", "sha256", "dagster/row_count", "duckdb_view", "reused"}
+
+
+def _previous_metadata(context: dg.AssetExecutionContext, key: dg.AssetKey,
+                       partition: str | None) -> dict:
+    """The asset's own metadata of the partition's latest materialisation (empty if unknown)."""
+    try:
+        records = context.instance.fetch_materializations(
+            dg.AssetRecordsFilter(asset_key=key, asset_partitions=[partition] if partition else None),
+            limit=1,
+        ).records
+    except Exception:  # noqa: BLE001 - metadata is a courtesy; reuse does not depend on it
+        return {}
+    if not records or records[0].asset_materialization is None:
+        return {}
+    meta = dict(records[0].asset_materialization.metadata)
+    return {k: v for k, v in meta.items() if k not in _IO_MANAGER_KEYS}
+
+
+def json_config(op_config) -> dict | None:
+    """An op config as plain JSON values, as the lineage table records it."""
+    import json
+
+    if op_config is None:
+        return None
+    try:
+        return json.loads(json.dumps(op_config, default=str))
+    except TypeError:
+        return None

@@ -10,8 +10,10 @@ from h2r_pipeline.defs.common import (
     H2RPaths,
     code_version,
     markdown_preview,
+    reuse_stored,
     video_batches,
 )
+from h2r_pipeline.storage.reuse import folder_fingerprint
 from h2r_pipeline.vocabulary import ACTIONS
 
 INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_understanding.video_io")
@@ -52,6 +54,14 @@ def ingest_batch(context: dg.AssetExecutionContext, paths: H2RPaths):
     batch_dir = paths.data.batch_dir(batch)
     if not batch_dir.is_dir():
         raise dg.Failure(f"{batch_dir}: batch folder does not exist")
+    # an unchanged folder (names, sizes, mtimes) is not probed or hashed again
+    sources = {str(batch_dir.resolve()): folder_fingerprint(batch_dir)}
+    hits = [reuse_stored(context, sources=sources, output_name=name)
+            for name in ("raw_videos", "rejected_videos")]
+    if all(h is not None for h in hits):
+        yield from hits
+        yield from _checks(hits[0].value)
+        return
     accepted, rejected = ingest.scan_batch(batch_dir)
     for row in rejected.itertuples():
         context.log.warning(f"rejected {row.file or row.video_id}: {row.reason} ({row.detail})")
@@ -80,6 +90,10 @@ def ingest_batch(context: dg.AssetExecutionContext, paths: H2RPaths):
             "preview": markdown_preview(rejected),
         },
     )
+    yield from _checks(accepted)
+
+
+def _checks(accepted: pd.DataFrame):
     dup = sorted(set(accepted["video_id"][accepted["video_id"].duplicated()]))
     yield dg.AssetCheckResult(
         check_name="unique_video_ids", asset_key="raw_videos", passed=not dup,

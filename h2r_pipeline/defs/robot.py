@@ -14,6 +14,7 @@ from h2r_pipeline.defs.common import (
     file_artifact_metadata,
     image_metadata,
     markdown_preview,
+    reuse_stored,
     robot_actions,
     video_batches,
 )
@@ -25,7 +26,11 @@ RL_VERSION = code_version(
     "h2r_pipeline.robot_imitation.rewards",
 )
 EVAL_VERSION = code_version("h2r_pipeline.robot_imitation.evaluation")
-EXEC_VERSION = code_version("h2r_pipeline.robot_imitation.execution")
+# execution falls back to the planner and builds the env: both shape its results
+EXEC_VERSION = code_version(
+    "h2r_pipeline.robot_imitation.execution", "h2r_pipeline.robot_imitation.planner",
+    "h2r_pipeline.robot_imitation.env", "h2r_pipeline.robot_imitation.rewards",
+)
 BASELINES = ("sac", "ddpg", "ppo", "asym_ppo")
 baseline_partitions = dg.MultiPartitionsDefinition(
     {"action": robot_actions, "algorithm": dg.StaticPartitionsDefinition(list(BASELINES))}
@@ -195,6 +200,10 @@ def command_execution(
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one fused command of the batch run in simulation: the primitive's TD3 policy
     (the scripted planner when none is available), success, final error and steps."""
+    # no policy materialised yet is an empty table: the planner runs every command
+    policy_dirs = list(td3_policies["policy_path"]) if "policy_path" in td3_policies else []
+    if (hit := reuse_stored(context, files=policy_dirs)) is not None:
+        return hit
     from h2r_pipeline.robot_imitation import execution, training  # torch: lazy
 
     batch = context.partition_key

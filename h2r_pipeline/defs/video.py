@@ -14,6 +14,7 @@ from h2r_pipeline.defs.common import (
     artifact_metadata,
     code_version,
     markdown_preview,
+    reuse_stored,
     video_batches,
 )
 from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
@@ -81,6 +82,12 @@ def downsampled_clips(
     raw_videos: pd.DataFrame,
 ):
     """Each row is one kept frame of a reduced-frame-rate clip F~ (frames are JPEGs under artifacts)."""
+    if (hit := reuse_stored(context)) is not None:
+        # the whole table is reused, so is every clip folder
+        yield dg.Output(hit.value, metadata={
+            **hit.metadata, "reused_from_cache": int(hit.value["video_id"].nunique())})
+        yield _frame_order_check(hit.value)
+        return
     batch = context.partition_key
     ds = config.to_domain()
     root = paths.data.artifact_dir("downsampled_clips", batch)
@@ -115,8 +122,12 @@ def downsampled_clips(
             **artifact_metadata(folders),
         },
     )
+    yield _frame_order_check(df)
+
+
+def _frame_order_check(df: pd.DataFrame) -> dg.AssetCheckResult:
     bad = clips_with_unordered_frames(df)
-    yield dg.AssetCheckResult(
+    return dg.AssetCheckResult(
         check_name="frame_indices_increase", passed=not bad,
         metadata={"bad_clips": dg.MetadataValue.json(bad)},
     )
@@ -140,6 +151,10 @@ def keyframes(
     downsampled_clips: pd.DataFrame,
 ):
     """Each row is one keyframe of a video, F^ = T_G(f_s(f_t(F~))) (Eq. 1), with its change score."""
+    if (hit := reuse_stored(context)) is not None:
+        yield hit
+        yield _keyframes_check(downsampled_clips, hit.value)
+        return
     batch = context.partition_key
     kf = config.to_domain()
     root = paths.data.artifact_dir("keyframes", batch)
@@ -197,8 +212,12 @@ def keyframes(
             **artifact_metadata(folders),
         },
     )
-    missing = sorted(set(downsampled_clips["video_id"]) - set(df["video_id"]))
-    yield dg.AssetCheckResult(
+    yield _keyframes_check(downsampled_clips, df)
+
+
+def _keyframes_check(clips_df: pd.DataFrame, df: pd.DataFrame) -> dg.AssetCheckResult:
+    missing = sorted(set(clips_df["video_id"]) - set(df["video_id"]))
+    return dg.AssetCheckResult(
         check_name="every_clip_has_keyframes", passed=not missing,
         metadata={"videos_without_keyframes": dg.MetadataValue.json(missing)},
     )

@@ -43,9 +43,12 @@ def read_manifest(folder: Path) -> dict | None:
 
 
 def is_cached(folder: Path, key: str) -> bool:
-    """True when ``folder`` is complete and was made from ``key``."""
+    """True when ``folder`` is complete (every file its manifest lists is there) and was made
+    from ``key``; a folder that lost a file is remade rather than reused."""
     manifest = read_manifest(folder)
-    return manifest is not None and manifest.get("cache_key") == key
+    if manifest is None or manifest.get("cache_key") != key:
+        return False
+    return all((folder / name).is_file() for name in manifest.get("files", {}))
 
 
 @contextmanager

@@ -9,6 +9,7 @@ a few milliseconds instead of failing with a lock error.
 from __future__ import annotations
 
 import json
+import os
 import re
 import time
 from collections.abc import Iterator, Sequence
@@ -59,26 +60,68 @@ class LineageRecord:
 
 
 class Catalog:
-    """Short-lived, lock-serialised access to ``h2r.duckdb``."""
+    """Short-lived, lock-serialised access to ``h2r.duckdb``.
+
+    Opening DuckDB costs tens of milliseconds, which dominates a step that reuses its stored
+    output; such a step's lineage rows are appended to a small journal
+    (``h2r.duckdb.pending.jsonl``) instead, and every later connection through this class (any
+    write, ``query``, ``h2r query``) moves them into the table first.
+    """
 
     def __init__(self, db_path: str | Path, warehouse: str | Path, lock_timeout_s: float = 120.0):
         self.db_path = Path(db_path)
         self.warehouse = Path(warehouse)
         self.lock = FileLock(str(self.db_path) + ".lock", timeout=lock_timeout_s)
+        self.pending = Path(str(self.db_path) + ".pending.jsonl")
 
     @contextmanager
     def connect(self, read_only: bool = False) -> Iterator[duckdb.DuckDBPyConnection]:
         """A connection held only for the ``with`` block, under the catalog's file lock."""
         self.db_path.parent.mkdir(parents=True, exist_ok=True)
         with self.lock:
+            if self.pending.exists():
+                read_only = False  # journalled lineage rows go into the table first
             if read_only and not self.db_path.exists():
                 con = duckdb.connect(":memory:")
             else:
                 con = duckdb.connect(str(self.db_path), read_only=read_only)
             try:
+                if not read_only:
+                    self._flush_pending(con)
                 yield con
             finally:
                 con.close()
+
+    def _flush_pending(self, con: duckdb.DuckDBPyConnection) -> None:
+        if not self.pending.exists():
+            return
+        rows = []
+        for line in self.pending.read_text().splitlines():
+            try:
+                rows.append(LineageRecord(**json.loads(line)))
+            except (json.JSONDecodeError, TypeError):
+                continue  # a line cut short by a killed writer
+        self._insert(con, rows)
+        self.pending.unlink()
+
+    @staticmethod
+    def _insert(con: duckdb.DuckDBPyConnection, records: Sequence[LineageRecord]) -> None:
+        con.execute(LINEAGE_DDL)
+        rows = []
+        for r in records:
+            d = asdict(r)
+            rows.append([
+                d["run_id"], d["asset"], d["partition"], d["kind"], d["code_version"],
+                json.dumps(d["inputs"]), d["output_path"], d["sha256"], d["row_count"],
+                d["started_at"], d["finished_at"],
+                json.dumps(d["config"]) if d["config"] is not None else None,
+            ])
+        if rows:
+            con.executemany(
+                "INSERT INTO lineage VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, "
+                "to_timestamp(?), to_timestamp(?), ?)",
+                rows,
+            )
 
     def refresh_view(self, asset: str, con: duckdb.DuckDBPyConnection | None = None) -> None:
         """(Re)create the view ``asset`` over ``warehouse/<asset>/*.parquet``."""
@@ -107,22 +150,24 @@ class Catalog:
                 self.refresh_view(name, con)
         return names
 
-    def record(self, records: Sequence[LineageRecord], refresh: Sequence[str] = ()) -> None:
-        """Append lineage rows and refresh the named views, in one short locked connection."""
+    def record(self, records: Sequence[LineageRecord], refresh: Sequence[str] = (),
+               defer: bool = False) -> None:
+        """Append lineage rows and refresh the named views, in one short locked connection.
+
+        ``defer`` journals the rows without opening DuckDB (they reach the table at the next
+        connection); it is for outputs that did not change the warehouse, so no view needs a
+        refresh.
+        """
+        if defer and not refresh:
+            lines = "".join(json.dumps(asdict(r)) + "\n" for r in records)
+            self.db_path.parent.mkdir(parents=True, exist_ok=True)
+            with self.lock, open(self.pending, "a") as fh:
+                fh.write(lines)
+                fh.flush()
+                os.fsync(fh.fileno())
+            return
         with self.connect() as con:
-            con.execute(LINEAGE_DDL)
-            for r in records:
-                d = asdict(r)
-                con.execute(
-                    "INSERT INTO lineage VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, "
-                    "to_timestamp(?), to_timestamp(?), ?)",
-                    [
-                        d["run_id"], d["asset"], d["partition"], d["kind"], d["code_version"],
-                        json.dumps(d["inputs"]), d["output_path"], d["sha256"], d["row_count"],
-                        d["started_at"], d["finished_at"],
-                        json.dumps(d["config"]) if d["config"] is not None else None,
-                    ],
-                )
+            self._insert(con, records)
             for asset in refresh:
                 self.refresh_view(asset, con)
 

@@ -19,13 +19,15 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from h2r_pipeline.settings import DataPaths, data_root
-from h2r_pipeline.storage.atomic import atomic_path, sha256_file
+from h2r_pipeline.storage.atomic import atomic_path, atomic_write_text, sha256_file
 from h2r_pipeline.storage.catalog import Catalog, LineageRecord
 
 UNPARTITIONED = "_all"
-# inputs consumed per (run, step), so the output's lineage row can name them
+# inputs consumed per (run, step), so the output's lineage row can name them (kept for every
+# output of the step, a multi-asset's included; the oldest steps are dropped past _CONSUMED_MAX)
 _CONSUMED: dict[tuple[str, str], list[dict]] = {}
 _CONSUMED_LOCK = threading.Lock()
+_CONSUMED_MAX = 512
 #: Output metadata key an asset may set to list binary artifacts for lineage: [{path, sha256}]
 ARTIFACTS_METADATA_KEY = "artifacts"
 
@@ -47,6 +49,44 @@ def write_table(df: pd.DataFrame, path: Path, partition: str | None) -> str:
 
 def read_table(path: Path) -> pd.DataFrame:
     return pq.read_table(path).to_pandas()
+
+
+def latest_file(warehouse: Path, asset: str, partition: str | None) -> Path:
+    """The hidden file beside a partition's Parquet holding its latest lineage rows (JSON)."""
+    return warehouse / asset / f".{partition or UNPARTITIONED}.lineage.json"
+
+
+def write_latest(warehouse: Path, asset: str, partition: str | None,
+                 records: list[LineageRecord]) -> None:
+    """Keep the lineage rows of the partition's latest write beside it, so deciding whether it
+    can be reused needs no DuckDB connection (``storage.reuse.latest_stored``)."""
+    from dataclasses import asdict
+
+    atomic_write_text(latest_file(warehouse, asset, partition),
+                      json.dumps([asdict(r) for r in records], default=str))
+
+
+def consumed_inputs(run_id: str, step_key: str) -> list[dict]:
+    """The inputs recorded so far for one step of a run: [{asset, partition, sha256}]."""
+    with _CONSUMED_LOCK:
+        return list(_CONSUMED.get((run_id, step_key), []))
+
+
+def add_consumed(run_id: str, step_key: str, records: list[dict]) -> None:
+    """Add inputs a step used besides its upstream assets (model files, source folders) to its
+    lineage; a record naming the same (asset, partition) as an earlier one replaces it."""
+    with _CONSUMED_LOCK:
+        current = _CONSUMED.setdefault((run_id, step_key), [])
+        for rec in records:
+            current[:] = [c for c in current
+                          if (c["asset"], c["partition"]) != (rec["asset"], rec["partition"])]
+            current.append(dict(rec))
+        _trim_consumed()
+
+
+def _trim_consumed() -> None:
+    while len(_CONSUMED) > _CONSUMED_MAX:
+        _CONSUMED.pop(next(iter(_CONSUMED)))
 
 
 class ParquetIOManager(dg.ConfigurableIOManager):
@@ -76,12 +116,13 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         asset = self._asset_name(context)
         partition = context.partition_key if context.has_partition_key else None
         path = partition_file(self.paths.warehouse, asset, partition)
-        digest = write_table(obj, path, partition)
+        digest = _reused_digest(obj, path)
+        written = digest is None
+        if digest is None:
+            digest = write_table(obj, path, partition)
         finished = time.time()
 
-        key = (context.run_id, context.step_key)
-        with _CONSUMED_LOCK:
-            inputs = _CONSUMED.pop(key, [])
+        inputs = consumed_inputs(context.run_id, context.step_key)
         started = _step_start_time(context) or finished
         code_version = _code_version(context)
         config = _run_config_for(context)
@@ -103,13 +144,19 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                     config=config,
                 )
             )
-        self.catalog.record(records, refresh=[asset])
+        # a reused table is the file already there: no view to refresh, and its lineage rows
+        # are journalled rather than paying for a DuckDB connection
+        self.catalog.record(records, refresh=[asset] if written else [], defer=not written)
+        if written:  # a reused table keeps the rows of the run that computed it
+            write_latest(self.paths.warehouse, asset, partition, records)
         context.add_output_metadata(
             {
                 "path": dg.MetadataValue.path(str(path)),
                 "sha256": digest,
                 "dagster/row_count": len(obj),
                 "duckdb_view": asset,
+                # True when the asset handed back the stored table (unchanged inputs) unwritten
+                "reused": not written,
             }
         )
 
@@ -141,8 +188,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             consumed.append({"asset": asset, "partition": key, "sha256": sha256_file(path)})
         step_key = context.step_context.step.key if context.step_context is not None else ""
         run_id = context.step_context.run_id if context.step_context is not None else ""
-        with _CONSUMED_LOCK:
-            _CONSUMED.setdefault((run_id, step_key), []).extend(consumed)
+        add_consumed(run_id, step_key, consumed)
         if missing:
             context.log.warning(
                 f"{asset}: skipping {len(missing)} partition(s) not materialised yet: "
@@ -155,6 +201,17 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         if len(frames) == 1:
             return frames[0]
         return pd.concat(frames, ignore_index=True)
+
+
+def _reused_digest(obj: pd.DataFrame, path: Path) -> str | None:
+    """The file's sha256 when ``obj`` is the table already stored at ``path`` (a reused output,
+    marked by ``reuse.REUSED_ATTR``) and the file still has it; None means write it."""
+    from h2r_pipeline.storage.reuse import REUSED_ATTR
+
+    expected = obj.attrs.get(REUSED_ATTR)
+    if not expected or not path.is_file():
+        return None
+    return expected if sha256_file(path) == expected else None
 
 
 def _code_version(context: dg.OutputContext) -> str | None:
@@ -202,8 +259,15 @@ def _run_config_for(context: dg.OutputContext) -> dict | None:
 
 
 def _artifacts_from_metadata(context: dg.OutputContext) -> list[dict]:
-    meta = context.get_logged_metadata() if hasattr(context, "get_logged_metadata") else {}
-    value = (meta or {}).get(ARTIFACTS_METADATA_KEY)
+    """The artifacts the asset listed in its ``Output`` metadata (or the IO manager logged)."""
+    meta: dict = {}
+    try:
+        meta.update(context.output_metadata or {})
+    except Exception:  # noqa: BLE001 - contexts built by hand in tests may lack it
+        pass
+    if hasattr(context, "get_logged_metadata"):
+        meta.update(context.get_logged_metadata() or {})
+    value = meta.get(ARTIFACTS_METADATA_KEY)
     if value is None:
         return []
     raw = getattr(value, "value", value)
