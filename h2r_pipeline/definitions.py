@@ -41,6 +41,11 @@ models_job = dg.define_asset_job(
     "models_job", selection=models,
     description="Train (or reuse committed) TSM, object namer and Video2Command baseline.",
 )
+hoi_detector_job = dg.define_asset_job(
+    "hoi_detector_job", selection=dg.AssetSelection.assets(objects.hoi_detector_model),
+    description="Train the learned hand-object detector (torchvision) on the batches' keyframes, "
+    "or register a local checkpoint; used by hand_object_crops with backend 'torchvision'.",
+)
 video_evaluation_job = dg.define_asset_job(
     "video_evaluation_job", selection=video_evaluation,
     description="Table 3 (action accuracy) and Tables 5-6 (command BLEU) over all batches.",
@@ -91,8 +96,8 @@ def nightly_batch_rescoring(context: dg.ScheduleEvaluationContext):
 
 defs = dg.Definitions(
     assets=[*all_assets],
-    jobs=[video_batch_job, video_prep_job, models_job, video_evaluation_job, td3_policies_job,
-          baseline_policies_job, reevaluation_job, batch_rescoring_job],
+    jobs=[video_batch_job, video_prep_job, models_job, hoi_detector_job, video_evaluation_job,
+          td3_policies_job, baseline_policies_job, reevaluation_job, batch_rescoring_job],
     schedules=[nightly_reevaluation, nightly_batch_rescoring],
     sensors=[make_batch_sensor(video_batch_job)],
     # one process per run: on a laptop the steps of a run share 2 cores anyway, and a process

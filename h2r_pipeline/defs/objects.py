@@ -1,5 +1,6 @@
 """Interacted-objects assets (Sec. 3.4.1), commands (Eq. 3) and their BLEU (Tables 5-6)."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -17,11 +18,12 @@ from h2r_pipeline.defs.common import (
     code_version,
     file_artifact_metadata,
     markdown_preview,
+    reuse_stored,
     video_batches,
 )
 from h2r_pipeline.model_store import committed_dir
 from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
-from h2r_pipeline.storage.atomic import sha256_file
+from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
 from h2r_pipeline.video_understanding import (
     hoi,
     metrics,
@@ -35,7 +37,8 @@ from h2r_pipeline.video_understanding.clips import read_frame
 from h2r_pipeline.video_understanding.object_selection import SelectionConfig
 from h2r_pipeline.vocabulary import ACTION_NAMES
 
-HOI_VERSION = code_version("h2r_pipeline.video_understanding.hoi")
+HOI_VERSION = code_version("h2r_pipeline.video_understanding.hoi",
+                           "h2r_pipeline.video_understanding.interacted_objects")
 SELECTION_VERSION = code_version("h2r_pipeline.video_understanding.object_selection")
 NAMING_VERSION = code_version("h2r_pipeline.video_understanding.object_naming")
 CAPTION_VERSION = code_version(
@@ -55,26 +58,58 @@ V2C_STEPS = {"smoke": 5, "quick": 600, "paper": 5000}
 
 
 class HOIParams(dg.Config):
-    """The hand-object detector: ``classical`` (embedded, no weights) or ``torchvision`` (a
-    Faster R-CNN checkpoint trained by ``hoi.train_hoi_detector`` or supplied by the user)."""
+    """The hand-object detector: ``classical`` (embedded, no weights, the default) or
+    ``torchvision`` (a Faster R-CNN checkpoint: ``checkpoint``, or when empty the one the
+    ``hoi_detector_model`` asset trained or registered)."""
 
     backend: str = "classical"
     checkpoint: str = ""
 
 
-def make_detector(params: HOIParams) -> hoi.HandObjectDetector:
+#: where ``hoi_detector_model`` records the checkpoint it trained or registered
+HOI_DETECTOR_POINTER = "hoi_detector.json"
+
+
+def hoi_detector_pointer(paths: H2RPaths) -> Path:
+    return paths.data.artifact_dir("hoi_detector_model") / HOI_DETECTOR_POINTER
+
+
+def hoi_checkpoint(params: HOIParams, paths: H2RPaths) -> str:
+    """The torchvision checkpoint ``params`` select ("" for the classical backend).
+
+    Read from the ``hoi_detector_model`` artifact rather than taken as a Dagster input, so the
+    default (classical) chain neither needs nor trains the learned detector.
+    """
+    if params.backend != "torchvision" or params.checkpoint:
+        return params.checkpoint if params.backend == "torchvision" else ""
+    pointer = hoi_detector_pointer(paths)
+    if not pointer.is_file():
+        raise dg.Failure(f"HOI backend 'torchvision' without a checkpoint uses the "
+                         f"hoi_detector_model artifact, but {pointer} does not exist: run "
+                         f"hoi_detector_job first or set hand_object_crops.config.checkpoint")
+    return str(json.loads(pointer.read_text())["checkpoint"])
+
+
+def make_detector(params: HOIParams, checkpoint: str = "") -> hoi.HandObjectDetector:
     if params.backend == "classical":
         return hoi.ClassicalHOIDetector()
     if params.backend == "torchvision":
-        if not params.checkpoint:
+        checkpoint = checkpoint or params.checkpoint
+        if not checkpoint:
             raise dg.Failure("HOI backend 'torchvision' needs a checkpoint path")
-        return hoi.TorchvisionHOIDetector.load(params.checkpoint)
+        return hoi.TorchvisionHOIDetector.load(checkpoint)
     raise dg.Failure(f"unknown HOI backend {params.backend!r}: expected classical or torchvision")
 
 
 def _clip_frames(clips: pd.DataFrame, video_id: str) -> tuple[list[np.ndarray], list[int]]:
     g = clips[clips["video_id"] == video_id].sort_values("frame_index")
     return [read_frame(p) for p in g["path"]], [int(i) for i in g["frame_index"]]
+
+
+def _lazy_clip(clips: pd.DataFrame, video_id: str) -> tuple[ioum.LazyFrames, list[int]]:
+    """A clip's frames read from disk only where they are used (detection samples a few)."""
+    g = clips[clips["video_id"] == video_id].sort_values("frame_index")
+    return ioum.LazyFrames(list(g["path"]), read_frame), [int(i) for i in g["frame_index"]]
 
 
 def _frame_truth(paths: H2RPaths, batch: str) -> pd.DataFrame | None:
@@ -91,16 +126,20 @@ def hand_object_crops(
     keyframes: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one hand or object box detected in a keyframe, with contact and its crop."""
+    checkpoint = hoi_checkpoint(config, paths)
+    if (hit := reuse_stored(context, files=[checkpoint] if checkpoint else [])) is not None:
+        return hit
     batch = context.partition_key
-    detector = make_detector(config)
+    detector = make_detector(config, checkpoint)
+    detector_id = sha256_file(checkpoint) if checkpoint else config.backend
     root = paths.data.artifact_dir("hand_object_crops", batch)
     rows, folders, per_video = [], [], {}
     for video_id, kf in keyframes.groupby("video_id", sort=True):
-        frames, indices = _clip_frames(downsampled_clips, str(video_id))
+        frames, indices = _lazy_clip(downsampled_clips, str(video_id))
         positions = [int(p) for p in kf.sort_values("position")["position"]]
         out_dir = root / str(video_id)
         key = cache_key(frames=[str(i) for i in indices], positions=positions, cfg=config.dict(),
-                        code=HOI_VERSION)
+                        code=HOI_VERSION, detector=detector_id)
         if is_cached(out_dir, key):
             video_rows = pd.read_json(out_dir / "detections.json").to_dict("records")
         else:
@@ -116,8 +155,11 @@ def hand_object_crops(
                                            "crop_path": str(out_dir / name)})
                 pd.DataFrame(video_rows, columns=DETECTION_COLUMNS).to_json(
                     tmp / "detections.json", orient="records")
-        per_video[str(video_id)] = hoi.detections_from_records(
-            pd.DataFrame(video_rows, columns=DETECTION_COLUMNS))
+        found = {d.frame_index: d for d in hoi.detections_from_records(
+            pd.DataFrame(video_rows, columns=DETECTION_COLUMNS))}
+        # keyframes without any detection count too (their boxes are misses)
+        per_video[str(video_id)] = [found.get(indices[p], hoi.FrameDetections(indices[p]))
+                                    for p in positions]
         rows.extend(video_rows)
         folders.append(out_dir)
     df = pd.DataFrame(rows, columns=DETECTION_COLUMNS)
@@ -160,6 +202,8 @@ def selected_objects(
 ) -> dg.Output[pd.DataFrame]:
     """Each row is the chosen instance of a video's pickable or placeable object (least blur,
     least hand overlap) with its crop."""
+    if (hit := reuse_stored(context)) is not None:
+        return hit
     batch = context.partition_key
     root = paths.data.artifact_dir("selected_objects", batch)
     root.mkdir(parents=True, exist_ok=True)
@@ -245,25 +289,156 @@ def object_namer_model(
                                      **file_artifact_metadata([Path(checkpoint)])})
 
 
+#: training steps of the torchvision hand-object detector per profile (quick: ~3 min on 2 cores)
+HOI_DETECTOR_STEPS = {"smoke": 2, "quick": 60, "paper": 5000}
+#: lowest box score that enters the AP of hoi_detector_model
+AP_SCORE_THRESHOLD = 0.05
+
+
+class HOIDetectorParams(dg.Config):
+    """Train the torchvision hand-object detector on keyframes and their synthetic ground-truth
+    boxes, or register a local checkpoint in ``hoi.train_hoi_detector``'s format (no training)."""
+
+    checkpoint: str = ""
+    #: batches whose ``train`` split trains and ``test`` split evaluates (empty: all)
+    train_batches: list[str] = []
+    #: training steps (0: the profile's)
+    steps: int = 0
+    #: at most this many keyframes train, and this many are evaluated (evenly spread)
+    max_frames: int = 240
+
+
+def _labelled_keyframes(paths: H2RPaths, raw_videos: pd.DataFrame, keyframes: pd.DataFrame,
+                        split: str, limit: int) -> tuple[list[tuple[str, int, str]], pd.DataFrame]:
+    """(clip key, frame index, keyframe image path) of a split's keyframes that have ground
+    truth, evenly thinned to ``limit``, and that truth with the clip key in ``video_id``."""
+    items, truths = [], []
+    for batch, group in raw_videos[raw_videos["split"] == split].groupby("partition"):
+        truth = _frame_truth(paths, str(batch))
+        if truth is None:
+            continue
+        kf = keyframes[(keyframes["partition"] == batch)
+                       & keyframes["video_id"].isin(set(group["video_id"]))]
+        for r in kf.sort_values(["video_id", "frame_index"]).itertuples():
+            items.append((f"{batch}/{r.video_id}", int(r.frame_index), str(r.path)))
+        t = truth[truth["video_id"].isin(set(group["video_id"]))]
+        truths.append(t.assign(video_id=str(batch) + "/" + t["video_id"].astype(str)))
+    if len(items) > limit:
+        items = [items[i] for i in np.linspace(0, len(items) - 1, limit).round().astype(int)]
+    return items, (pd.concat(truths, ignore_index=True) if truths else pd.DataFrame())
+
+
+@dg.asset(
+    group_name=GROUP_VIDEO,
+    code_version=HOI_VERSION,
+    ins={name: dg.AssetIn(partition_mapping=dg.AllPartitionMapping())
+         for name in ("raw_videos", "keyframes")},
+)
+def hoi_detector_model(
+    context: dg.AssetExecutionContext, config: HOIDetectorParams, paths: H2RPaths,
+    profile: H2RProfile, raw_videos: pd.DataFrame, keyframes: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """One row: the learned hand-object detector (torchvision Faster R-CNN, classes hand and
+    object), its checkpoint and AP@0.5 on the test split's keyframes. ``hand_object_crops`` uses
+    it with ``backend: torchvision`` and no checkpoint; the default chain does not."""
+    prof = profile.value
+    rv = raw_videos[raw_videos["partition"].isin(config.train_batches)] \
+        if config.train_batches else raw_videos
+    steps = config.steps or HOI_DETECTOR_STEPS[prof]
+    if config.checkpoint:
+        detector = hoi.TorchvisionHOIDetector.load(config.checkpoint)
+        checkpoint, source, n = Path(config.checkpoint).resolve(), "local", 0
+    else:
+        train, truth = _labelled_keyframes(paths, rv, keyframes, "train", config.max_frames)
+        if not train:
+            raise dg.Failure(f"hoi_detector_model: no training keyframes: needs a batch with a "
+                             f"'train' split, its keyframes and {FRAME_TRUTH}")
+        by_key = {k: g for k, g in truth.groupby("video_id")}
+        images = [read_frame(p) for _, _, p in train]
+        targets = [hoi.detection_targets(by_key.get(k, truth.iloc[:0]), fi)
+                   for k, fi, _ in train]
+        checkpoint = paths.data.artifact_dir("hoi_detector_model") / "hoi_detector.pt"
+        checkpoint.parent.mkdir(parents=True, exist_ok=True)
+        detector = hoi.train_hoi_detector(
+            images, targets, steps, checkpoint, seed=0,
+            progress=lambda s, loss: (s % 10 == 0 or s == steps - 1) and context.log.info(
+                f"HOI detector step {s + 1}/{steps}: loss {loss:.3f}"))
+        source, n = "trained", len(images)
+        del images
+    test, test_truth = _labelled_keyframes(paths, rv, keyframes, "test", config.max_frames)
+    clips: dict[str, list[tuple[int, np.ndarray]]] = {}
+    for key, fi, p in test:
+        clips.setdefault(key, []).append((fi, read_frame(p)))
+    # AP ranks all boxes down to a low score (VOC practice), not only those above the
+    # detector's operating thresholds
+    scoring = hoi.TorchvisionHOIDetector(detector.model, dataclasses.replace(
+        detector.config, hand_threshold=AP_SCORE_THRESHOLD, object_threshold=AP_SCORE_THRESHOLD))
+    ap = hoi.evaluate_frames(scoring, clips, test_truth) if clips else {
+        "ap50_hand": float("nan"), "ap50_object": float("nan")}
+    context.log.info(f"HOI detector AP@0.5 on {len(test)} test keyframes: hand "
+                     f"{ap['ap50_hand']:.3f}, object {ap['ap50_object']:.3f}")
+    sha = sha256_file(checkpoint)
+    hoi_detector_pointer(paths).parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(hoi_detector_pointer(paths), json.dumps(
+        {"checkpoint": str(checkpoint), "sha256": sha, "source": source}))
+    card = pd.DataFrame([{"model": "hoi_detector", "source": source, "checkpoint": str(checkpoint),
+                          "checkpoint_sha256": sha, "train_frames": n,
+                          "steps": steps if source == "trained" else 0, "test_frames": len(test),
+                          **ap, "profile": prof}])
+    return dg.Output(card, metadata={"source": source, "train_frames": n,
+                                     "test_frames": len(test), **ap,
+                                     "ap_score_threshold": AP_SCORE_THRESHOLD,
+                                     **file_artifact_metadata([Path(checkpoint)])})
+
+
 NAME_COLUMNS = ["video_id", "role", "phrase", "score", "candidates"]
+
+
+class NamerParams(dg.Config):
+    """Which namer: ``embedded`` (the ``object_namer_model`` CNN) or ``llava`` (a local
+    ``transformers`` LLaVA folder in ``llava_path``: model and processor, nothing downloaded)."""
+
+    namer: str = "embedded"
+    llava_path: str = ""
+
+
+def make_namer(params: NamerParams, namer_card: pd.DataFrame) -> object_naming.ObjectNamer:
+    if params.namer == "embedded":
+        return object_naming.AttributeNamer.load(namer_card.iloc[0]["checkpoint"])
+    if params.namer == "llava":
+        if not params.llava_path:
+            raise dg.Failure("namer 'llava' needs llava_path: a local folder with the model "
+                             "and processor (save_pretrained)")
+        return object_naming.LlavaNamer.load(params.llava_path)
+    raise dg.Failure(f"unknown namer {params.namer!r}: expected embedded or llava")
 
 
 @dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=NAMING_VERSION)
 def object_names(
-    context: dg.AssetExecutionContext, selected_objects: pd.DataFrame,
+    context: dg.AssetExecutionContext, config: NamerParams, selected_objects: pd.DataFrame,
     object_namer_model: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
-    """Each row names a selected object, e.g. ``red block``, with the top-3 candidates."""
-    namer = object_naming.AttributeNamer.load(object_namer_model.iloc[0]["checkpoint"])
+    """Each row names a selected object, e.g. ``red block``, with the top-3 candidates (one,
+    or none if unparsed, from LLaVA)."""
+    llava = config.namer == "llava" and bool(config.llava_path)
+    hit = reuse_stored(context, files=[] if llava else [object_namer_model.iloc[0]["checkpoint"]],
+                       sources={"llava": object_naming.folder_fingerprint(config.llava_path)}
+                       if llava else None)
+    if hit is not None:
+        return hit
+    namer = make_namer(config, object_namer_model)
     rows = []
     if len(selected_objects):
         crops = [read_frame(p) for p in selected_objects["crop_path"]]
-        cands = namer.candidates(crops, k=3, roles=list(selected_objects["role"]))
+        cands = object_naming.name_candidates(namer, crops, k=3,
+                                              roles=list(selected_objects["role"]))
         for r, c in zip(selected_objects.itertuples(), cands, strict=True):
-            rows.append({"video_id": r.video_id, "role": r.role, "phrase": c[0][0],
-                         "score": c[0][1], "candidates": json.dumps(c)})
+            rows.append({"video_id": r.video_id, "role": r.role,
+                         "phrase": c[0][0] if c else object_naming.UNNAMED,
+                         "score": c[0][1] if c else 0.0, "candidates": json.dumps(c)})
     df = pd.DataFrame(rows, columns=NAME_COLUMNS)
-    return dg.Output(df, metadata={"named": len(df),
+    return dg.Output(df, metadata={"named": len(df), "namer": config.namer,
+                                   "unnamed": int((df["phrase"] == object_naming.UNNAMED).sum()),
                                    "preview": markdown_preview(df.drop(columns=["candidates"]))})
 
 
@@ -279,6 +454,8 @@ def commands(
     """Each row is one video's fused grammar-free command S = A + I (Eq. 3), e.g. ``put red
     block into yellow bowl``, with its score and top-3 alternatives (``none`` with a reason when
     no hand or object was found)."""
+    if (hit := reuse_stored(context)) is not None:
+        return hit
     rows = []
     probs_by_video = action_labels.set_index("video_id")
     for vid in sorted(raw_videos["video_id"]):

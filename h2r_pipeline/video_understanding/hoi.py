@@ -195,9 +195,23 @@ def _to_lab(img_bgr: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(img_bgr.astype(np.float32) / 255.0, cv2.COLOR_BGR2Lab)
 
 
+def _work_shape(h: int, w: int, s: float) -> tuple[int, int]:
+    """(width, height) of the working image for scale ``s``."""
+    return max(1, round(w * s)), max(1, round(h * s))
+
+
 def _weighted_distance(lab: np.ndarray, ref: np.ndarray, wl: float) -> np.ndarray:
-    d = lab - ref
-    return np.sqrt((wl * d[..., 0]) ** 2 + d[..., 1] ** 2 + d[..., 2] ** 2)
+    d = np.subtract(lab, ref, dtype=np.float32)
+    d *= np.array([wl, 1.0, 1.0], np.float32)
+    return np.sqrt(np.einsum("...c,...c->...", d, d))
+
+
+def _nearest_reference(lab_px: np.ndarray, refs: np.ndarray, wl: float) -> np.ndarray:
+    """Index of the nearest reference colour of each Lab pixel (N, 3) under the weighted
+    distance; callers pass only the pixels they label (object pixels are a small part)."""
+    wv = np.array([wl, 1.0, 1.0], np.float32)
+    d = (lab_px.astype(np.float32)[:, None, :] - refs[None, :, :].astype(np.float32)) * wv
+    return np.argmin(np.einsum("nrc,nrc->nr", d, d), axis=1)
 
 
 _K3 = np.ones((3, 3), np.uint8)
@@ -256,8 +270,11 @@ class ClassicalHOIDetector:
         self._scale = s
         if s == 1.0:
             return frame
-        return cv2.resize(frame, (max(1, round(w * s)), max(1, round(h * s))),
-                          interpolation=cv2.INTER_AREA)
+        if s <= 0.5 and h % 2 == 0 and w % 2 == 0:
+            # an exact 2x2 box average first: cv2's integer-factor path is ~3x faster than one
+            # INTER_AREA step of a fractional factor, and the result is the same kind of average
+            frame = cv2.resize(frame, (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+        return cv2.resize(frame, _work_shape(h, w, s), interpolation=cv2.INTER_AREA)
 
     def fit_background(self, frames: Sequence[np.ndarray]) -> ClassicalHOIDetector:
         """Fit the background (per-pixel median) and the clean plate from frames of one clip."""
@@ -286,9 +303,14 @@ class ClassicalHOIDetector:
             px = lab[remaining]
             if len(px) < cfg.surface_min_area * area:
                 break
-            q = np.floor(px / scale).astype(np.int32)
-            bins, inv, counts = np.unique(q, axis=0, return_inverse=True, return_counts=True)
-            centre = px[inv.reshape(-1) == counts.argmax()].mean(axis=0)
+            q = np.floor(px / scale).astype(np.int64)
+            # one integer per (L, a, b) bin, ordered like the rows (a 1-D unique is ~10x faster
+            # than np.unique(axis=0) and picks the same most common bin)
+            q -= q.min(axis=0)
+            span = q.max(axis=0) + 1
+            key = (q[:, 0] * span[1] + q[:, 1]) * span[2] + q[:, 2]
+            _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+            centre = px[inv == counts.argmax()].mean(axis=0)
             close = (_weighted_distance(lab, centre, cfg.lightness_weight)
                      < cfg.surface_distance) & remaining
             for m in _components(close, 0.005 * area):
@@ -308,7 +330,10 @@ class ClassicalHOIDetector:
             raise ValueError(f"{len(frames)} frames but {len(frame_indices)} frame indices")
         if len(frames) == 0:
             return []
-        if self._background is None or self._background.shape[:2] != self._work(frames[0]).shape[:2]:
+        h, w = frames[0].shape[:2]
+        s = min(1.0, self.config.work_size / max(h, w))
+        work = (h, w) if s == 1.0 else _work_shape(h, w, s)[::-1]
+        if self._background is None or self._background.shape[:2] != work:
             self.fit_background(frames)
         return [self._detect_one(f, int(i)) for f, i in zip(frames, frame_indices, strict=True)]
 
@@ -351,9 +376,8 @@ class ClassicalHOIDetector:
         h, w = hand.shape
         area = h * w
         s = self._scale
-        d = np.stack([_weighted_distance(lab, ref, cfg.lightness_weight) for ref in _REFERENCE_LAB])
-        colour = np.argmin(d, axis=0).astype(np.int32) + 1
-        colour[~obj] = 0
+        colour = np.zeros((h, w), np.int32)
+        colour[obj] = _nearest_reference(lab[obj], _REFERENCE_LAB, cfg.lightness_weight) + 1
         comps: list[np.ndarray] = []
         for c in np.unique(colour):
             if c == 0:
@@ -443,13 +467,34 @@ class TorchvisionHOIConfig:
     contact_margin: float = 2.0
     learning_rate: float = 0.01
     batch_size: int = 4
+    #: region proposals kept per image when training / detecting, and sampled ROIs per training
+    #: image: a scene has a few hands and objects, and torchvision's defaults (2000 / 1000 / 512)
+    #: make the box head ~4x slower on a CPU
+    rpn_proposals_train: int = 300
+    rpn_proposals_test: int = 150
+    box_batch_size: int = 128
+    #: torch CPU threads while training or detecting (None leaves torch's setting); on a
+    #: shared CPU one thread is faster than two (threads that lose their core spin)
+    num_threads: int | None = 1
 
 
 def _build_frcnn(cfg: TorchvisionHOIConfig):
     from torchvision.models.detection import fasterrcnn_mobilenet_v3_large_fpn
 
-    return fasterrcnn_mobilenet_v3_large_fpn(weights=None, weights_backbone=None, num_classes=3,
-                                             min_size=cfg.min_size, max_size=cfg.max_size)
+    return fasterrcnn_mobilenet_v3_large_fpn(
+        weights=None, weights_backbone=None, num_classes=3, min_size=cfg.min_size,
+        max_size=cfg.max_size, rpn_pre_nms_top_n_train=cfg.rpn_proposals_train,
+        rpn_post_nms_top_n_train=cfg.rpn_proposals_train,
+        rpn_pre_nms_top_n_test=cfg.rpn_proposals_test,
+        rpn_post_nms_top_n_test=cfg.rpn_proposals_test,
+        box_batch_size_per_image=cfg.box_batch_size)
+
+
+def _set_threads(cfg: TorchvisionHOIConfig) -> None:
+    import torch
+
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
 
 
 def _to_tensor(frame: np.ndarray):
@@ -485,16 +530,26 @@ def train_hoi_detector(images: Sequence[np.ndarray], targets: Sequence[Mapping[s
     if len(images) != len(targets) or not images:
         raise ValueError(f"need matching non-empty images and targets, got {len(images)} and "
                          f"{len(targets)}")
+    _set_threads(cfg)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = _build_frcnn(cfg)
     model.train()
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=cfg.learning_rate, momentum=0.9, weight_decay=1e-4)
-    tensors = [_to_tensor(im) for im in images]
+    # the model resizes every image to at most max_size anyway; shrinking first keeps a few
+    # hundred training frames in a few hundred MB
+    tensors, scales = [], []
+    for im in images:
+        s = min(1.0, cfg.max_size / max(im.shape[:2]))
+        if s < 1.0:
+            im = cv2.resize(im, _work_shape(im.shape[0], im.shape[1], s),
+                            interpolation=cv2.INTER_AREA)
+        tensors.append(_to_tensor(im))
+        scales.append(s)
     tgts = []
-    for t in targets:
-        boxes = torch.as_tensor(np.asarray(t["boxes"], np.float32).reshape(-1, 4))
+    for t, s in zip(targets, scales, strict=True):
+        boxes = torch.as_tensor(np.asarray(t["boxes"], np.float32).reshape(-1, 4) * s)
         labels = torch.as_tensor(np.asarray(t["labels"], np.int64).reshape(-1))
         tgts.append({"boxes": boxes, "labels": labels})
     for step in range(steps):
@@ -544,6 +599,7 @@ class TorchvisionHOIDetector:
         if len(frames) != len(frame_indices):
             raise ValueError(f"{len(frames)} frames but {len(frame_indices)} frame indices")
         cfg = self.config
+        _set_threads(cfg)
         out = []
         with torch.no_grad():
             for start in range(0, len(frames), 8):
@@ -664,3 +720,19 @@ def average_precision(pred: Sequence[FrameDetections] | Mapping[str, Sequence[Fr
         mpre[i] = max(mpre[i], mpre[i + 1])
     steps = np.nonzero(mrec[1:] != mrec[:-1])[0]
     return float(np.sum((mrec[steps + 1] - mrec[steps]) * mpre[steps + 1]))
+
+
+def evaluate_frames(detector: HandObjectDetector,
+                    frames: Mapping[str, Sequence[tuple[int, np.ndarray]]],
+                    truth: pd.DataFrame, iou: float = 0.5) -> dict[str, float]:
+    """AP@``iou`` of hands and objects of a detector run on single frames.
+
+    ``frames`` maps a clip key to ``(frame_index, BGR frame)`` pairs; ``truth`` holds the
+    ground-truth rows of those clips with the key in ``video_id``. Returns ``ap50_hand`` and
+    ``ap50_object`` (NaN where the truth has no box of that kind).
+    """
+    dets = {key: detector.detect([f for _, f in items], [i for i, _ in items])
+            for key, items in frames.items() if items}
+    tag = f"{round(iou * 100):d}"
+    return {f"ap{tag}_{kind}": average_precision(dets, truth, kind, iou)
+            for kind in ("hand", "object")}

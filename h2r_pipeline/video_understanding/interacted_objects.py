@@ -8,8 +8,9 @@ ablations ("w/o keyframes", "w/o object selection") rerun the whole module with 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Generic, TypeVar, overload
 
 import numpy as np
 
@@ -23,6 +24,46 @@ from h2r_pipeline.video_understanding.object_selection import (
 )
 
 Candidates = dict[str, list[tuple[str, float]]]
+T = TypeVar("T")
+
+
+class LazyFrames(Sequence[np.ndarray], Generic[T]):
+    """A clip's frames loaded on access from ``items`` (file paths, encoded bytes, ...).
+
+    Detection touches only a few frames of a clip (the background model samples 15, then the
+    keyframes), so a long clip never has to sit decoded in memory. The last ``cache`` frames
+    read are kept, since crops are cut from the keyframes just detected on.
+    """
+
+    def __init__(self, items: Sequence[T], load: Callable[[T], np.ndarray], cache: int = 32):
+        self._items = items
+        self._load = load
+        self._cache: dict[int, np.ndarray] = {}
+        self._cache_size = max(0, cache)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    @overload
+    def __getitem__(self, i: int) -> np.ndarray: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[np.ndarray]: ...
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[k] for k in range(*i.indices(len(self)))]
+        n = len(self)
+        k = int(i) + n if int(i) < 0 else int(i)
+        if not 0 <= k < n:
+            raise IndexError(f"frame {i} of a {n}-frame clip")
+        frame = self._cache.pop(k, None)
+        if frame is None:
+            frame = self._load(self._items[k])
+        if self._cache_size:
+            self._cache[k] = frame  # most recent last
+            if len(self._cache) > self._cache_size:
+                del self._cache[next(iter(self._cache))]
+        return frame
 
 
 @dataclass(frozen=True)
@@ -54,11 +95,12 @@ def detect_interactions(
 ) -> list[FrameDetections]:
     """Run the detector on the frames at ``positions`` of a clip.
 
-    Detectors that model the static scene (``fit_background``) see the whole clip first.
+    Detectors that model the static scene (``fit_background``) see the whole clip first (as a
+    sequence: a :class:`LazyFrames` clip is only read where the detector samples it).
     """
     fit = getattr(detector, "fit_background", None)
     if callable(fit):
-        fit(list(clip_frames))
+        fit(clip_frames)
     frames = [clip_frames[p] for p in positions]
     return detector.detect(frames, [int(clip_indices[p]) for p in positions])
 

@@ -501,3 +501,29 @@ class LlavaNamer:
             phrase = parse_answer(text, cats) or parse_answer(text)
             res.append((phrase, prob) if phrase else (UNNAMED, 0.0))
         return res
+
+
+def name_candidates(namer: ObjectNamer, crops: Sequence[np.ndarray], k: int = 3,
+                    roles: Sequence[str | None] | None = None) -> list[list[tuple[str, float]]]:
+    """Top-``k`` ``(phrase, score)`` per crop, best first: a namer's ``candidates`` when it has
+    them (the embedded CNN), else its single answer (LLaVA); an unnamed crop gets ``[]``."""
+    top_k = getattr(namer, "candidates", None)
+    if callable(top_k):
+        return top_k(crops, k=k, roles=roles)
+    return [[(p, float(s))] if p else [] for p, s in namer.name(crops, roles=roles)]
+
+
+def folder_fingerprint(folder: str | Path) -> str:
+    """A cheap digest of a model folder (file names, sizes, modification times): large local
+    weights (LLaVA is GBs) are not hashed on every run."""
+    import hashlib
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"model folder {folder} does not exist")
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            st = p.stat()
+            h.update(f"{p.relative_to(folder)}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
