@@ -18,6 +18,7 @@ import shlex
 import shutil
 import sys
 import time
+from dataclasses import fields, replace
 from pathlib import Path
 
 from h2r_pipeline.robot_imitation import evaluation as E
@@ -43,6 +44,8 @@ def main() -> None:
                     help="skip training: evaluate this policy folder (and commit it with "
                          "--commit-to; --made-by names the command that trained it)")
     ap.add_argument("--made-by", default=None)
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override a configuration field, e.g. --set dagger_rounds=1 (repeatable)")
     args = ap.parse_args()
     if args.evaluate_policy:
         evaluate_and_commit(args)
@@ -50,6 +53,7 @@ def main() -> None:
 
     config = (T.default_config(args.algorithm, args.config) if args.algorithm == "td3"
               else T.default_config(args.algorithm))
+    config = with_overrides(config, args.set)
     out = Path(args.out)
     stages = [int(s) for s in args.stages.split(",")]
     rows = []
@@ -61,8 +65,9 @@ def main() -> None:
         meta = json.loads((res.policy_path / "policy.json").read_text())
         t0 = time.perf_counter()
         policy = T.load_policy(res.policy_path)
-        table = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(args.action),
-                                             n_episodes=args.episodes, seed=args.eval_seed)
+        table, episodes = E.evaluate_policy_thresholds(
+            policy, E.evaluation_env_factory(args.action), n_episodes=args.episodes,
+            seed=args.eval_seed, return_episodes=True)
         row = {"steps": res.steps, "train_wall_s": round(meta["seconds"], 1),
                "train_cpu_s": round(meta["cpu_seconds"], 1),
                "eval_wall_s": round(time.perf_counter() - t0, 1),
@@ -70,7 +75,8 @@ def main() -> None:
                **{f"success_{int(r.threshold_cm)}cm": r.success_rate for r in table.itertuples()},
                "wilson_2cm": [round(table.iloc[1].wilson_low, 3),
                               round(table.iloc[1].wilson_high, 3)],
-               "avg_return_2cm": round(table.iloc[1].avg_discounted_return, 3)}
+               "avg_return_2cm": round(table.iloc[1].avg_discounted_return, 3),
+               **failure_summary(episodes)}
         rows.append(row)
         print(json.dumps(row), flush=True)
         table.to_csv(out / f"evaluation_{steps}.csv", index=False)
@@ -104,14 +110,43 @@ def main() -> None:
         print(f"committed policy to {dest}")
 
 
+def with_overrides(config, items: list[str]):
+    """``config`` with ``FIELD=VALUE`` overrides (values parsed as JSON, else kept as text)."""
+    names = {f.name: f for f in fields(config)}
+    changes = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or key not in names:
+            raise SystemExit(f"--set {item!r}: expected FIELD=VALUE with FIELD one of "
+                             f"{', '.join(sorted(names))}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        changes[key] = tuple(value) if isinstance(value, list) else value
+    return replace(config, **changes) if changes else config
+
+
+def failure_summary(episodes) -> dict:
+    """How the evaluation episodes ended, and how close the 2 cm failures came (best error)."""
+    failed = episodes[~episodes["success_2cm"]]
+    best = failed["best_distance"].replace(float("inf"), float("nan")).dropna()
+    return {"endings": {str(k): int(v) for k, v in
+                        episodes["termination_reason"].value_counts().items()},
+            "failed_2cm": len(failed), "failed_never_done_subgoals": int(len(failed) - len(best)),
+            "failed_best_error_cm": [round(float(v) * 100, 1) for v in sorted(best)]}
+
+
 def evaluate_and_commit(args: argparse.Namespace) -> None:
     """Evaluate a trained policy on ``--episodes`` seeded episodes and optionally commit it."""
     src = Path(args.evaluate_policy)
     policy = T.load_policy(src)
     t0 = time.perf_counter()
-    table = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(args.action),
-                                         n_episodes=args.episodes, seed=args.eval_seed)
+    table, episodes = E.evaluate_policy_thresholds(
+        policy, E.evaluation_env_factory(args.action), n_episodes=args.episodes,
+        seed=args.eval_seed, return_episodes=True)
     print(table.to_string(index=False))
+    print(json.dumps(failure_summary(episodes)))
     print(f"evaluation: {time.perf_counter() - t0:.1f} s, load {os.getloadavg()[0]:.2f}")
     if not args.commit_to:
         return

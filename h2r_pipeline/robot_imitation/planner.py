@@ -168,6 +168,20 @@ class ScriptedPlanner:
         return self._joint_action(self._ik(goal), suction, speed), dist <= cfg.tolerance
 
     # -- phases --------------------------------------------------------------------------------
+    def _recover_phase(self, st: dict[str, Any]) -> None:
+        """Move the phase to where the state is when someone else drives (DAgger labels):
+        a held target skips to the lift, a target lost while carrying restarts the approach.
+        On the planner's own trajectory neither happens before its own transitions."""
+        env = self.env
+        if env.task == "reach":
+            return
+        if st["held"] and self.phase in ("approach", "descend"):
+            self.hold_offset = st["p_e"] - st["p_o"]
+            self.phase = "lift"
+        elif not st["held"] and self.phase in ("lift", "carry", "lower"):
+            self.phase = "approach"
+            self.hold_offset = self.lift_point = self.clear_bottom = self.hover_point = None
+
     def act(self) -> np.ndarray:
         """The action for the env's current state."""
         env, cfg = self.env, self.config
@@ -175,6 +189,7 @@ class ScriptedPlanner:
         grasp = st["p_grasp"]
         suction = SUCTION_OFF if env.task == "reach" else SUCTION_ON
 
+        self._recover_phase(st)
         if self.phase == "approach":
             if self.hover_point is None:
                 # come down onto the target from above its tall neighbours
@@ -182,7 +197,11 @@ class ScriptedPlanner:
                 self.hover_point = np.array([grasp[0], grasp[1], z])
             action, done = self._joint_move(self.hover_point, SUCTION_OFF, brake=True)
             # wait until the arm has caught up with its targets before going down
-            if not done or np.linalg.norm(st["p_e"] - self.hover_point) > cfg.settle_tolerance:
+            # (another driver may have brought the tip below the hover point already)
+            low = (st["p_e"][2] < self.hover_point[2] - 0.01
+                   and np.linalg.norm(st["p_e"][:2] - grasp[:2]) <= cfg.suction_radius)
+            settled = done and np.linalg.norm(st["p_e"] - self.hover_point) <= cfg.settle_tolerance
+            if not (settled or low):
                 return action
             self.phase = "descend"
         if self.phase == "descend":
@@ -219,7 +238,8 @@ class ScriptedPlanner:
                 tip = self._commanded_tip()
                 self.lift_point = np.array([tip[0], tip[1], clear_z])
             action, done = self._joint_move(self.lift_point, SUCTION_ON)
-            if not done:
+            # the lift is about height: a tip that is high enough anywhere goes on to carry
+            if not done and self._commanded_tip()[2] < clear_z - cfg.tolerance:
                 return action
             self.phase = "carry"
         if self.phase == "carry":
@@ -228,7 +248,9 @@ class ScriptedPlanner:
             carry_z = max(goal_tip[2] + cfg.lower_height, clear_z)
             action, done = self._joint_move(np.array([goal_tip[0], goal_tip[1], carry_z]),
                                             SUCTION_ON)
-            if not done:
+            # already above the goal, lower than the carry height: go straight down
+            above = np.linalg.norm(self._commanded_tip()[:2] - goal_tip[:2]) <= cfg.tolerance
+            if not (done or above):
                 return action
             self.phase = "lower"
         if self.phase == "lower":

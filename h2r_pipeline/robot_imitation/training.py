@@ -128,6 +128,10 @@ class TD3Config(CommonConfig):
     #: actions (joint entries), while the clean planner action is the BC label; the noise
     #: shows the actor how the planner recovers from small deviations
     demo_noise: float = 0.0
+    #: success threshold tau_d (m) of the env in which demonstrations and DAgger rollouts run
+    #: (None: the training env's). A strict one lets the planner's episodes go on into the
+    #: goal, so the actor learns to stop and hold there, not only to arrive within 2 cm
+    demo_tau_d: float | None = None
     #: behaviour-cloning gradient updates of the actor on the demonstrations (0: none), and
     #: after each DAgger round on all labels so far
     bc_updates: int = 0
@@ -137,6 +141,9 @@ class TD3Config(CommonConfig):
     #: actor is re-fitted on all labels (Ross et al. 2011); the transitions enter the buffer
     dagger_rounds: int = 0
     dagger_episodes: int = 50
+    #: in DAgger round k the planner's own action is executed with probability
+    #: dagger_beta * 0.5 ** k instead of the actor's (0: the actor alone drives)
+    dagger_beta: float = 0.0
     #: updates with the actor frozen after a BC warm start (the critic learns its value first)
     critic_warmup_updates: int = 0
     #: TD3+BC (Fujimoto & Gu 2021) during RL: the actor loss becomes
@@ -163,19 +170,25 @@ class TD3Config(CommonConfig):
     def fast(cls, **overrides: Any) -> TD3Config:
         """Ours, for a 2-core CPU: learning from demonstration, then TD3.
 
-        250 planner episodes with DART noise (0.2) fill the replay buffer and train the actor
-        by behaviour cloning (4000 updates); the critic then learns for 2000 updates with the
-        actor frozen before TD3+BC updates start (at about step 6000). Measured here: the BC
-        actor alone meets the bar for reach and pick (see benchmarks/rl_time_to_success.py).
-        In the TD3 phase that follows, plain TD3 and TD3+BC with bc_weight 1 collapsed within
-        ~1000 actor updates; with bc_weight 100 reach held 94% at 2 cm after 1500 actor
-        updates (from 100%). The ``quick`` profile stops before the TD3 phase.
+        500 planner episodes with DART noise (0.2), run with a strict success threshold (2 mm)
+        so that they go on into the goal and show the actor how to stop and hold there, fill
+        the replay buffer and train the actor by behaviour cloning (20000 updates). The critic
+        then learns for 2000 updates with the actor frozen before TD3+BC updates start (at
+        about step 6000). Measured here (benchmarks/rl_time_to_success.py, 100 episodes, 19
+        objects): the BC actor alone meets the bar for move (95% at 2 cm) and put (91%) in
+        ~11 min; demonstrations that ended at 2 cm gave 52% and 63% (reach and pick met it
+        already with 250 of them and 4000 updates). DAgger rounds
+        (``dagger_rounds``) did not help on top (move 87% with 1 round, put 54% with 3). In
+        the TD3 phase, plain TD3 and TD3+BC with bc_weight 1 collapsed within ~1000 actor
+        updates; with bc_weight 100 reach held 94% at 2 cm after 1500 actor updates (from
+        100%). The ``quick`` profile stops before the TD3 phase.
         """
         return replace(cls(name="fast", net_arch=(256, 256), learning_rate_actor=3e-4,
                            learning_rate_critic=1e-3, buffer_size=200_000, learning_starts=2_000,
                            random_steps=0, exploration_noise=0.1, exploration_noise_final=0.05,
-                           noise_decay_steps=100_000, demo_episodes=250, demo_noise=0.2,
-                           bc_updates=4_000, dagger_rounds=0,
+                           noise_decay_steps=100_000, demo_episodes=500, demo_noise=0.2,
+                           demo_tau_d=0.002, bc_updates=20_000, dagger_rounds=0,
+                           dagger_episodes=50, bc_refit_updates=4_000,
                            bc_weight=100.0, bc_alpha=2.5, reward_anneal_steps=100_000,
                            critic_warmup_updates=2_000, freeze_normalizer_after=0,
                            train_freq=2, gradient_steps=1, checkpoint_every=5_000),
@@ -250,8 +263,8 @@ def default_config(algorithm: str, name: str = "paper") -> AnyConfig:
 #: training steps per profile; "paper" is the paper's ~3.5 M steps (35,000 episodes)
 PROFILE_STEPS: dict[str, dict[str, int]] = {
     "smoke": {"reach": 1_000, "pick": 1_000, "move": 1_000, "put": 1_000},
-    # quick = TD3Config.fast up to its learning start: the demonstration (DART + BC) phase,
-    # which alone met the bar for reach and pick; its RL fine-tuning collapsed in our runs
+    # quick = TD3Config.fast up to its learning start: the demonstration phase (DART + BC),
+    # which alone met the bar for all four; its RL fine-tuning collapsed in our runs
     "quick": {"reach": 2_000, "pick": 2_000, "move": 2_000, "put": 2_000},
     "paper": {"reach": 3_500_000, "pick": 3_500_000, "move": 3_500_000, "put": 3_500_000},
 }
@@ -287,7 +300,10 @@ def profile_config(profile: str, algorithm: str = "td3") -> AnyConfig:
         if isinstance(cfg, TD3Config):
             small.update(learning_starts=200, batch_size=64, buffer_size=5_000,
                          demo_episodes=min(cfg.demo_episodes, 3), bc_updates=min(cfg.bc_updates, 200),
-                         critic_warmup_updates=min(cfg.critic_warmup_updates, 100))
+                         critic_warmup_updates=min(cfg.critic_warmup_updates, 100),
+                         dagger_rounds=min(cfg.dagger_rounds, 1),
+                         dagger_episodes=min(cfg.dagger_episodes, 1),
+                         bc_refit_updates=min(cfg.bc_refit_updates, 100))
         elif isinstance(cfg, SACConfig):
             small.update(learning_starts=200, batch_size=64, buffer_size=5_000)
         else:
@@ -1005,13 +1021,17 @@ class _Runner:
         if not isinstance(self.model, OffPolicyAlgorithm):
             raise ValueError("demonstrations seed a replay buffer: only for TD3, DDPG and SAC")
         noise = getattr(cfg, "demo_noise", 0.0)
+        demo_tau = getattr(cfg, "demo_tau_d", None)
+        demo_kwargs = dict(self.env_kwargs)
+        if demo_tau is not None:
+            demo_kwargs["tau_d"] = demo_tau
         if noise > 0:
             demos = [planner_rollouts(None, None, self.action, n_demo, self.seed + 10_000,
-                                      self.env_kwargs, self.env_factory, noise=noise,
+                                      demo_kwargs, self.env_factory, noise=noise,
                                       noise_seed=self.seed)]
         else:
             demos = collect_planner_demonstrations(self.action, n_demo, self.seed + 10_000,
-                                                   self.env_kwargs, self.env_factory)
+                                                   demo_kwargs, self.env_factory)
         norm = self._warm_normalizer(demos)
         obs = normalize_with(norm, np.concatenate([d["obs"] for d in demos]))
         nxt = normalize_with(norm, np.concatenate([d["next_obs"] for d in demos]))
@@ -1028,8 +1048,10 @@ class _Runner:
             behaviour_clone(self.model, obs, act, cfg.bc_updates, cfg.bc_learning_rate, self.seed)
             for k in range(cfg.dagger_rounds):
                 batch = planner_rollouts(self.model, norm, self.action, cfg.dagger_episodes,
-                                     self.seed + 20_000 + k * cfg.dagger_episodes,
-                                     self.env_kwargs, self.env_factory)
+                                         self.seed + 20_000 + k * cfg.dagger_episodes,
+                                         demo_kwargs, self.env_factory,
+                                         noise_seed=self.seed + 1 + k,
+                                         beta=cfg.dagger_beta * 0.5 ** k)
                 b_obs = normalize_with(norm, batch["obs"])
                 add_transitions(self.model, b_obs, normalize_with(norm, batch["next_obs"]),
                                 batch["action"], batch["reward"], batch["terminated"],
@@ -1180,10 +1202,11 @@ def planner_rollouts(model: BaseAlgorithm | None, normalizer: dict[str, Any] | N
                      action: str, n_episodes: int, seed: int,
                      env_kwargs: dict[str, Any] | None = None,
                      env_factory: EnvFactory | None = None, noise: float = 0.0,
-                     noise_seed: int = 0) -> dict[str, np.ndarray]:
+                     noise_seed: int = 0, beta: float = 0.0) -> dict[str, np.ndarray]:
     """Episodes in which every visited state is labelled with the scripted planner's action.
 
-    With ``model`` (DAgger, Ross et al. 2011) its deterministic actor drives; without it the
+    With ``model`` (DAgger, Ross et al. 2011) its deterministic actor drives, except that the
+    planner's action is executed with probability ``beta`` at each step; without it the
     planner drives, its joint entries perturbed by Gaussian ``noise`` (DART). Returns raw
     obs/next_obs, the executed actions, rewards, terminated/truncated flags, the planner
     labels, and per-episode returns and successes.
@@ -1203,7 +1226,7 @@ def planner_rollouts(model: BaseAlgorithm | None, normalizer: dict[str, Any] | N
             total = 0.0
             while True:
                 label = planner.act()
-                if actor is not None:
+                if actor is not None and not (beta > 0 and rng.random() < beta):
                     x = th.as_tensor(normalize_with(normalizer, obs[None]), device=model.device)
                     with th.no_grad():
                         a = actor(x).cpu().numpy()[0]

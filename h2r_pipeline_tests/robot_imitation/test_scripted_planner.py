@@ -45,3 +45,27 @@ def test_planner_actions_stay_in_the_action_space_and_demonstrations_chain():
         assert np.array_equal(d["obs"][1:, 30:], d["action"][:-1])  # a_{t-1} in the state
         if bool(d["is_success"]):
             assert d["done"][-1] and not d["done"][:-1].any()
+
+
+def test_planner_labels_follow_the_state_when_another_driver_grabbed_or_dropped_the_target():
+    # DAgger asks the planner for labels in states it did not drive to itself
+    from h2r_pipeline.robot_imitation.planner import SUCTION_ON, ScriptedPlanner
+
+    env = gym.make(ENV_ID, task="move", n_objects=8, tau_d=0.002)
+    env.reset(seed=4)
+    driver = ScriptedPlanner(env)
+    for _ in range(100):
+        env.step(driver.act())
+        if env.unwrapped.robot.suction.held_body == env.unwrapped.target:
+            break
+    assert env.unwrapped.robot.suction.held_body == env.unwrapped.target
+    late = ScriptedPlanner(env)  # joins with the target already held: no return to approach
+    action = late.act()
+    assert late.phase in ("lift", "carry") and action[6] == SUCTION_ON
+    assert late.hold_offset is not None
+    for _ in range(3):  # the other driver lets go: the labels go back to grasping it
+        env.step(np.concatenate([np.zeros(6), [-1.0]]).astype(np.float32))
+    assert env.unwrapped.robot.suction.held_body is None
+    late.act()
+    assert late.phase in ("approach", "descend") and late.hold_offset is None
+    env.close()
