@@ -176,8 +176,8 @@ def cmd_train_models(args: argparse.Namespace) -> int:
     if not res.success:
         print("models_job failed", file=sys.stderr)
         return 1
-    made_by = "h2r train-models --profile {} --train-batch {}{}".format(
-        args.profile, " ".join(args.train_batch), "".join(f" {a}" for a in args.assets))
+    made_by = "h2r train-models {}--profile {} --train-batch {}".format(
+        "".join(f"{a} " for a in args.assets), args.profile, " ".join(args.train_batch))
     return cmd_export_models(argparse.Namespace(data_root=args.data_root, assets=selection,
                                                 made_by=made_by))
 

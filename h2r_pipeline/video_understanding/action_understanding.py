@@ -620,7 +620,7 @@ class TrainConfig:
             base = cls(backbone="resnet18", n_segments=8, size=112, epochs=10, batch_size=8,
                        optimizer="adamw", base_lr=0.008, weight_decay=0.01, schedule="cosine",
                        warmup_epochs=1.0, dropout=0.2, min_crop_area=0.85, max_aspect_jitter=1.15,
-                       colour_jitter=0.2, num_threads=2, bf16=True, modality="gray_diff")
+                       colour_jitter=0.2, num_threads=1, bf16=True, modality="gray_diff")
         elif name == "paper":
             base = cls(backbone="resnet50", n_segments=8, size=224, epochs=50, batch_size=64,
                        base_lr=0.01, schedule="step", lr_steps=(20, 40), test_clips=8,
