@@ -10,7 +10,7 @@ import pandas as pd
 
 from h2r_pipeline.settings import DataPaths, data_root, default_profile
 from h2r_pipeline.storage.artifacts import manifest_digest
-from h2r_pipeline.storage.io_manager import ARTIFACTS_METADATA_KEY
+from h2r_pipeline.storage.io_manager import ARTIFACTS_METADATA_KEY, json_config
 from h2r_pipeline.vocabulary import PRIMITIVES
 
 #: One dynamic partition per batch folder in data/raw/ (the sensor adds new ones).
@@ -179,13 +179,3 @@ def _previous_metadata(context: dg.AssetExecutionContext, key: dg.AssetKey,
     return {k: v for k, v in meta.items() if k not in _IO_MANAGER_KEYS}
 
 
-def json_config(op_config) -> dict | None:
-    """An op config as plain JSON values, as the lineage table records it."""
-    import json
-
-    if op_config is None:
-        return None
-    try:
-        return json.loads(json.dumps(op_config, default=str))
-    except TypeError:
-        return None

@@ -250,6 +250,12 @@ def _run_config_for(context: dg.OutputContext) -> dict | None:
         op_config = step_context.op_config
     except Exception:  # noqa: BLE001
         return None
+    return json_config(op_config)
+
+
+def json_config(op_config) -> dict | None:
+    """An op config as plain JSON values, as the lineage table records it (None if it has none
+    or cannot be written as JSON)."""
     if op_config is None:
         return None
     try:
