@@ -37,6 +37,7 @@ import torch as th
 from stable_baselines3 import DDPG, PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger as SB3Logger
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
@@ -1101,6 +1102,9 @@ class _Runner:
         remaining = self.total_steps - self.state.steps
         if remaining > 0:
             cb = _TrainingCallback(self)
+            # progress goes through ``progress`` and the curve; without a logger of its own SB3
+            # creates an empty /tmp/SB3-<date> folder on every learn()
+            self.model.set_logger(SB3Logger(folder=None, output_formats=[]))
             self.model.learn(remaining, callback=cb, reset_num_timesteps=self.resumed_from is None,
                              log_interval=10 ** 9)
         self.state.steps = int(self.model.num_timesteps)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import tempfile
 from dataclasses import replace
 
 import numpy as np
@@ -29,11 +30,15 @@ def tiny_config(algorithm: str, **overrides):
 
 @pytest.mark.parametrize("algorithm", T.ALGORITHMS)
 def test_each_algorithm_trains_saves_and_reloads_a_policy_that_acts_like_the_model(
-        tmp_path, algorithm):
+        tmp_path, algorithm, monkeypatch):
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where SB3 would put its log folder
     reports: list[dict] = []
     res = T.train_policy("reach", algorithm, tiny_config(algorithm), tmp_path / algorithm,
                          seed=3, total_steps=150, progress=reports.append, env_kwargs=SMALL_ENV)
     assert res.steps >= 150
+    assert not list(scratch.glob("SB3-*"))  # training leaves no empty log folders behind
     assert reports and set(reports[0]) >= {"steps", "episodes", "mean_return", "success_rate",
                                            "seconds", "cpu_seconds"}
     policy = T.load_policy(res.policy_path)
