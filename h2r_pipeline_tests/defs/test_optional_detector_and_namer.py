@@ -7,14 +7,14 @@ from pathlib import Path
 
 import dagster as dg
 import pytest
+from tiny_llava import save_tiny_llava
 
 from h2r_pipeline.defs import actions, ingest, objects, video
 from h2r_pipeline.defs.common import H2RPaths, H2RProfile, video_batches
 from h2r_pipeline.storage.catalog import Catalog
 from h2r_pipeline.storage.io_manager import ParquetIOManager
 from h2r_pipeline.synthetic import SynthConfig, generate_batch
-from h2r_pipeline.video_understanding.object_naming import closed_vocabulary_prompt, parse_answer
-from h2r_pipeline.vocabulary import CATEGORIES, COLOURS
+from h2r_pipeline.video_understanding.object_naming import parse_answer
 
 BATCH = "mini"
 ASSETS = dg.load_assets_from_modules([ingest, video, actions, objects])
@@ -92,48 +92,6 @@ def test_torchvision_crops_need_then_use_the_trained_hoi_detector(prepared):
     assert not res.success and "no.pt" in _failure_text(res)
 
 
-def _tiny_llava(folder: Path) -> Path:
-    """A randomly initialised LLaVA with a word-level tokenizer over the prompt's words."""
-    import torch
-    from tokenizers import Tokenizer, models, pre_tokenizers
-    from transformers import (
-        CLIPImageProcessor,
-        CLIPVisionConfig,
-        LlamaConfig,
-        LlavaConfig,
-        LlavaForConditionalGeneration,
-        LlavaProcessor,
-        PreTrainedTokenizerFast,
-    )
-
-    torch.manual_seed(1)
-    words = ["<unk>", "<pad>", "<s>", "</s>", "<image>", "USER:", "ASSISTANT:", "the"]
-    words += closed_vocabulary_prompt().replace(",", " ").replace(".", " ").split()
-    words += [*COLOURS, *CATEGORIES]
-    vocab = {w: i for i, w in enumerate(dict.fromkeys(words))}
-    backend = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
-    backend.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
-    tokenizer = PreTrainedTokenizerFast(tokenizer_object=backend, unk_token="<unk>",
-                                        pad_token="<pad>", bos_token="<s>", eos_token="</s>",
-                                        extra_special_tokens={"image_token": "<image>"})
-    processor = LlavaProcessor(
-        image_processor=CLIPImageProcessor(size={"shortest_edge": 16},
-                                           crop_size={"height": 16, "width": 16}),
-        tokenizer=tokenizer, patch_size=8, vision_feature_select_strategy="default",
-        num_additional_image_tokens=1)
-    config = LlavaConfig(
-        vision_config=CLIPVisionConfig(hidden_size=8, intermediate_size=16, num_hidden_layers=1,
-                                       num_attention_heads=2, image_size=16, patch_size=8),
-        text_config=LlamaConfig(vocab_size=len(vocab), hidden_size=8, intermediate_size=16,
-                                num_hidden_layers=1, num_attention_heads=2,
-                                num_key_value_heads=2, max_position_embeddings=256),
-        image_token_id=vocab["<image>"], vision_feature_layer=-1,
-        vision_feature_select_strategy="default")
-    LlavaForConditionalGeneration(config).save_pretrained(folder)
-    processor.save_pretrained(folder)
-    return folder
-
-
 def test_object_names_with_a_local_llava(prepared, tmp_path):
     root, instance = prepared
     res = _materialise(root, instance, ["hand_object_crops", "selected_objects"], BATCH)
@@ -146,7 +104,8 @@ def test_object_names_with_a_local_llava(prepared, tmp_path):
                        {"object_names": {"config": {"namer": "llava"}}})
     assert not res.success and "llava_path" in _failure_text(res)
 
-    llava = _tiny_llava(tmp_path / "llava")
+    llava = tmp_path / "llava"
+    save_tiny_llava(llava, seed=1)
     res = _materialise(root, instance, ["object_names"], BATCH,
                        {"object_names": {"config": {"namer": "llava",
                                                     "llava_path": str(llava)}}})

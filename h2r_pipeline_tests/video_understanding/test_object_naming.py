@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 import torch
 from ioum_scene import pick_and_place_clip
+from tiny_llava import save_tiny_llava
 
 from h2r_pipeline.video_understanding.object_naming import (
     UNNAMED,
@@ -158,45 +159,8 @@ def test_prompt_lists_every_colour_and_category():
 
 @pytest.fixture(scope="module")
 def tiny_llava_dir(tmp_path_factory):
-    from tokenizers import Tokenizer, decoders, models, pre_tokenizers
-    from transformers import (
-        CLIPImageProcessor,
-        CLIPVisionConfig,
-        LlamaConfig,
-        LlavaConfig,
-        LlavaForConditionalGeneration,
-        LlavaProcessor,
-        PreTrainedTokenizerFast,
-    )
-
-    torch.manual_seed(0)
-    words = ["<unk>", "<pad>", "<s>", "</s>", "<image>", "USER:", "ASSISTANT:"]
-    words += closed_vocabulary_prompt().replace(",", " ").replace(".", " ").split()
-    words += list(COLOURS) + list(CATEGORIES) + ["the"]
-    vocab = {w: i for i, w in enumerate(dict.fromkeys(words))}
-    backend = Tokenizer(models.WordLevel(vocab, unk_token="<unk>"))
-    backend.pre_tokenizer = pre_tokenizers.WhitespaceSplit()
-    backend.decoder = decoders.WordPiece(prefix="##")
-    tokenizer = PreTrainedTokenizerFast(tokenizer_object=backend, unk_token="<unk>",
-                                        pad_token="<pad>", bos_token="<s>", eos_token="</s>",
-                                        extra_special_tokens={"image_token": "<image>"})
-    image_processor = CLIPImageProcessor(size={"shortest_edge": 32},
-                                         crop_size={"height": 32, "width": 32})
-    processor = LlavaProcessor(image_processor=image_processor, tokenizer=tokenizer,
-                               patch_size=8, vision_feature_select_strategy="default",
-                               num_additional_image_tokens=1)
-    config = LlavaConfig(
-        vision_config=CLIPVisionConfig(hidden_size=16, intermediate_size=32, num_hidden_layers=1,
-                                       num_attention_heads=2, image_size=32, patch_size=8),
-        text_config=LlamaConfig(vocab_size=len(vocab), hidden_size=16, intermediate_size=32,
-                                num_hidden_layers=1, num_attention_heads=2,
-                                num_key_value_heads=2, max_position_embeddings=256),
-        image_token_id=vocab["<image>"], vision_feature_layer=-1,
-        vision_feature_select_strategy="default")
     d = tmp_path_factory.mktemp("tiny_llava")
-    LlavaForConditionalGeneration(config).save_pretrained(d)
-    processor.save_pretrained(d)
-    return d, vocab
+    return d, save_tiny_llava(d, seed=0)
 
 
 def test_llava_namer_loads_locally_prompts_and_parses_a_forced_answer(tiny_llava_dir):
