@@ -183,6 +183,19 @@ class TSM(nn.Module):
         return frame_logits.view(-1, t, self.num_classes).mean(dim=1)
 
 
+def set_segments(model: TSM, n_segments: int) -> None:
+    """Make a TSM take clips of ``n_segments`` frames from now on (the weights do not depend on T).
+
+    Used by coarse-to-fine training, whose early epochs see fewer frames per clip.
+    """
+    if n_segments < 1:
+        raise ValueError(f"n_segments must be positive, got {n_segments}")
+    model.n_segments = n_segments
+    for module in model.modules():
+        if isinstance(module, TemporalShift):
+            module.n_segments = n_segments
+
+
 def load_imagenet_state_dict(base: resnet.ResNet, path: str | Path) -> None:
     """Load a torchvision-format ResNet state dict from ``path`` into ``base``, strictly but for fc.
 
@@ -229,6 +242,7 @@ def make_tsm(
     fold_div: int = 8,
     shift_every_other_in_layer3: bool = False,
     zero_init_residual: bool = False,
+    in_channels: int = 3,
 ) -> TSM:
     """Build a TSM (``shift=True``) or its TSN baseline (``shift=False``) on a torchvision ResNet.
 
@@ -236,7 +250,9 @@ def make_tsm(
     ``n_segments`` is the frames per clip (8 in the paper, 16 in the authors' SSv2 model);
     ``pretrained_path`` is an optional local torchvision ImageNet state dict (the fc is skipped);
     ``zero_init_residual`` starts each residual branch's last BN at zero (every block begins as
-    the identity: Goyal et al., 2017), which speeds up training from scratch.
+    the identity: Goyal et al., 2017), which speeds up training from scratch. ``in_channels``
+    other than 3 widens the stem for inputs such as RGB plus frame differences; ImageNet weights
+    then fill the RGB channels and the extra ones get their mean (TSN's cross-modality init).
     """
     if backbone not in BACKBONES:
         raise ValueError(f"unknown backbone {backbone!r}; expected one of {', '.join(BACKBONES)}")
@@ -245,9 +261,28 @@ def make_tsm(
     base = BACKBONES[backbone](weights=None, zero_init_residual=zero_init_residual)
     if pretrained_path is not None:
         load_imagenet_state_dict(base, pretrained_path)
+    if in_channels != 3:
+        widen_stem(base, in_channels)
     if shift:
         insert_temporal_shift(base, n_segments, fold_div, shift_every_other_in_layer3)
     return TSM(base, num_classes, n_segments, dropout, backbone, shift)
+
+
+def widen_stem(base: resnet.ResNet, in_channels: int) -> None:
+    """Give the ResNet's first convolution ``in_channels`` inputs, keeping its RGB filters.
+
+    Channels beyond the third start as the mean of the RGB filters (TSN's cross-modality
+    initialisation), so ImageNet weights still help a network fed extra channels.
+    """
+    if in_channels < 3:
+        raise ValueError(f"in_channels must be at least 3, got {in_channels}")
+    old = base.conv1
+    new = nn.Conv2d(in_channels, old.out_channels, old.kernel_size, old.stride, old.padding,
+                    bias=old.bias is not None)
+    with torch.no_grad():
+        new.weight[:, :3] = old.weight
+        new.weight[:, 3:] = old.weight.mean(dim=1, keepdim=True)
+    base.conv1 = new
 
 
 def count_parameters(model: nn.Module) -> int:

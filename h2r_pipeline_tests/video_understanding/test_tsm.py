@@ -13,6 +13,7 @@ from h2r_pipeline.video_understanding.tsm import (
     count_parameters,
     insert_temporal_shift,
     make_tsm,
+    set_segments,
     shifted_pointwise_conv,
     temporal_shift,
 )
@@ -133,6 +134,22 @@ def test_tsm_sees_frame_order_and_tsn_does_not():
     assert not torch.allclose(f_tsm.mean(0), f_tsm_rev.mean(0), atol=1e-3)
 
 
+def test_set_segments_makes_a_model_act_as_one_built_for_that_clip_length():
+    torch.manual_seed(0)
+    long = make_tsm("resnet18", 10, n_segments=8).eval()
+    short = make_tsm("resnet18", 10, n_segments=4).eval()
+    short.load_state_dict(long.state_dict())
+    x = torch.randn(2, 4, 3, 32, 32)
+    with pytest.raises(ValueError, match="8 segments"):
+        long(x)
+    set_segments(long, 4)
+    assert all(m.n_segments == 4 for m in long.modules() if isinstance(m, TemporalShift))
+    with torch.no_grad():
+        assert torch.allclose(long(x), short(x), atol=1e-6)
+    with pytest.raises(ValueError, match="positive"):
+        set_segments(long, 0)
+
+
 def test_new_classifier_starts_at_the_uniform_prediction():
     # the reference TSM initialises its new fc with std 0.001: the first loss is ln(classes),
     # not the confidently wrong ~2.5-3 of a default-initialised head on a from-scratch backbone
@@ -163,6 +180,23 @@ def test_imagenet_state_dict_from_a_local_file_initialises_the_backbone(tmp_path
     assert torch.equal(model.base.layer2[1].conv1.net.weight, donor.layer2[1].conv1.weight)
     assert torch.equal(model.base.layer4[0].bn2.running_var, donor.layer4[0].bn2.running_var)
     assert model.fc.out_features == 10  # the ImageNet classifier is not loaded
+
+
+def test_a_wider_stem_keeps_the_imagenet_rgb_filters_and_averages_them_for_extra_channels(
+        tmp_path):
+    torch.manual_seed(5)
+    donor = resnet18(weights=None)
+    path = tmp_path / "resnet18-imagenet.pth"
+    torch.save(donor.state_dict(), path)
+    model = make_tsm("resnet18", 10, n_segments=2, pretrained_path=path, in_channels=5)
+    w = model.base.conv1.weight
+    assert w.shape == (64, 5, 7, 7)
+    assert torch.equal(w[:, :3], donor.conv1.weight)
+    mean = donor.conv1.weight.mean(dim=1)
+    assert torch.allclose(w[:, 3], mean) and torch.allclose(w[:, 4], mean)
+    assert model(torch.randn(1, 2, 5, 32, 32)).shape == (1, 10)
+    with pytest.raises(ValueError, match="in_channels"):
+        make_tsm("resnet18", 10, in_channels=1)
 
 
 def test_wrong_imagenet_file_fails_naming_the_file(tmp_path):
