@@ -50,7 +50,8 @@ def export_model(paths: DataPaths, asset: str, card: pd.Series, command: str,
         from h2r_pipeline.video_understanding import action_understanding as aum
 
         aum.export_compact(source, target, extra_meta={
-            "train_clips": extra.get("train_clips"), "train_seconds": extra.get("train_seconds")})
+            "train_clips": extra.get("train_clips"), "val_clips": extra.get("val_clips"),
+            "train_seconds": extra.get("train_seconds")})
     else:
         tmp = target.with_name(".tmp-" + target.name)
         shutil.copyfile(source, tmp)

@@ -36,8 +36,11 @@ class TSMParams(dg.Config):
 
     #: reuse ``data/models/tsm_<profile>/model.pt`` when it exists instead of training
     reuse_committed: bool = True
-    #: batches whose ``train`` split trains the model and ``test`` split validates it (empty: all)
+    #: batches whose ``train`` split trains the model (empty: all); the ``test`` split is never
+    #: seen in training, it is what ``action_accuracy`` reports
     train_batches: list[str] = []
+    #: share of the train clips held out to validate each epoch and pick the best one
+    val_fraction: float = 0.1
     #: override the profile's epoch count (0 keeps it)
     epochs: int = 0
     #: local torchvision ImageNet weights for the backbone (no download ever)
@@ -81,13 +84,13 @@ def tsm_model(
         cfg, history = meta["config"], meta.get("history", [])
         checkpoint, source = committed, "committed"
         steps, seconds = int(meta.get("steps", 0)), float(meta.get("train_seconds", 0.0))
-        n_train = int(meta.get("train_clips", 0))
+        n_train, n_val = int(meta.get("train_clips", 0)), int(meta.get("val_clips", 0))
         context.log.info(f"reusing committed TSM checkpoint {committed}")
         del model
     else:
         records = _records(raw_videos, downsampled_clips, list(config.train_batches))
-        train = [r for r in records if r.split == "train" and r.label is not None]
-        val = [r for r in records if r.split == "test" and r.label is not None]
+        train, val = aum.holdout_split(
+            [r for r in records if r.split == "train" and r.label is not None], config.val_fraction)
         if not train:
             raise dg.Failure("tsm_model: no clips with split 'train' in the selected batches; "
                              "render a training batch (h2r synth) or keep reuse_committed")
@@ -108,7 +111,7 @@ def tsm_model(
 
         result = aum.train_tsm(train, val, cfg, run_dir, progress=log_epoch)
         checkpoint, source, history = result.best_checkpoint, "trained", result.history
-        steps, seconds, n_train = result.steps, result.seconds, len(train)
+        steps, seconds, n_train, n_val = result.steps, result.seconds, len(train), len(val)
     val_top1 = max((h.get("val_top1", 0.0) for h in history), default=float("nan"))
     curve = aum.plot_training_curve(history, out_dir / "training_curve.png") if history else None
     card = pd.DataFrame(
@@ -118,7 +121,7 @@ def tsm_model(
                 "checkpoint_sha256": sha256_file(checkpoint), "backbone": cfg.backbone,
                 "n_segments": cfg.n_segments, "size": cfg.size, "epochs": len(history),
                 "steps": steps, "val_top1": val_top1, "train_clips": n_train,
-                "val_clips": int(len(history) and history[-1].get("val_clips", 0) or 0),
+                "val_clips": n_val,
                 "train_seconds": seconds, "profile": prof,
             }
         ],

@@ -15,6 +15,7 @@ measurements said so (AdamW, bf16 autocast, lighter augmentation; see :meth:`Tra
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -36,7 +37,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from h2r_pipeline.storage.atomic import atomic_torch_save, atomic_write_bytes
-from h2r_pipeline.video_understanding.tsm import TSM, make_tsm
+from h2r_pipeline.video_understanding.tsm import TSM, make_tsm, set_segments
 from h2r_pipeline.vocabulary import ACTION_NAMES, ACTIONS
 
 #: ImageNet channel statistics (RGB), used to normalise every frame as torchvision models expect.
@@ -109,6 +110,23 @@ def records_from_index(
         raise ValueError(f"{len(absent)} annotated videos have no frames in the index "
                          f"(e.g. {absent[:5]})")
     return records
+
+
+def holdout_split(records: Sequence[ClipRecord], fraction: float
+                  ) -> tuple[list[ClipRecord], list[ClipRecord]]:
+    """(train, validation): about ``fraction`` of the records, chosen by a hash of the video id.
+
+    The validation clips pick the best epoch, so they must not come from the test split that the
+    accuracy table reports; a hash keeps the choice stable when a batch is re-rendered or grows.
+    """
+    if not 0.0 <= fraction < 1.0:
+        raise ValueError(f"validation fraction must be in [0, 1), got {fraction}")
+    cut = int(round(fraction * 10_000))
+    train, val = [], []
+    for r in records:
+        bucket = int(hashlib.sha1(r.video_id.encode()).hexdigest()[:8], 16) % 10_000
+        (val if bucket < cut else train).append(r)
+    return train, val
 
 
 def _is_blank(value: Any) -> bool:
@@ -310,20 +328,62 @@ def sample_indices(
 
 #: network inputs: ``rgb`` frames (the paper), or ``gray_diff``: per sampled frame t the
 #: channels (gray_t, gray_t - gray_t-1, gray_t+1 - gray_t), appearance and motion in the three
-#: channels a ResNet stem takes (after TSN's RGB-difference modality; a CPU-profile option)
-MODALITIES = ("rgb", "gray_diff")
+#: channels a ResNet stem takes (after TSN's RGB-difference modality; a CPU-profile option),
+#: or ``rgb_diff``: the colour of frame t and the same two differences, five channels (the stem
+#: is widened, see ``tsm.widen_stem``)
+MODALITIES = ("rgb", "gray_diff", "rgb_diff")
+#: input channels per modality; ``rgb_diff`` is the RGB of frame t and the two luma differences
+MODALITY_CHANNELS = {"rgb": 3, "gray_diff": 3, "rgb_diff": 5}
+#: ITU-R BT.601 luma weights (R, G, B), the ones OpenCV's RGB2GRAY uses
+LUMA_WEIGHTS = np.array([0.299, 0.587, 0.114], np.float32)
 
 
-def gray_diff_frames(triples: np.ndarray) -> np.ndarray:
-    """(T, 3, H, W, 3) RGB frame triples (t-1, t, t+1; 0-255) -> (T, H, W, 3) gray_diff input.
+def gray_diff_from_luma(luma: np.ndarray) -> np.ndarray:
+    """(T, 3, H, W) luma triples (t-1, t, t+1; 0-255) -> (T, H, W, 3) gray_diff input.
 
     Channel 0 is the luma of frame t, channels 1-2 the backward and forward luma differences,
     doubled and centred on 128 so that all three share the 0-255 scale of the normalisation.
     """
-    luma = triples @ np.array([0.299, 0.587, 0.114], np.float32)  # (T, 3, H, W)
+    luma = np.asarray(luma, np.float32)
     back = 128.0 + 2.0 * (luma[:, 1] - luma[:, 0])
     fwd = 128.0 + 2.0 * (luma[:, 2] - luma[:, 1])
     return np.clip(np.stack([luma[:, 1], back, fwd], axis=-1), 0.0, 255.0)
+
+
+def gray_diff_frames(triples: np.ndarray) -> np.ndarray:
+    """(T, 3, H, W, 3) RGB frame triples (t-1, t, t+1; 0-255) -> (T, H, W, 3) gray_diff input."""
+    return gray_diff_from_luma(np.asarray(triples, np.float32) @ LUMA_WEIGHTS)
+
+
+class FrameCache:
+    """Decoded frames kept in memory up to a byte budget, so epochs after the first skip decoding.
+
+    Keys are frame or video paths; values are what :class:`ClipDataset` works on (RGB frames, or
+    single-channel luma for ``gray_diff``, a third of the bytes). Once the budget is spent, further
+    paths are decoded on every read, as without a cache.
+    """
+
+    def __init__(self, max_bytes: int):
+        self.max_bytes = int(max_bytes)
+        self.bytes = 0
+        self._store: dict[tuple[str, str], Any] = {}
+        self.hits = self.misses = 0
+
+    def get(self, key: tuple[str, str], load: Callable[[], Any]) -> Any:
+        """The cached value of ``key``, else ``load()``, kept while within the budget."""
+        if key in self._store:
+            self.hits += 1
+            return self._store[key]
+        self.misses += 1
+        value = load()
+        size = sum(f.nbytes for f in value) if isinstance(value, list) else value.nbytes
+        if self.bytes + size <= self.max_bytes:
+            self._store[key] = value
+            self.bytes += size
+        return value
+
+    def __len__(self) -> int:
+        return len(self._store)
 
 
 def _read_image(path: str) -> np.ndarray:
@@ -361,6 +421,7 @@ class ClipDataset(Dataset):
     push right, as in SSv2). Testing resizes the whole frame to ``size`` x ``size``; with
     ``three_crop`` it takes three square crops along the longer side (the paper's "3 crops"), and
     ``n_clips`` clips per video: the item is then ``(n_clips * crops, T, 3, size, size)``.
+    A :class:`FrameCache` keeps decoded frames between epochs (gray_diff keeps luma only).
     """
 
     def __init__(
@@ -376,6 +437,7 @@ class ClipDataset(Dataset):
         max_aspect_jitter: float = 4 / 3,
         colour_jitter: float = 0.3,
         modality: str = "rgb",
+        cache: FrameCache | None = None,
     ):
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {', '.join(MODALITIES)}, got {modality!r}")
@@ -397,9 +459,13 @@ class ClipDataset(Dataset):
         self.max_aspect_jitter = max_aspect_jitter
         self.colour_jitter = colour_jitter
         self.modality = modality
+        self.cache = cache
         self.epoch = 0
-        self._mean = np.array(IMAGENET_MEAN, np.float32) * 255.0
-        self._std = np.array(IMAGENET_STD, np.float32) * 255.0
+        mean, std = IMAGENET_MEAN, IMAGENET_STD
+        if modality == "rgb_diff":  # the difference channels are centred on 128
+            mean, std = mean + (0.5, 0.5), std + (0.225, 0.225)
+        self._mean = np.array(mean, np.float32) * 255.0
+        self._std = np.array(std, np.float32) * 255.0
 
     def set_epoch(self, epoch: int) -> None:
         """Make training augmentation a function of (seed, epoch, item): same after a resume."""
@@ -408,19 +474,38 @@ class ClipDataset(Dataset):
     def __len__(self) -> int:
         return len(self.records)
 
-    def _frames(self, record: ClipRecord, indices: np.ndarray) -> list[np.ndarray]:
-        if _is_video(record):
-            video = _read_video(record.frame_paths[0])
-            return [video[min(i, len(video) - 1)] for i in indices.ravel()]
-        cache: dict[int, np.ndarray] = {}
-        for i in np.unique(indices):
-            cache[int(i)] = _read_image(record.frame_paths[int(i)])
-        return [cache[int(i)] for i in indices.ravel()]
+    def _source(self, rgb: np.ndarray) -> np.ndarray:
+        """A decoded RGB frame as the dataset keeps it: RGB, or uint8 luma for gray_diff."""
+        return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if self.modality == "gray_diff" else rgb
 
-    def _n_frames(self, record: ClipRecord) -> int:
+    def _video(self, path: str) -> list[np.ndarray]:
+        def load() -> list[np.ndarray]:
+            return [self._source(f) for f in _read_video(path)]
+        return self.cache.get((self.modality, path), load) if self.cache is not None else load()
+
+    def _image(self, path: str) -> np.ndarray:
+        def load() -> np.ndarray:
+            return self._source(_read_image(path))
+        return self.cache.get((self.modality, path), load) if self.cache is not None else load()
+
+    def _clip(self, record: ClipRecord, mode: str, rng: np.random.Generator | None = None,
+              n_clips: int = 1) -> list[np.ndarray]:
+        """The source frames a sampled clip needs, in order (with neighbours for gray_diff)."""
         if _is_video(record):
-            return len(_read_video(record.frame_paths[0]))
-        return len(record.frame_paths)
+            video = self._video(record.frame_paths[0])
+            n = len(video)
+            frame = video.__getitem__
+        else:
+            n = len(record.frame_paths)
+            read: dict[int, np.ndarray] = {}  # neighbours overlap: read each file once
+
+            def frame(i: int) -> np.ndarray:
+                if i not in read:
+                    read[i] = self._image(record.frame_paths[i])
+                return read[i]
+        idx = sample_indices(n, self.n_segments, mode, rng, n_clips=n_clips)
+        idx = self._expand(np.atleast_2d(idx), n)
+        return [frame(int(i)) for i in idx.ravel()]
 
     def _expand(self, idx: np.ndarray, n_frames: int) -> np.ndarray:
         """The frames each sampled index needs: itself (rgb) or its neighbours too (gray_diff)."""
@@ -430,13 +515,17 @@ class ClipDataset(Dataset):
             *idx.shape[:-1], -1)
 
     def _compose(self, x: np.ndarray) -> np.ndarray:
-        """(T*k, H, W, 3) frames -> (T, H, W, 3) network input of the modality (0-255 scale)."""
+        """(T*k, H, W[, 3]) source frames -> (T, H, W, channels) network input (0-255 scale)."""
         if self.modality == "rgb":
             return x
-        return gray_diff_frames(x.reshape(-1, 3, *x.shape[1:]))
+        triples = x.reshape(-1, 3, *x.shape[1:])
+        if self.modality == "gray_diff":
+            return gray_diff_from_luma(triples)
+        diffs = gray_diff_from_luma(triples @ LUMA_WEIGHTS)[..., 1:]
+        return np.concatenate([triples[:, 1], diffs], axis=-1)
 
     def _normalise(self, x: np.ndarray) -> torch.Tensor:
-        """(T, H, W, 3) in 0-255 -> ImageNet-normalised (T, 3, H, W) float32 tensor."""
+        """Source frames in 0-255 -> normalised (T, channels, H, W) float32 tensor."""
         x = (self._compose(x.astype(np.float32, copy=False)) - self._mean) / self._std
         return torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2)))
 
@@ -444,15 +533,7 @@ class ClipDataset(Dataset):
         return self._normalise(np.stack(frames))
 
     def _train_item(self, record: ClipRecord, rng: np.random.Generator) -> torch.Tensor:
-        if _is_video(record):
-            video = _read_video(record.frame_paths[0])
-            idx = self._expand(sample_indices(len(video), self.n_segments, "train", rng),
-                               len(video))
-            frames = [video[i] for i in idx]
-        else:
-            n = len(record.frame_paths)
-            idx = self._expand(sample_indices(n, self.n_segments, "train", rng), n)
-            frames = self._frames(record, idx)
+        frames = self._clip(record, "train", rng)
         h, w = frames[0].shape[:2]
         area = h * w * rng.uniform(self.min_crop_area, 1.0)
         aspect = math.exp(rng.uniform(-math.log(self.max_aspect_jitter),
@@ -463,27 +544,22 @@ class ClipDataset(Dataset):
         y0 = int(rng.integers(0, h - ch + 1))
         out = [cv2.resize(f[y0:y0 + ch, x0:x0 + cw], (self.size, self.size),
                           interpolation=cv2.INTER_AREA) for f in frames]
-        x = np.stack(out).astype(np.float32)  # (T, H, W, 3); numpy: cheap on a busy CPU
+        x = np.stack(out).astype(np.float32)  # (T, H, W[, 3]); numpy: cheap on a busy CPU
         if self.colour_jitter > 0:
+            # one brightness, contrast and saturation factor per clip (luma has no saturation)
             j = self.colour_jitter
             brightness, contrast, saturation = rng.uniform(1 - j, 1 + j, size=3).astype(np.float32)
             x *= brightness
-            mean = x.mean(axis=(1, 2, 3), keepdims=True)
+            mean = x.mean(axis=tuple(range(1, x.ndim)), keepdims=True)
             x = (x - mean) * contrast + mean
-            grey = x.mean(axis=3, keepdims=True)
-            x = np.clip((x - grey) * saturation + grey, 0, 255)
+            if x.ndim == 4:
+                grey = x.mean(axis=3, keepdims=True)
+                x = (x - grey) * saturation + grey
+            x = np.clip(x, 0, 255)
         return self._normalise(x)
 
     def _test_views(self, record: ClipRecord) -> torch.Tensor:
-        if _is_video(record):
-            video = _read_video(record.frame_paths[0])
-            idx = sample_indices(len(video), self.n_segments, "test", n_clips=self.n_clips)
-            idx = self._expand(np.atleast_2d(idx), len(video))
-            frames = [video[i] for i in idx.ravel()]
-        else:
-            n = len(record.frame_paths)
-            idx = sample_indices(n, self.n_segments, "test", n_clips=self.n_clips)
-            frames = self._frames(record, self._expand(np.atleast_2d(idx), n))
+        frames = self._clip(record, "test", n_clips=self.n_clips)
         per_clip = len(frames) // self.n_clips
         views = []
         for clip in range(self.n_clips):
@@ -545,6 +621,12 @@ class TrainConfig:
     #: zero-initialise the last BN of each residual branch (helps training from scratch)
     zero_init_residual: bool = False
     epochs: int = 50
+    #: coarse-to-fine training, after the long cycle of multigrid training (Wu et al., CVPR
+    #: 2020): the first ``coarse_epochs`` epochs see clips of ``coarse_shape`` = (segments, size),
+    #: a fraction of the cost, and learn the coarse motion; the rest, and every validation, run
+    #: at the full (n_segments, size). 0 trains at the full shape throughout (the reference)
+    coarse_epochs: int = 0
+    coarse_shape: tuple[int, int] = (4, 80)
     batch_size: int = 64
     #: learning rate for a batch of ``lr_reference_batch`` clips, scaled linearly to batch_size
     base_lr: float = 0.01
@@ -575,12 +657,16 @@ class TrainConfig:
     num_threads: int | None = 2
     #: DataLoader worker processes (0 reads clips in the training process)
     num_workers: int = 0
+    #: decoded frames kept in memory across epochs, in MiB (0: decode every read). Decoding and
+    #: converting JPEGs was a third of a quick-profile step; 1600 clips of luma take ~0.7 GiB
+    frame_cache_mb: int = 2048
     #: channels-last memory format (faster convolutions on CPU)
     channels_last: bool = True
     #: bfloat16 autocast for the forward pass (about 2x faster on CPUs with AMX/AVX-512 bf16;
     #: weights, optimiser state and the loss stay float32)
     bf16: bool = False
-    #: network input (see MODALITIES): the paper's ``rgb``, or ``gray_diff`` for CPU training
+    #: network input (see MODALITIES): the paper's ``rgb``, or ``gray_diff`` / ``rgb_diff`` for
+    #: CPU training from scratch
     modality: str = "rgb"
     #: class names, in label order
     class_names: tuple[str, ...] = field(default=ACTION_NAMES)
@@ -596,8 +682,17 @@ class TrainConfig:
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"epochs and batch_size must be positive, got {self.epochs}, "
                              f"{self.batch_size}")
+        self.coarse_shape = tuple(int(v) for v in self.coarse_shape)
+        if not 0 <= self.coarse_epochs < self.epochs or len(self.coarse_shape) != 2 or min(
+                self.coarse_shape) < 1:
+            raise ValueError(f"coarse_epochs must be in [0, epochs) and coarse_shape a (segments, "
+                             f"size) pair, got {self.coarse_epochs}, {self.coarse_shape}")
         self.lr_steps = tuple(self.lr_steps)
         self.class_names = tuple(self.class_names)
+
+    def epoch_shape(self, epoch: int) -> tuple[int, int]:
+        """(segments, size) of the training clips of a 0-based epoch (coarse-to-fine)."""
+        return self.coarse_shape if epoch < self.coarse_epochs else (self.n_segments, self.size)
 
     @property
     def lr(self) -> float:
@@ -616,11 +711,13 @@ class TrainConfig:
             # every recipe tried stayed at chance for the first 4-9 epochs; with gray_diff the
             # same run reached 59% validation top-1 after 7 epochs on 320 clips), AdamW (SGD at
             # lr 0.006-0.02 per 8 clips stayed at chance or diverged), bf16 autocast (2x faster
-            # on AMX CPUs), lighter crops, dropout 0.2
-            base = cls(backbone="resnet18", n_segments=8, size=112, epochs=10, batch_size=8,
+            # on AMX CPUs), lighter crops, dropout 0.2; 4 of the 14 epochs coarse (4 frames of
+            # 80 px: 45 s an epoch instead of 95 s) so that the run fits 20 minutes on 2 threads
+            base = cls(backbone="resnet18", n_segments=8, size=112, epochs=14, batch_size=8,
                        optimizer="adamw", base_lr=0.008, weight_decay=0.01, schedule="cosine",
                        warmup_epochs=1.0, dropout=0.2, min_crop_area=0.85, max_aspect_jitter=1.15,
-                       colour_jitter=0.2, num_threads=1, bf16=True, modality="gray_diff")
+                       colour_jitter=0.2, num_threads=2, bf16=True, modality="gray_diff",
+                       zero_init_residual=True, coarse_epochs=4, coarse_shape=(4, 80))
         elif name == "paper":
             base = cls(backbone="resnet50", n_segments=8, size=224, epochs=50, batch_size=64,
                        base_lr=0.01, schedule="step", lr_steps=(20, 40), test_clips=8,
@@ -632,6 +729,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["lr_steps"] = list(self.lr_steps)
+        d["coarse_shape"] = list(self.coarse_shape)
         d["class_names"] = list(self.class_names)
         return d
 
@@ -645,7 +743,8 @@ def build_model(config: TrainConfig) -> TSM:
     """The TSM (or TSN) network a config describes."""
     return make_tsm(config.backbone, len(config.class_names), config.n_segments, config.shift,
                     config.dropout, config.pretrained_path, config.fold_div,
-                    config.shift_every_other_in_layer3, config.zero_init_residual)
+                    config.shift_every_other_in_layer3, config.zero_init_residual,
+                    MODALITY_CHANNELS[config.modality])
 
 
 # --------------------------------------------------------------------------------------------
@@ -761,7 +860,9 @@ def train_tsm(
     dataset = ClipDataset(train_records, config.n_segments, config.size, train=True,
                           seed=config.seed, min_crop_area=config.min_crop_area,
                           max_aspect_jitter=config.max_aspect_jitter,
-                          colour_jitter=config.colour_jitter, modality=config.modality)
+                          colour_jitter=config.colour_jitter, modality=config.modality,
+                          cache=FrameCache(config.frame_cache_mb * 2**20))
+    val_cache = FrameCache(config.frame_cache_mb * 2**20)
     steps_per_epoch = math.ceil(len(dataset) / config.batch_size)
     optimiser = make_optimiser(model, config)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, _lr_lambda(config, steps_per_epoch))
@@ -788,6 +889,8 @@ def train_tsm(
         t0 = time.perf_counter()
         model.train()
         dataset.set_epoch(epoch)
+        dataset.n_segments, dataset.size = config.epoch_shape(epoch)
+        set_segments(model, dataset.n_segments)
         generator = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
         loader = DataLoader(dataset, batch_size=config.batch_size, shuffle=True,
                             generator=generator, num_workers=config.num_workers,
@@ -811,14 +914,16 @@ def train_tsm(
             loss_sum += float(loss.detach()) * len(labels)
             correct += int((logits.argmax(1) == labels).sum())
             seen += len(labels)
+        set_segments(model, config.n_segments)  # validate and save at the full shape
         val_top1 = float("nan")
         if val_records:
             probs = predict(model, val_records, replace(config, test_clips=1, three_crop=False),
-                            batch_size=config.batch_size)
+                            batch_size=config.batch_size, cache=val_cache)
             val_top1 = topk_accuracy(probs, [r.label for r in val_records], ks=(1,))["top1"]
         entry = {"epoch": epoch + 1, "train_loss": loss_sum / seen, "train_acc": correct / seen,
                  "val_top1": val_top1, "seconds": time.perf_counter() - t0,
-                 "lr": optimiser.param_groups[0]["lr"]}
+                 "lr": optimiser.param_groups[0]["lr"],
+                 "shape": list(config.epoch_shape(epoch))}
         history.append(entry)
         improved = not val_records or val_top1 > best
         if improved and val_records:
@@ -906,7 +1011,7 @@ def export_compact(checkpoint_path: str | Path, out_path: str | Path,
 
 @torch.no_grad()
 def predict(model: TSM, records: Sequence[ClipRecord], config: TrainConfig,
-            batch_size: int = 8) -> np.ndarray:
+            batch_size: int = 8, cache: FrameCache | None = None) -> np.ndarray:
     """Class probabilities ``(N, num_classes)`` of clips, averaged over the config's test views.
 
     Uses test-mode sampling (segment centres) with ``config.test_clips`` clips and, with
@@ -922,7 +1027,7 @@ def predict(model: TSM, records: Sequence[ClipRecord], config: TrainConfig,
     memory_format = torch.channels_last if config.channels_last else torch.contiguous_format
     dataset = ClipDataset(records, config.n_segments, config.size, train=False,
                           n_clips=config.test_clips, three_crop=config.three_crop,
-                          modality=config.modality)
+                          modality=config.modality, cache=cache)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False,
                         num_workers=config.num_workers)
     out = []
@@ -1095,6 +1200,8 @@ def _main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="config overrides, e.g. epochs=10 base_lr=0.1")
     ap.add_argument("--export", help="write the compact fp16 model here (with manifest.json)")
+    ap.add_argument("--val-fraction", type=float, default=0.1,
+                    help="share of the train split held out to validate each epoch")
     args = ap.parse_args(argv)
     overrides = {}
     for item in args.set:
@@ -1103,11 +1210,11 @@ def _main(argv: Sequence[str] | None = None) -> None:
     config = TrainConfig.profile(args.profile, **overrides)
     t0 = time.perf_counter()
     records = records_from_batch(args.batch, Path(args.frames) / Path(args.batch).name)
-    train = [r for r in records if r.split == "train"]
+    train, val = holdout_split([r for r in records if r.split == "train"], args.val_fraction)
     test = [r for r in records if r.split == "test"]
-    print(f"frames ready in {time.perf_counter() - t0:.0f} s: {len(train)} train, {len(test)} test",
-          flush=True)
-    result = train_tsm(train, test, config, args.out,
+    print(f"frames ready in {time.perf_counter() - t0:.0f} s: {len(train)} train, {len(val)} "
+          f"validation, {len(test)} test", flush=True)
+    result = train_tsm(train, val, config, args.out,
                        progress=lambda e: print(json.dumps(e), flush=True))
     model, _ = load_tsm(result.last_checkpoint)
     sets = {"synthetic standard test": test}

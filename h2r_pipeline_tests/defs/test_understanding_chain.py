@@ -87,6 +87,9 @@ def test_model_cards_point_at_existing_checkpoints(chain):
         from pathlib import Path
 
         assert Path(card["checkpoint"][0]).is_file()
+    # TSM validates on clips held out of the train split, never on a test split
+    tsm = cat.query("SELECT train_clips, val_clips FROM tsm_model")
+    assert int(tsm["train_clips"][0]) + int(tsm["val_clips"][0]) == 10
 
 
 def test_exported_models_are_reused_instead_of_retrained(chain):

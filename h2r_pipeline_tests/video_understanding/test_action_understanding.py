@@ -16,12 +16,15 @@ from h2r_pipeline.video_understanding.action_understanding import (
     SSV2_TEMPLATE_MAP,
     ClipDataset,
     ClipRecord,
+    FrameCache,
     TrainConfig,
     action_label_rows,
     confusion_matrix,
     export_compact,
     extract_clip_frames,
     gray_diff_frames,
+    gray_diff_from_luma,
+    holdout_split,
     load_ssv2,
     load_tsm,
     make_optimiser,
@@ -265,6 +268,92 @@ def test_gray_diff_dataset_shows_motion_and_keeps_shapes_in_every_view(tmp_path)
         TrainConfig(modality="depth")
 
 
+def test_rgb_diff_input_holds_the_colour_frame_and_the_luma_differences(tmp_path):
+    recs = _direction_records(tmp_path, 2, n_frames=12)
+    kw = dict(n_segments=4, size=32, colour_jitter=0.0, min_crop_area=1.0, max_aspect_jitter=1.0)
+    both = ClipDataset(recs, train=True, modality="rgb_diff", **kw)[1][0]
+    rgb = ClipDataset(recs, train=True, modality="rgb", **kw)[1][0]
+    gray = ClipDataset(recs, train=True, modality="gray_diff", **kw)[1][0]
+    assert both.shape == (4, 5, 32, 32)
+    # the same frame t (same seed and sampling): colour as in rgb, motion as in gray_diff, each
+    # normalised by its own statistics
+    assert torch.allclose(both[:, :3], rgb, atol=1e-4)
+    scale = torch.tensor([0.224 / 0.225, 0.225 / 0.225]).view(1, 2, 1, 1)
+    shift = torch.tensor([(0.456 - 0.5) / 0.225, (0.406 - 0.5) / 0.225]).view(1, 2, 1, 1)
+    assert torch.allclose(both[:, 3:], gray[:, 1:] * scale + shift, atol=0.05)  # uint8 luma
+    test = ClipDataset(recs, 4, 24, train=False, n_clips=2, three_crop=True, modality="rgb_diff")
+    assert test[0][0].shape == (6, 4, 5, 24, 24)
+    config = _smoke(epochs=1, modality="rgb_diff")
+    result = train_tsm(recs, recs, config, tmp_path / "run")
+    model, meta = load_tsm(result.last_checkpoint, device="cpu")
+    assert model.base.conv1.in_channels == 5 and meta["config"].modality == "rgb_diff"
+    assert predict(model, recs, meta["config"]).shape == (2, len(ACTION_NAMES))
+
+
+def test_gray_diff_from_luma_matches_the_rgb_path():
+    rng = np.random.default_rng(0)
+    triples = rng.uniform(0, 255, size=(3, 3, 5, 6, 3)).astype(np.float32)
+    luma = triples @ np.array([0.299, 0.587, 0.114], np.float32)
+    assert np.allclose(gray_diff_from_luma(luma), gray_diff_frames(triples), atol=1e-3)
+
+
+@pytest.mark.parametrize("modality", ["rgb", "gray_diff"])
+def test_frame_cache_serves_later_epochs_without_changing_a_clip(tmp_path, modality):
+    recs = _direction_records(tmp_path, 3, n_frames=12)
+    kw = dict(n_segments=4, size=32, train=True, seed=3, modality=modality)
+    plain = ClipDataset(recs, **kw)
+    cache = FrameCache(64 * 2**20)
+    cached = ClipDataset(recs, cache=cache, **kw)
+    for epoch in range(2):
+        plain.set_epoch(epoch)
+        cached.set_epoch(epoch)
+        for i in range(len(recs)):
+            assert torch.equal(plain[i][0], cached[i][0])
+    assert 0 < len(cache) <= 3 * 12  # only the sampled frames are read
+    misses, hits = cache.misses, cache.hits
+    for i in range(len(recs)):  # the same epoch again: every frame comes from the cache
+        cached[i]
+    assert cache.misses == misses and cache.hits > hits
+    # gray_diff keeps one luma channel per frame, a third of the RGB bytes
+    frame_bytes = 48 * 36 * (3 if modality == "rgb" else 1)
+    assert cache.bytes == len(cache) * frame_bytes
+    test = ClipDataset(recs, 4, 32, train=False, modality=modality, cache=FrameCache(2**20))
+    assert torch.equal(test[1][0], ClipDataset(recs, 4, 32, train=False, modality=modality)[1][0])
+
+
+def test_frame_cache_stops_keeping_frames_at_its_budget():
+    cache = FrameCache(max_bytes=250)
+    calls = []
+
+    def loader(n):
+        def load():
+            calls.append(n)
+            return np.zeros(n, np.uint8)
+        return load
+
+    cache.get(("rgb", "a"), loader(100))
+    cache.get(("rgb", "b"), loader(100))
+    cache.get(("rgb", "c"), loader(100))  # over the budget: returned but not kept
+    assert len(cache) == 2 and cache.bytes == 200
+    cache.get(("rgb", "a"), loader(100))
+    cache.get(("rgb", "c"), loader(100))
+    assert calls == [100, 100, 100, 100]  # "a" came from the cache, "c" was decoded again
+    assert (cache.hits, cache.misses) == (1, 4)
+
+
+def test_holdout_split_is_disjoint_stable_and_sized():
+    recs = [ClipRecord(f"demo_{i:04d}", ["x.jpg"], 0, "train") for i in range(2000)]
+    train, val = holdout_split(recs, 0.1)
+    assert len(train) + len(val) == 2000 and 150 < len(val) < 250
+    assert not {r.video_id for r in train} & {r.video_id for r in val}
+    # growing the batch never moves a clip between the two sides
+    train2, val2 = holdout_split(recs[:1000], 0.1)
+    assert {r.video_id for r in val2} == {r.video_id for r in val if int(r.video_id[5:]) < 1000}
+    assert holdout_split(recs, 0.0) == (recs, [])
+    with pytest.raises(ValueError, match="fraction"):
+        holdout_split(recs, 1.0)
+
+
 def test_a_video_file_record_is_decoded(tmp_path):
     webm = tmp_path / "clip.webm"
     _write_webm(webm, _moving_square_frames(1, n_frames=10))
@@ -410,6 +499,20 @@ def test_adamw_and_bf16_options_train_a_loadable_model(tmp_path):
     model, meta = load_tsm(result.last_checkpoint, device="cpu")
     assert meta["config"].optimizer == "adamw" and meta["config"].bf16
     assert np.allclose(predict(model, recs, meta["config"]).sum(axis=1), 1.0, atol=1e-3)
+
+
+def test_coarse_epochs_train_on_fewer_smaller_frames_and_validate_at_full_shape(tmp_path):
+    recs = _direction_records(tmp_path / "clips", 4, n_frames=12)
+    config = _smoke(epochs=3, coarse_epochs=2, coarse_shape=(2, 16))
+    assert [config.epoch_shape(e) for e in range(3)] == [(2, 16), (2, 16), (4, 32)]
+    result = train_tsm(recs, recs[:2], config, tmp_path / "run")
+    assert [h["shape"] for h in result.history] == [[2, 16], [2, 16], [4, 32]]
+    assert all(np.isfinite(h["val_top1"]) for h in result.history)
+    model, meta = load_tsm(result.last_checkpoint, device="cpu")
+    assert model.n_segments == 4 and meta["config"].coarse_shape == (2, 16)
+    assert predict(model, recs, meta["config"]).shape == (4, len(ACTION_NAMES))
+    with pytest.raises(ValueError, match="coarse_epochs"):
+        TrainConfig(epochs=3, coarse_epochs=3)
 
 
 def test_training_rejects_unlabelled_records(tmp_path):
