@@ -6,9 +6,11 @@ so everything the demo materialised shows up in ``make ui`` afterwards.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import dagster as dg
 
@@ -44,22 +46,37 @@ DEMO_BATCHES = (
 DEMO_TSM_EPOCHS = 2
 
 
+def _render_batch(folder: Path, config: object, label: str) -> None:
+    """Child-process body of :func:`ensure_batch` (module level, so that spawn can import it)."""
+    from h2r_pipeline.cli import _progress_bar
+    from h2r_pipeline.synthetic import generate_batch
+
+    generate_batch(folder, config, progress=_progress_bar(label))
+
+
 def ensure_batch(paths: DataPaths, name: str, spec: DemoBatch) -> None:
-    """Render a batch of synthetic demonstrations unless it already exists."""
+    """Render a batch of synthetic demonstrations unless it already exists.
+
+    Rendering runs in a spawned child process: PyBullet's EGL renderer (used for 640x480) loads
+    Mesa's llvmpipe into the process, and torch later segfaulted in a demo process that had
+    rendered a batch before loading the TSM.
+    """
     folder = paths.batch_dir(name)
     if (folder / "annotations.csv").is_file():
         print(f"batch {name}: {folder} (exists)")
         return
-    from h2r_pipeline.cli import _progress_bar
-    from h2r_pipeline.synthetic import SynthConfig, generate_batch
+    from h2r_pipeline.synthetic import SynthConfig
 
     t0 = time.time()
-    generate_batch(
-        folder,
-        SynthConfig(n_videos=spec.n_videos, seed=spec.seed, object_set=spec.object_set,
-                    size=spec.size, test_fraction=spec.test_fraction),
-        progress=_progress_bar(f"rendering {name}"),
-    )
+    config = SynthConfig(n_videos=spec.n_videos, seed=spec.seed, object_set=spec.object_set,
+                         size=spec.size, test_fraction=spec.test_fraction)
+    child = multiprocessing.get_context("spawn").Process(
+        target=_render_batch, args=(folder, config, f"rendering {name}"))
+    child.start()
+    child.join()
+    if child.exitcode != 0:
+        raise RuntimeError(f"rendering batch {name} into {folder} failed (exit code "
+                           f"{child.exitcode}); see the messages above")
     print(f"batch {name}: rendered {spec.n_videos} videos ({spec.purpose}) in "
           f"{time.time() - t0:.0f} s")
 
