@@ -658,7 +658,8 @@ class TrainConfig:
     #: DataLoader worker processes (0 reads clips in the training process)
     num_workers: int = 0
     #: decoded frames kept in memory across epochs, in MiB (0: decode every read). Decoding and
-    #: converting JPEGs was a third of a quick-profile step; 1600 clips of luma take ~0.7 GiB
+    #: converting JPEGs was a third of a quick-profile step; 1600 clips of luma take ~0.7 GiB.
+    #: Only without DataLoader workers: a worker's cache would be dropped after every epoch
     frame_cache_mb: int = 2048
     #: channels-last memory format (faster convolutions on CPU)
     channels_last: bool = True
@@ -712,7 +713,7 @@ class TrainConfig:
             # same run reached 59% validation top-1 after 7 epochs on 320 clips), AdamW (SGD at
             # lr 0.006-0.02 per 8 clips stayed at chance or diverged), bf16 autocast (2x faster
             # on AMX CPUs), lighter crops, dropout 0.2; 4 of the 14 epochs coarse (4 frames of
-            # 80 px: 45 s an epoch instead of 95 s) so that the run fits 20 minutes on 2 threads
+            # 80 px: half the time of a full epoch), 2 threads (22-23 min measured on 2 cores)
             base = cls(backbone="resnet18", n_segments=8, size=112, epochs=14, batch_size=8,
                        optimizer="adamw", base_lr=0.008, weight_decay=0.01, schedule="cosine",
                        warmup_epochs=1.0, dropout=0.2, min_crop_area=0.85, max_aspect_jitter=1.15,
@@ -826,6 +827,13 @@ def _check_records(records: Sequence[ClipRecord], n_classes: int, what: str) -> 
         raise ValueError(f"{what} records need labels in [0, {n_classes}): {bad[:5]}")
 
 
+def _frame_cache(config: TrainConfig) -> FrameCache | None:
+    """A frame cache of the config's size, or None when off or when workers read the clips."""
+    if config.frame_cache_mb <= 0 or config.num_workers > 0:
+        return None
+    return FrameCache(config.frame_cache_mb * 2**20)
+
+
 def train_tsm(
     train_records: Sequence[ClipRecord],
     val_records: Sequence[ClipRecord],
@@ -861,8 +869,8 @@ def train_tsm(
                           seed=config.seed, min_crop_area=config.min_crop_area,
                           max_aspect_jitter=config.max_aspect_jitter,
                           colour_jitter=config.colour_jitter, modality=config.modality,
-                          cache=FrameCache(config.frame_cache_mb * 2**20))
-    val_cache = FrameCache(config.frame_cache_mb * 2**20)
+                          cache=_frame_cache(config))
+    val_cache = _frame_cache(config)
     steps_per_epoch = math.ceil(len(dataset) / config.batch_size)
     optimiser = make_optimiser(model, config)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, _lr_lambda(config, steps_per_epoch))

@@ -18,6 +18,7 @@ from h2r_pipeline.video_understanding.action_understanding import (
     ClipRecord,
     FrameCache,
     TrainConfig,
+    _frame_cache,
     action_label_rows,
     confusion_matrix,
     export_compact,
@@ -319,6 +320,12 @@ def test_frame_cache_serves_later_epochs_without_changing_a_clip(tmp_path, modal
     assert cache.bytes == len(cache) * frame_bytes
     test = ClipDataset(recs, 4, 32, train=False, modality=modality, cache=FrameCache(2**20))
     assert torch.equal(test[1][0], ClipDataset(recs, 4, 32, train=False, modality=modality)[1][0])
+
+
+def test_training_caches_frames_only_in_its_own_process():
+    assert isinstance(_frame_cache(_smoke()), FrameCache)
+    assert _frame_cache(_smoke(frame_cache_mb=0)) is None
+    assert _frame_cache(_smoke(num_workers=2)) is None  # a worker's cache dies with its epoch
 
 
 def test_frame_cache_stops_keeping_frames_at_its_budget():
