@@ -42,7 +42,7 @@ DEMO_BATCHES = (
 
 
 #: epochs of the demo's TSM when no checkpoint is committed for the profile (the quick profile's
-#: own 10 epochs take 12-30 minutes on 2 cores; `h2r train-models` trains the full profile)
+#: own 14 epochs take about 23 minutes on 2 cores; `h2r train-models` trains the full profile)
 DEMO_TSM_EPOCHS = 2
 
 

@@ -702,7 +702,10 @@ class TrainConfig:
 
     @classmethod
     def profile(cls, name: str, **overrides: Any) -> TrainConfig:
-        """A named configuration, with optional field overrides."""
+        """A named configuration, with optional field overrides.
+
+        Overriding ``epochs`` alone scales the profile's ``coarse_epochs`` with it.
+        """
         if name == "smoke":
             base = cls(backbone="resnet18", n_segments=4, size=32, epochs=1, batch_size=4,
                        base_lr=0.05, schedule="cosine", num_threads=1, channels_last=False)
@@ -725,6 +728,11 @@ class TrainConfig:
                        three_crop=True, num_threads=None, num_workers=4)
         else:
             raise ValueError(f"unknown profile {name!r}; expected smoke, quick or paper")
+        if "epochs" in overrides and "coarse_epochs" not in overrides and base.coarse_epochs:
+            # a shorter or longer run keeps the profile's share of coarse epochs
+            share = base.coarse_epochs / base.epochs
+            overrides["coarse_epochs"] = min(round(share * overrides["epochs"]),
+                                             max(overrides["epochs"] - 1, 0))
         return replace(base, **overrides)
 
     def to_dict(self) -> dict[str, Any]:

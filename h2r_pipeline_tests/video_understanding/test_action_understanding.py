@@ -522,6 +522,15 @@ def test_coarse_epochs_train_on_fewer_smaller_frames_and_validate_at_full_shape(
         TrainConfig(epochs=3, coarse_epochs=3)
 
 
+def test_an_epochs_override_keeps_the_profiles_share_of_coarse_epochs():
+    assert TrainConfig.profile("quick").coarse_epochs == 4
+    assert TrainConfig.profile("quick", epochs=2).coarse_epochs == 1  # the demo's short run
+    assert TrainConfig.profile("quick", epochs=1).coarse_epochs == 0
+    assert TrainConfig.profile("quick", epochs=28).coarse_epochs == 8
+    assert TrainConfig.profile("quick", epochs=5, coarse_epochs=0).coarse_epochs == 0
+    assert TrainConfig.profile("paper", epochs=3).coarse_epochs == 0
+
+
 def test_training_rejects_unlabelled_records(tmp_path):
     recs = _direction_records(tmp_path / "clips", 2)
     with pytest.raises(ValueError, match="need labels"):
