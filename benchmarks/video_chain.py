@@ -115,27 +115,29 @@ def _decode(buf: np.ndarray) -> np.ndarray:
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)
 
 
+class _RGBFrames:
+    """RGB view of lazily decoded BGR frames: only the frames indexed are decoded."""
+
+    def __init__(self, frames: ioum.LazyFrames):
+        self.frames = frames
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return cv2.cvtColor(self.frames[i], cv2.COLOR_BGR2RGB)
+
+
 def tsm_probabilities(models: ChainModels, frames: ioum.LazyFrames) -> np.ndarray:
-    """Action probabilities of one clip: 8 segment centres (with their neighbours for the
-    ``gray_diff`` input), resized to 112 px and normalised as ``action_understanding.ClipDataset``
-    does at test time, bf16 on CPU as ``predict``."""
+    """Action probabilities of one clip: the input ``predict`` builds (``aum.clip_input``), bf16
+    on CPU as ``predict``; only the sampled frames are decoded."""
     import torch
 
     from h2r_pipeline.video_understanding import action_understanding as aum
 
     cfg = models.tsm_config
-    idx = aum.sample_indices(len(frames), cfg.n_segments, "test")
-    gray_diff = getattr(cfg, "modality", "rgb") == "gray_diff"
-    if gray_diff:
-        idx = np.clip(idx[:, None] + np.array([-1, 0, 1]), 0, len(frames) - 1).ravel()
-    size = (cfg.size, cfg.size)
-    x = np.stack([cv2.resize(cv2.cvtColor(frames[int(i)], cv2.COLOR_BGR2RGB), size,
-                             interpolation=cv2.INTER_AREA) for i in idx]).astype(np.float32)
-    if gray_diff:
-        x = aum.gray_diff_frames(x.reshape(-1, 3, *x.shape[1:]))
-    x = (x - np.float32(255) * np.array(aum.IMAGENET_MEAN, np.float32)) / (
-        np.float32(255) * np.array(aum.IMAGENET_STD, np.float32))
-    t = torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2)))
+    rgb = _RGBFrames(frames)
+    t = aum.clip_input(rgb, cfg)
     if cfg.channels_last:
         t = t.contiguous(memory_format=torch.channels_last)
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):

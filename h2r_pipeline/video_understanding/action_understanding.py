@@ -590,6 +590,20 @@ class ClipDataset(Dataset):
         return views, label
 
 
+def clip_input(frames: Sequence[np.ndarray], config: TrainConfig) -> torch.Tensor:
+    """The ``(T, channels, size, size)`` test-mode input of one clip held in memory as RGB frames.
+
+    The same input :func:`predict` builds from files (segment centres, whole frame, the config's
+    modality), for callers that already decoded the clip, such as the whole-chain benchmark.
+    """
+    ds = ClipDataset([ClipRecord("in-memory", ["<in memory>"], None, "test")], config.n_segments,
+                     config.size, train=False, modality=config.modality)
+    idx = sample_indices(len(frames), config.n_segments, "test")
+    idx = ds._expand(np.atleast_2d(idx), len(frames)).ravel()
+    return ds._to_tensor([cv2.resize(ds._source(frames[int(i)]), (config.size, config.size),
+                                     interpolation=cv2.INTER_AREA) for i in idx])
+
+
 # --------------------------------------------------------------------------------------------
 # configuration
 

@@ -20,6 +20,7 @@ from h2r_pipeline.video_understanding.action_understanding import (
     TrainConfig,
     _frame_cache,
     action_label_rows,
+    clip_input,
     confusion_matrix,
     export_compact,
     extract_clip_frames,
@@ -359,6 +360,22 @@ def test_holdout_split_is_disjoint_stable_and_sized():
     assert holdout_split(recs, 0.0) == (recs, [])
     with pytest.raises(ValueError, match="fraction"):
         holdout_split(recs, 1.0)
+
+
+@pytest.mark.parametrize("modality", ["rgb", "gray_diff", "rgb_diff"])
+def test_clip_input_from_memory_matches_the_test_view_from_files(tmp_path, modality):
+    frames = _moving_square_frames(1, n_frames=12)
+    folder = tmp_path / "png"
+    folder.mkdir()
+    paths = []
+    for i, f in enumerate(frames):  # lossless, so files and memory hold the same pixels
+        paths.append(str(folder / f"{i:06d}.png"))
+        cv2.imwrite(paths[-1], f)
+    config = _smoke(modality=modality)
+    from_files = ClipDataset([ClipRecord("v", paths, 0, "test")], config.n_segments, config.size,
+                             train=False, modality=modality)[0][0]
+    rgb = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames]
+    assert torch.equal(clip_input(rgb, config), from_files)
 
 
 def test_a_video_file_record_is_decoded(tmp_path):
