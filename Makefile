@@ -9,7 +9,14 @@ export DAGSTER_HOME := $(CURDIR)/.dagster
 SHELL := /bin/bash
 .PHONY: demo test ui venv lint bench clean-data sysdeps
 
+# torch 2.14.1 is a CUDA build: a new environment takes about 7.5 GB; say so before pip fails
+# half-way with "No space left on device"
+NEED_GB ?= 8
 $(STAMP): pyproject.toml
+	@free=$$(df -Pk . | awk 'NR==2 {print int($$4 / 1048576)}'); \
+	if [ ! -x $(BIN)/python ] && [ "$$free" -lt "$(NEED_GB)" ]; then \
+	  echo "error: $(VENV) needs about $(NEED_GB) GB of disk; $$(df -Ph . | awk 'NR==2 {print $$4}') free on $$(df -P . | awk 'NR==2 {print $$6}')" >&2; \
+	  exit 1; fi
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade "pip>=24"
 	$(BIN)/python -m pip install -q -e ".[dev]"
