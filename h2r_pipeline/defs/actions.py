@@ -45,6 +45,9 @@ class TSMParams(dg.Config):
     epochs: int = 0
     #: local torchvision ImageNet weights for the backbone (no download ever)
     pretrained_path: str = ""
+    #: central share of each frame the network sees, for a camera that frames the workspace
+    #: (0 keeps the profile's whole frame)
+    roi: float = 0.0
 
 
 def _records(raw_videos: pd.DataFrame, clips: pd.DataFrame, batches: list[str]):
@@ -97,6 +100,8 @@ def tsm_model(
         overrides = {"epochs": config.epochs} if config.epochs else {}
         if config.pretrained_path:
             overrides["pretrained_path"] = config.pretrained_path
+        if config.roi:
+            overrides["roi"] = config.roi
         cfg = aum.TrainConfig.profile(prof, **overrides)
         key = cache_key(clips=sorted(r.video_id for r in train), config=cfg.to_dict(),
                         code=TSM_VERSION)

@@ -413,6 +413,20 @@ def _is_video(record: ClipRecord) -> bool:
     return len(record.frame_paths) == 1 and record.frame_paths[0].lower().endswith(VIDEO_EXTENSIONS)
 
 
+def centre_region(frame: np.ndarray, fraction: float) -> np.ndarray:
+    """The central ``fraction`` of a frame's width and height (a view; 1.0 is the whole frame).
+
+    Where the camera frames the workspace, as the synthetic demonstrations' camera does (it looks
+    at the manipulated objects), this enlarges the hand and objects that the network sees.
+    """
+    if fraction >= 1.0:
+        return frame
+    h, w = frame.shape[:2]
+    ch, cw = max(1, round(h * fraction)), max(1, round(w * fraction))
+    y0, x0 = (h - ch) // 2, (w - cw) // 2
+    return frame[y0:y0 + ch, x0:x0 + cw]
+
+
 class ClipDataset(Dataset):
     """Clips as normalised tensors ``(T, 3, size, size)`` with their label (-1 if unlabelled).
 
@@ -438,6 +452,7 @@ class ClipDataset(Dataset):
         colour_jitter: float = 0.3,
         modality: str = "rgb",
         cache: FrameCache | None = None,
+        roi: float = 1.0,
     ):
         if modality not in MODALITIES:
             raise ValueError(f"modality must be one of {', '.join(MODALITIES)}, got {modality!r}")
@@ -445,6 +460,8 @@ class ClipDataset(Dataset):
             raise ValueError("ClipDataset needs at least one record")
         if train and (n_clips != 1 or three_crop):
             raise ValueError("multi-clip and three-crop views are for testing only")
+        if not 0.0 < roi <= 1.0:
+            raise ValueError(f"roi must be in (0, 1], got {roi}")
         empty = [r.video_id for r in records if not r.frame_paths]
         if empty:
             raise ValueError(f"clips without frames: {empty[:5]}")
@@ -460,6 +477,7 @@ class ClipDataset(Dataset):
         self.colour_jitter = colour_jitter
         self.modality = modality
         self.cache = cache
+        self.roi = roi
         self.epoch = 0
         mean, std = IMAGENET_MEAN, IMAGENET_STD
         if modality == "rgb_diff":  # the difference channels are centred on 128
@@ -475,18 +493,22 @@ class ClipDataset(Dataset):
         return len(self.records)
 
     def _source(self, rgb: np.ndarray) -> np.ndarray:
-        """A decoded RGB frame as the dataset keeps it: RGB, or uint8 luma for gray_diff."""
+        """A decoded RGB frame as the dataset keeps it: its centre region (``roi``), in RGB or,
+        for gray_diff, uint8 luma."""
+        rgb = centre_region(rgb, self.roi)
         return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if self.modality == "gray_diff" else rgb
 
     def _video(self, path: str) -> list[np.ndarray]:
         def load() -> list[np.ndarray]:
             return [self._source(f) for f in _read_video(path)]
-        return self.cache.get((self.modality, path), load) if self.cache is not None else load()
+        key = (self.modality, self.roi, path)
+        return self.cache.get(key, load) if self.cache is not None else load()
 
     def _image(self, path: str) -> np.ndarray:
         def load() -> np.ndarray:
             return self._source(_read_image(path))
-        return self.cache.get((self.modality, path), load) if self.cache is not None else load()
+        key = (self.modality, self.roi, path)
+        return self.cache.get(key, load) if self.cache is not None else load()
 
     def _clip(self, record: ClipRecord, mode: str, rng: np.random.Generator | None = None,
               n_clips: int = 1) -> list[np.ndarray]:
@@ -597,7 +619,7 @@ def clip_input(frames: Sequence[np.ndarray], config: TrainConfig) -> torch.Tenso
     modality), for callers that already decoded the clip, such as the whole-chain benchmark.
     """
     ds = ClipDataset([ClipRecord("in-memory", ["<in memory>"], None, "test")], config.n_segments,
-                     config.size, train=False, modality=config.modality)
+                     config.size, train=False, modality=config.modality, roi=config.roi)
     idx = sample_indices(len(frames), config.n_segments, "test")
     idx = ds._expand(np.atleast_2d(idx), len(frames)).ravel()
     return ds._to_tensor([cv2.resize(ds._source(frames[int(i)]), (config.size, config.size),
@@ -683,6 +705,11 @@ class TrainConfig:
     #: network input (see MODALITIES): the paper's ``rgb``, or ``gray_diff`` / ``rgb_diff`` for
     #: CPU training from scratch
     modality: str = "rgb"
+    #: centre region of every frame the network sees, as a fraction of width and height (1.0: the
+    #: whole frame, the reference); training crops are taken within it. On the synthetic batches
+    #: 0.65 keeps the manipulated object and its target whole in 94% of the videos but did not
+    #: raise the quick profile's accuracy (71.6% top-1 after 12 epochs), so no profile sets it
+    roi: float = 1.0
     #: class names, in label order
     class_names: tuple[str, ...] = field(default=ACTION_NAMES)
 
@@ -697,6 +724,8 @@ class TrainConfig:
         if self.epochs < 1 or self.batch_size < 1:
             raise ValueError(f"epochs and batch_size must be positive, got {self.epochs}, "
                              f"{self.batch_size}")
+        if not 0.0 < self.roi <= 1.0:
+            raise ValueError(f"roi must be in (0, 1], got {self.roi}")
         self.coarse_shape = tuple(int(v) for v in self.coarse_shape)
         if not 0 <= self.coarse_epochs < self.epochs or len(self.coarse_shape) != 2 or min(
                 self.coarse_shape) < 1:
@@ -891,6 +920,7 @@ def train_tsm(
                           seed=config.seed, min_crop_area=config.min_crop_area,
                           max_aspect_jitter=config.max_aspect_jitter,
                           colour_jitter=config.colour_jitter, modality=config.modality,
+                          roi=config.roi,
                           cache=_frame_cache(config))
     val_cache = _frame_cache(config)
     steps_per_epoch = math.ceil(len(dataset) / config.batch_size)
@@ -1057,7 +1087,7 @@ def predict(model: TSM, records: Sequence[ClipRecord], config: TrainConfig,
     memory_format = torch.channels_last if config.channels_last else torch.contiguous_format
     dataset = ClipDataset(records, config.n_segments, config.size, train=False,
                           n_clips=config.test_clips, three_crop=config.three_crop,
-                          modality=config.modality, cache=cache)
+                          modality=config.modality, cache=cache, roi=config.roi)
     loader = DataLoader(dataset, batch_size=batch_size, shuffle=False,
                         num_workers=config.num_workers)
     out = []

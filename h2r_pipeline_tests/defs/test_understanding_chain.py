@@ -28,7 +28,10 @@ def chain(tmp_path_factory):
         steps = [
             ("video_prep_job", "tr", None),
             ("video_prep_job", "ev", None),
-            ("models_job", None, {"ops": {"tsm_model": train_cfg, "object_namer_model": train_cfg,
+            # the TSM sees the central 80% of each frame (an asset option users set in the UI)
+            ("models_job", None, {"ops": {"tsm_model": {"config": {**train_cfg["config"],
+                                                                   "roi": 0.8}},
+                                          "object_namer_model": train_cfg,
                                           "video2command_model": train_cfg}}),
             ("video_batch_job", "ev", None),
             ("video_evaluation_job", None, None),
@@ -88,8 +91,11 @@ def test_model_cards_point_at_existing_checkpoints(chain):
 
         assert Path(card["checkpoint"][0]).is_file()
     # TSM validates on clips held out of the train split, never on a test split
-    tsm = cat.query("SELECT train_clips, val_clips FROM tsm_model")
+    tsm = cat.query("SELECT checkpoint, train_clips, val_clips FROM tsm_model")
     assert int(tsm["train_clips"][0]) + int(tsm["val_clips"][0]) == 10
+    from h2r_pipeline.video_understanding.action_understanding import load_tsm
+
+    assert load_tsm(tsm["checkpoint"][0], device="cpu")[1]["config"].roi == 0.8
 
 
 def test_exported_models_are_reused_instead_of_retrained(chain):

@@ -20,6 +20,7 @@ from h2r_pipeline.video_understanding.action_understanding import (
     TrainConfig,
     _frame_cache,
     action_label_rows,
+    centre_region,
     clip_input,
     confusion_matrix,
     export_compact,
@@ -290,6 +291,41 @@ def test_rgb_diff_input_holds_the_colour_frame_and_the_luma_differences(tmp_path
     model, meta = load_tsm(result.last_checkpoint, device="cpu")
     assert model.base.conv1.in_channels == 5 and meta["config"].modality == "rgb_diff"
     assert predict(model, recs, meta["config"]).shape == (2, len(ACTION_NAMES))
+
+
+def test_centre_region_keeps_the_middle_of_the_frame():
+    frame = np.arange(120 * 160).reshape(120, 160)
+    mid = centre_region(frame, 0.5)
+    assert mid.shape == (60, 80) and mid[0, 0] == frame[30, 40] and mid[-1, -1] == frame[89, 119]
+    assert centre_region(frame, 1.0) is frame
+
+
+def test_roi_enlarges_the_scene_centre_in_every_view_and_is_validated(tmp_path):
+    # a 48 x 36 frame: a bright 12 x 8 block at the centre on a dark ground
+    img = np.full((36, 48, 3), 20, np.uint8)
+    img[14:22, 18:30] = 240
+    recs = [ClipRecord("c", _write_clip(tmp_path / "c", [img] * 4), 0, "train")]
+
+    def bright_share(ds: ClipDataset) -> float:
+        x = ds[0][0]
+        return float((x[:, 0] > 0).float().mean())
+
+    kw = dict(n_segments=4, size=24, colour_jitter=0.0, min_crop_area=1.0, max_aspect_jitter=1.0)
+    whole, zoomed = (bright_share(ClipDataset(recs, train=t, roi=r, **kw))
+                     for t, r in ((False, 1.0), (False, 0.5)))
+    # the block is 96 of 1728 source pixels; in the central half of the width and height (the
+    # whole block is inside it) it is 96 of 432: four times the share of the network input
+    assert whole == pytest.approx(96 / 1728, abs=0.015)
+    assert zoomed == pytest.approx(96 / 432, abs=0.03)
+    assert bright_share(ClipDataset(recs, train=True, roi=0.5, **kw)) == pytest.approx(zoomed)
+    config = _smoke(roi=0.5)
+    decoded = [cv2.imread(path)[..., ::-1] for path in recs[0].frame_paths]  # RGB, as read
+    assert torch.equal(clip_input(decoded, config),
+                       ClipDataset(recs, config.n_segments, config.size, train=False, roi=0.5)[0][0])
+    with pytest.raises(ValueError, match="roi"):
+        TrainConfig(roi=0.0)
+    with pytest.raises(ValueError, match="roi"):
+        ClipDataset(recs, 4, 24, train=False, roi=1.5)
 
 
 def test_gray_diff_from_luma_matches_the_rgb_path():
