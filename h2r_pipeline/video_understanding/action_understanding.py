@@ -24,7 +24,7 @@ import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -366,10 +366,10 @@ class FrameCache:
     def __init__(self, max_bytes: int):
         self.max_bytes = int(max_bytes)
         self.bytes = 0
-        self._store: dict[tuple[str, str], Any] = {}
+        self._store: dict[Hashable, Any] = {}
         self.hits = self.misses = 0
 
-    def get(self, key: tuple[str, str], load: Callable[[], Any]) -> Any:
+    def get(self, key: Hashable, load: Callable[[], Any]) -> Any:
         """The cached value of ``key``, else ``load()``, kept while within the budget."""
         if key in self._store:
             self.hits += 1
@@ -498,17 +498,17 @@ class ClipDataset(Dataset):
         rgb = centre_region(rgb, self.roi)
         return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if self.modality == "gray_diff" else rgb
 
+    def _cached(self, path: str, load: Callable[[], Any]) -> Any:
+        """``load()``'s frames of ``path``, through the frame cache when there is one."""
+        if self.cache is None:
+            return load()
+        return self.cache.get((self.modality, self.roi, path), load)
+
     def _video(self, path: str) -> list[np.ndarray]:
-        def load() -> list[np.ndarray]:
-            return [self._source(f) for f in _read_video(path)]
-        key = (self.modality, self.roi, path)
-        return self.cache.get(key, load) if self.cache is not None else load()
+        return self._cached(path, lambda: [self._source(f) for f in _read_video(path)])
 
     def _image(self, path: str) -> np.ndarray:
-        def load() -> np.ndarray:
-            return self._source(_read_image(path))
-        key = (self.modality, self.roi, path)
-        return self.cache.get(key, load) if self.cache is not None else load()
+        return self._cached(path, lambda: self._source(_read_image(path)))
 
     def _clip(self, record: ClipRecord, mode: str, rng: np.random.Generator | None = None,
               n_clips: int = 1) -> list[np.ndarray]:
