@@ -248,8 +248,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from h2r_pipeline.storage.names import UnsafeNameError
+
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except UnsafeNameError as exc:  # a batch name that would leave data/raw/: nothing written
+        print(f"h2r {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -13,6 +13,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from h2r_pipeline.storage.names import (
+    check_asset_name,
+    check_batch_name,
+    check_partition_key,
+    check_video_id,
+)
+
 ProfileName = Literal["smoke", "quick", "paper"]
 PROFILES: tuple[str, ...] = ("smoke", "quick", "paper")
 
@@ -69,10 +76,17 @@ class DataPaths:
         return _own_or_committed(self.root, "models")
 
     def batch_dir(self, batch: str) -> Path:
-        return self.raw / batch
+        """``raw/<batch>``; an unsafe batch name raises ``storage.names.UnsafeNameError``."""
+        return self.raw / check_batch_name(batch)
 
     def artifact_dir(self, asset: str, partition: str | None = None) -> Path:
-        return self.artifacts / asset / (partition or "_all")
+        """``artifacts/<asset>/<partition>`` (``_all`` when unpartitioned), names checked."""
+        return self.artifacts / check_asset_name(asset) / (
+            check_partition_key(partition) if partition is not None else "_all")
+
+    def video_dir(self, asset: str, partition: str | None, video_id: str) -> Path:
+        """One video's folder in an asset's artifacts, the video id checked too."""
+        return self.artifact_dir(asset, partition) / check_video_id(video_id)
 
     @classmethod
     def default(cls) -> DataPaths:

@@ -1,13 +1,11 @@
 """The batch sensor: a new folder under data/raw/ with an annotations.csv becomes a partition."""
 
 
-import re
-
 import dagster as dg
 
 from h2r_pipeline.defs.common import H2RPaths, video_batches
+from h2r_pipeline.storage.names import is_batch_name
 
-BATCH_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 ANNOTATIONS = "annotations.csv"
 
 
@@ -20,7 +18,7 @@ def discover_batches(paths: H2RPaths) -> tuple[list[str], list[str]]:
     for folder in sorted(p for p in raw.iterdir() if p.is_dir()):
         if folder.name.startswith("."):
             continue
-        if BATCH_NAME.match(folder.name) and (folder / ANNOTATIONS).is_file():
+        if is_batch_name(folder.name) and (folder / ANNOTATIONS).is_file():
             ready.append(folder.name)
         else:
             skipped.append(folder.name)

@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 from h2r_pipeline.settings import DataPaths, data_root
 from h2r_pipeline.storage.atomic import atomic_path, atomic_write_text, sha256_file
 from h2r_pipeline.storage.catalog import Catalog, LineageRecord
+from h2r_pipeline.storage.names import check_asset_name, check_partition_key
 
 UNPARTITIONED = "_all"
 # inputs consumed per (run, step), so the output's lineage row can name them (kept for every
@@ -33,8 +34,9 @@ ARTIFACTS_METADATA_KEY = "artifacts"
 
 
 def partition_file(warehouse: Path, asset: str, partition: str | None) -> Path:
-    """The Parquet path of one asset partition."""
-    return warehouse / asset / f"{partition or UNPARTITIONED}.parquet"
+    """The Parquet path of one asset partition (names checked: ``storage.names``)."""
+    name = check_partition_key(partition) if partition is not None else UNPARTITIONED
+    return warehouse / check_asset_name(asset) / f"{name}.parquet"
 
 
 def write_table(df: pd.DataFrame, path: Path, partition: str | None) -> str:
@@ -53,7 +55,8 @@ def read_table(path: Path) -> pd.DataFrame:
 
 def latest_file(warehouse: Path, asset: str, partition: str | None) -> Path:
     """The hidden file beside a partition's Parquet holding its latest lineage rows (JSON)."""
-    return warehouse / asset / f".{partition or UNPARTITIONED}.lineage.json"
+    name = check_partition_key(partition) if partition is not None else UNPARTITIONED
+    return warehouse / check_asset_name(asset) / f".{name}.lineage.json"
 
 
 def write_latest(warehouse: Path, asset: str, partition: str | None,
