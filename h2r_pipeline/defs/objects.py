@@ -22,7 +22,14 @@ from h2r_pipeline.defs.common import (
     video_batches,
 )
 from h2r_pipeline.model_store import committed_dir
-from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
+from h2r_pipeline.storage.artifacts import (
+    atomic_dir,
+    cache_key,
+    content_digest,
+    is_cached,
+    read_records,
+    write_records,
+)
 from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
 from h2r_pipeline.video_understanding import (
     hoi,
@@ -127,21 +134,24 @@ def hand_object_crops(
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one hand or object box detected in a keyframe, with contact and its crop."""
     checkpoint = hoi_checkpoint(config, paths)
-    if (hit := reuse_stored(context, files=[checkpoint] if checkpoint else [])) is not None:
+    # the clip frames' contents (a replaced video of the same length keeps its frame paths)
+    contents = {str(v): content_digest(g.sort_values("frame_index")["path"])
+                for v, g in downsampled_clips.groupby("video_id", sort=True)}
+    if (hit := reuse_stored(context, files=[checkpoint] if checkpoint else [], sources={
+            "downsampled_clips frames": cache_key(**contents)})) is not None:
         return hit
     batch = context.partition_key
     detector = make_detector(config, checkpoint)
     detector_id = sha256_file(checkpoint) if checkpoint else config.backend
-    root = paths.data.artifact_dir("hand_object_crops", batch)
     rows, folders, per_video = [], [], {}
     for video_id, kf in keyframes.groupby("video_id", sort=True):
         frames, indices = _lazy_clip(downsampled_clips, str(video_id))
         positions = [int(p) for p in kf.sort_values("position")["position"]]
-        out_dir = root / str(video_id)
+        out_dir = paths.data.video_dir("hand_object_crops", batch, str(video_id))
         key = cache_key(frames=[str(i) for i in indices], positions=positions, cfg=config.dict(),
-                        code=HOI_VERSION, detector=detector_id)
+                        code=HOI_VERSION, detector=detector_id, contents=contents[str(video_id)])
         if is_cached(out_dir, key):
-            video_rows = pd.read_json(out_dir / "detections.json").to_dict("records")
+            video_rows = read_records(out_dir / "detections.json")
         else:
             dets = ioum.detect_interactions(detector, frames, indices, positions)
             video_rows = []
@@ -153,8 +163,7 @@ def hand_object_crops(
                                                                             rec["x2"], rec["y2"])))
                         video_rows.append({"video_id": str(video_id), **rec,
                                            "crop_path": str(out_dir / name)})
-                pd.DataFrame(video_rows, columns=DETECTION_COLUMNS).to_json(
-                    tmp / "detections.json", orient="records")
+                write_records(tmp / "detections.json", video_rows)
         found = {d.frame_index: d for d in hoi.detections_from_records(
             pd.DataFrame(video_rows, columns=DETECTION_COLUMNS))}
         # keyframes without any detection count too (their boxes are misses)

@@ -17,7 +17,14 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
-from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
+from h2r_pipeline.storage.artifacts import (
+    atomic_dir,
+    cache_key,
+    content_digest,
+    is_cached,
+    read_records,
+    write_records,
+)
 from h2r_pipeline.video_understanding import clips
 from h2r_pipeline.video_understanding.frames import DownsampleConfig
 from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
@@ -28,6 +35,9 @@ CLIPS_VERSION = code_version(
     "h2r_pipeline.video_understanding.video_io",
 )
 KEYFRAMES_VERSION = code_version("h2r_pipeline.video_understanding.keyframes")
+
+#: the rows of one video's keyframes, beside its PNGs (exact floats: see write_records)
+KEYFRAMES_JSON = "keyframes.json"
 
 _DS = DownsampleConfig()
 _KF = KeyframeConfig()
@@ -151,22 +161,28 @@ def keyframes(
     downsampled_clips: pd.DataFrame,
 ):
     """Each row is one keyframe of a video, F^ = T_G(f_s(f_t(F~))) (Eq. 1), with its change score."""
-    if (hit := reuse_stored(context)) is not None:
+    # the clip frames' contents, not only their paths: a video replaced by another of the same
+    # length gives the same frame paths and table, but other frames
+    contents = {str(v): content_digest(g.sort_values("frame_index")["path"])
+                for v, g in downsampled_clips.groupby("video_id", sort=True)}
+    if (hit := reuse_stored(context, sources={"downsampled_clips frames": cache_key(
+            **contents)})) is not None:
         yield hit
         yield _keyframes_check(downsampled_clips, hit.value)
         return
     batch = context.partition_key
     kf = config.to_domain()
-    root = paths.data.artifact_dir("keyframes", batch)
     rows, folders = [], []
+    root = paths.data.artifact_dir("keyframes", batch)
     for video_id, group in downsampled_clips.groupby("video_id", sort=True):
         group = group.sort_values("frame_index")
-        out_dir = root / str(video_id)
+        out_dir = paths.data.video_dir("keyframes", batch, str(video_id))
         key = cache_key(
-            frames=list(group["path"]), config=dataclasses.asdict(kf), code=KEYFRAMES_VERSION
+            frames=list(group["path"]), contents=contents[str(video_id)],
+            config=dataclasses.asdict(kf), code=KEYFRAMES_VERSION,
         )
         if is_cached(out_dir, key):
-            rows.extend(pd.read_json(out_dir / "keyframes.json").to_dict("records"))
+            rows.extend(read_records(out_dir / KEYFRAMES_JSON))
             folders.append(out_dir)
             continue
         seq = [
@@ -190,7 +206,7 @@ def keyframes(
                         "clip_frame_path": str(group.iloc[k.position]["path"]),
                     }
                 )
-            pd.DataFrame(video_rows).to_json(tmp / "keyframes.json", orient="records")
+            write_records(tmp / KEYFRAMES_JSON, video_rows)
         rows.extend(video_rows)
         folders.append(out_dir)
         context.log.info(f"{video_id}: {len(selected)} keyframes of {len(seq)} frames")

@@ -13,16 +13,23 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from filelock import FileLock
 
-from h2r_pipeline.storage.atomic import TMP_PREFIX, atomic_write_bytes, sha256_file
+from h2r_pipeline.storage.atomic import (
+    TMP_PREFIX,
+    atomic_write_bytes,
+    remove_stale_temporaries,
+    sha256_file,
+)
 
 MANIFEST = "manifest.json"
+#: the lock file, one per folder of item folders, that serialises swapping an item into place
+SWAP_LOCK = ".swap.lock"
 
 
 def cache_key(**parts: Any) -> str:
@@ -56,12 +63,14 @@ def atomic_dir(target: Path, key: str, extra: Mapping[str, Any] | None = None) -
     """Yield a temporary folder; on success write its manifest and swap it onto ``target``.
 
     If the body raises (or the process dies), ``target`` keeps its previous complete content
-    and the temporary folder is removed (or left hidden with the ``.tmp-`` prefix). The swap
-    runs under a per-target file lock, so two runs writing the same folder at once (the same
-    batch materialised twice) serialise; if the other run already left a complete folder made
+    and the temporary folder is removed (or left hidden with the ``.tmp-`` prefix, for
+    ``remove_stale_temporaries`` to delete later). The swap runs under the parent folder's
+    file lock, so two runs writing the same folder at once (the same batch materialised twice)
+    serialise; if the other run already left a complete folder made
     from the same ``key``, it is kept and this one's copy is dropped.
     """
     target.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(target.parent, recursive=False)  # a killed writer's leftovers
     tmp = Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{target.name}-", dir=target.parent))
     try:
         yield tmp
@@ -72,7 +81,8 @@ def atomic_dir(target: Path, key: str, extra: Mapping[str, Any] | None = None) -
         }
         manifest = {"cache_key": key, "files": files, **(extra or {})}
         atomic_write_bytes(tmp / MANIFEST, json.dumps(manifest, indent=1).encode())
-        with FileLock(str(target.parent / f"{TMP_PREFIX}{target.name}.lock")):
+        # one lock per parent folder (held only for the swap), not a lock file per item
+        with FileLock(str(target.parent / SWAP_LOCK)):
             if is_cached(target, key):
                 shutil.rmtree(tmp, ignore_errors=True)
                 return
@@ -91,3 +101,38 @@ def atomic_dir(target: Path, key: str, extra: Mapping[str, Any] | None = None) -
 def manifest_digest(folder: Path) -> str:
     """sha256 of a folder's manifest: one content hash for the whole folder."""
     return sha256_file(folder / MANIFEST)
+
+
+def content_digest(paths: Iterable[str | os.PathLike[str]]) -> str:
+    """One sha256 over the contents of ``paths`` (in order), for cache keys of what a step reads.
+
+    A file inside a complete artifact folder is hashed by the sha256 its folder's manifest
+    lists (written with it, so no re-reading of every frame); any other file is read. A file
+    replaced by one with other content changes the digest even where its path does not.
+    """
+    h = hashlib.sha256()
+    manifests: dict[Path, dict] = {}
+    for raw in paths:
+        p = Path(raw)
+        if p.parent not in manifests:
+            manifests[p.parent] = (read_manifest(p.parent) or {}).get("files", {})
+        digest = manifests[p.parent].get(p.name) or sha256_file(p)
+        h.update(f"{p}\0{digest}\n".encode())
+    return h.hexdigest()
+
+
+def write_records(path: Path, rows: list[dict]) -> None:
+    """Write table rows as JSON with every float exact (``repr`` round-trips; pandas' ``to_json``
+    keeps 10 digits, so a cached copy read back would differ from a freshly computed one)."""
+    path.write_text(json.dumps(rows, default=_plain))
+
+
+def read_records(path: Path) -> list[dict]:
+    """Rows written by :func:`write_records`."""
+    return json.loads(path.read_text())
+
+
+def _plain(value: Any) -> Any:
+    if hasattr(value, "item"):  # numpy scalars
+        return value.item()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")

@@ -39,6 +39,35 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
         raise
 
 
+def stage_file(target: str | os.PathLike[str], write: Callable[[Path], object]) -> Path:
+    """Call ``write(tmp)`` on a hidden temporary file beside ``target``, fsync it and return it.
+
+    The first half of :func:`atomic_path`, for writers that must do something (commit a
+    lineage row) between writing and :func:`publish_file`; the temporary is removed if
+    ``write`` fails, and a kill leaves it hidden for :func:`remove_stale_temporaries`.
+    """
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(target.parent, recursive=False)
+    fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, suffix=target.suffix, dir=target.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        write(tmp_path)
+        with open(tmp_path, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.chmod(tmp_path, 0o644)
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+    return tmp_path
+
+
+def publish_file(staged: Path, target: str | os.PathLike[str]) -> None:
+    """Rename a file from :func:`stage_file` onto ``target`` (atomic on one file system)."""
+    os.replace(staged, target)
+
+
 def atomic_write_bytes(target: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``target`` atomically and return the target path."""
     with atomic_path(target) as tmp:
@@ -71,13 +100,47 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def remove_stale_temporaries(folder: str | os.PathLike[str]) -> int:
-    """Delete leftover ``.tmp-*`` files below ``folder`` (from a killed writer); return the count."""
+#: a temporary untouched this long belongs to a killed writer (a live writer keeps touching
+#: its file or folder); younger ones may be another run's work in progress and are kept
+STALE_AFTER_S = 3600.0
+
+
+def remove_stale_temporaries(folder: str | os.PathLike[str], max_age_s: float = STALE_AFTER_S,
+                             recursive: bool = True) -> int:
+    """Delete leftover ``.tmp-*`` files, folders and lock files below ``folder`` that have not
+    been modified for ``max_age_s`` seconds (a killed writer's); return how many went.
+
+    A lock file is removed only when no process holds it. Writers call this on the folder they
+    write into (``stage_file``, ``artifacts.atomic_dir``), so leftovers do not pile up.
+    """
+    import shutil
+    import time
+
+    from filelock import FileLock, Timeout
+
+    root = Path(folder)
+    if not root.is_dir():
+        return 0
+    found = root.rglob(f"{TMP_PREFIX}*") if recursive else root.glob(f"{TMP_PREFIX}*")
+    cutoff = time.time() - max_age_s
     n = 0
-    for p in Path(folder).rglob(f"{TMP_PREFIX}*"):
-        if p.is_file():
-            p.unlink(missing_ok=True)
-            n += 1
+    for p in sorted(found, key=lambda q: len(q.parts), reverse=True):
+        try:
+            if p.lstat().st_mtime > cutoff:
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            elif p.suffix == ".lock":
+                try:
+                    with FileLock(str(p), timeout=0):
+                        p.unlink(missing_ok=True)
+                except Timeout:
+                    continue  # held by a live process
+            else:
+                p.unlink(missing_ok=True)
+        except FileNotFoundError:
+            continue  # removed with its folder, or by another cleaner
+        n += 1
     return n
 
 

@@ -12,7 +12,7 @@ import json
 import os
 import re
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,6 +22,23 @@ import pandas as pd
 from filelock import FileLock
 
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+#: statement types ``Catalog.query`` runs (PIVOT parses as MULTI); COPY, EXPORT, ATTACH, INSTALL,
+#: LOAD, SET, CALL, PRAGMA, CREATE, INSERT, DROP and the rest are refused before anything runs
+READ_STATEMENTS = frozenset({
+    duckdb.StatementType.SELECT, duckdb.StatementType.EXPLAIN, duckdb.StatementType.MULTI,
+})
+#: settings of a query connection: no extension is installed or loaded behind the user's back
+QUERY_CONFIG = {
+    "autoinstall_known_extensions": False,
+    "autoload_known_extensions": False,
+    "allow_community_extensions": False,
+}
+
+
+class ReadOnlyQueryError(ValueError):
+    """A statement ``h2r query`` refuses because it could change or read outside the warehouse."""
+
 
 LINEAGE_DDL = """
 CREATE TABLE IF NOT EXISTS lineage (
@@ -76,11 +93,13 @@ class Catalog:
 
     @contextmanager
     def connect(self, read_only: bool = False) -> Iterator[duckdb.DuckDBPyConnection]:
-        """A connection held only for the ``with`` block, under the catalog's file lock."""
+        """A connection held only for the ``with`` block, under the catalog's file lock.
+
+        A read-only connection stays read-only (journalled lineage rows wait for the next
+        writer); a read-write one moves them into the table first.
+        """
         self.db_path.parent.mkdir(parents=True, exist_ok=True)
         with self.lock:
-            if self.pending.exists():
-                read_only = False  # journalled lineage rows go into the table first
             if read_only and not self.db_path.exists():
                 con = duckdb.connect(":memory:")
             else:
@@ -105,8 +124,10 @@ class Catalog:
         self.pending.unlink()
 
     @staticmethod
-    def _insert(con: duckdb.DuckDBPyConnection, records: Sequence[LineageRecord]) -> None:
-        con.execute(LINEAGE_DDL)
+    def _insert(con: duckdb.DuckDBPyConnection, records: Sequence[LineageRecord],
+                table: str = "lineage") -> None:
+        if table == "lineage":
+            con.execute(LINEAGE_DDL)
         rows = []
         for r in records:
             d = asdict(r)
@@ -118,7 +139,7 @@ class Catalog:
             ])
         if rows:
             con.executemany(
-                "INSERT INTO lineage VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, "
+                f"INSERT INTO {table} VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, "
                 "to_timestamp(?), to_timestamp(?), ?)",
                 rows,
             )
@@ -127,8 +148,7 @@ class Catalog:
         """(Re)create the view ``asset`` over ``warehouse/<asset>/*.parquet``."""
         if not _IDENT.match(asset):
             raise ValueError(f"asset name {asset!r} is not a valid SQL identifier")
-        folder = self.warehouse / asset
-        files = sorted(p for p in folder.glob("*.parquet") if not p.name.startswith("."))
+        files = parquet_files(self.warehouse / asset)
         if con is None:
             with self.connect() as c:
                 self.refresh_view(asset, c)
@@ -136,27 +156,29 @@ class Catalog:
         if not files:
             con.execute(f'DROP VIEW IF EXISTS "{asset}"')
             return
-        file_list = ", ".join("'" + str(p).replace("'", "''") + "'" for p in files)
         con.execute(
             f'CREATE OR REPLACE VIEW "{asset}" AS '
-            f"SELECT * FROM read_parquet([{file_list}], union_by_name = true)"
+            f"SELECT * FROM read_parquet([{_sql_strings(files)}], union_by_name = true)"
         )
 
     def refresh_all_views(self) -> list[str]:
         """Recreate the view of every asset folder in the warehouse; return their names."""
-        names = sorted(p.name for p in self.warehouse.glob("*") if p.is_dir() and _IDENT.match(p.name))
+        names = self._asset_folders()
         with self.connect() as con:
             for name in names:
                 self.refresh_view(name, con)
         return names
 
     def record(self, records: Sequence[LineageRecord], refresh: Sequence[str] = (),
-               defer: bool = False) -> None:
+               defer: bool = False, publish: Callable[[], None] | None = None) -> None:
         """Append lineage rows and refresh the named views, in one short locked connection.
 
         ``defer`` journals the rows without opening DuckDB (they reach the table at the next
         connection); it is for outputs that did not change the warehouse, so no view needs a
-        refresh.
+        refresh. ``publish`` (the rename that makes a new Parquet file visible) runs after the
+        rows are committed and before the views are refreshed: a kill in between leaves a
+        lineage row whose file did not appear (its sha256 matches nothing, so reuse misses), never
+        a visible table without a lineage row.
         """
         if defer and not refresh:
             lines = "".join(json.dumps(asdict(r)) + "\n" for r in records)
@@ -168,15 +190,81 @@ class Catalog:
             return
         with self.connect() as con:
             self._insert(con, records)
+            if publish is not None:
+                publish()
             for asset in refresh:
                 self.refresh_view(asset, con)
 
     def query(self, sql: str) -> pd.DataFrame:
-        """Run SQL on a read-only connection (views are refreshed first) and return a frame."""
+        """Run read-only SQL (``SELECT``, ``EXPLAIN``, ``PIVOT``) and return a frame.
+
+        Nothing is written, and nothing outside the warehouse is read: only read statements are
+        accepted; the database file is opened read-only; every asset's view is a temporary view
+        over the Parquet files on disk now (journalled lineage rows included), and then the
+        connection loses file-system access except to exactly those files
+        (``enable_external_access=false`` with ``allowed_paths``), cannot install or load
+        extensions, and its configuration is locked so the query cannot undo any of it.
+        """
+        statements = duckdb.extract_statements(sql)
+        refused = sorted({s.type.name for s in statements if s.type not in READ_STATEMENTS})
+        if refused:
+            raise ReadOnlyQueryError(
+                f"{', '.join(refused)} statements are refused: the query path is read-only "
+                "(SELECT, EXPLAIN and PIVOT only)")
+        with self.lock:
+            con = self._query_connection()
+            try:
+                return con.execute(sql).fetch_df()
+            finally:
+                con.close()
+
+    def _query_connection(self) -> duckdb.DuckDBPyConnection:
+        """A read-only, sandboxed connection with a temporary view per asset (see ``query``)."""
+        files = {name: parquet_files(self.warehouse / name) for name in self._asset_folders()}
+        files = {name: found for name, found in files.items() if found}
         if self.db_path.exists():
-            self.refresh_all_views()
-        with self.connect(read_only=True) as con:
-            return con.execute(sql).fetch_df()
+            con = duckdb.connect(str(self.db_path), read_only=True, config=QUERY_CONFIG)
+        else:
+            con = duckdb.connect(":memory:", config=QUERY_CONFIG)
+        try:
+            allowed = [str(p) for found in files.values() for p in found]
+            con.execute(f"SET allowed_paths = [{_sql_strings(allowed)}]")
+            con.execute("SET enable_external_access = false")
+            con.execute("SET lock_configuration = true")
+            for name, found in files.items():
+                con.execute(f'CREATE TEMP VIEW "{name}" AS SELECT * FROM '
+                            f"read_parquet([{_sql_strings(found)}], union_by_name = true)")
+            self._pending_lineage_view(con)
+        except BaseException:
+            con.close()
+            raise
+        return con
+
+    def _asset_folders(self) -> list[str]:
+        if not self.warehouse.is_dir():
+            return []
+        return sorted(p.name for p in self.warehouse.iterdir() if p.is_dir() and _IDENT.match(p.name))
+
+    def _pending_lineage_view(self, con: duckdb.DuckDBPyConnection) -> None:
+        """Make journalled lineage rows visible as part of ``lineage`` without writing them."""
+        rows = []
+        if self.pending.exists():
+            for line in self.pending.read_text().splitlines():
+                try:
+                    rows.append(LineageRecord(**json.loads(line)))
+                except (json.JSONDecodeError, TypeError):
+                    continue
+        if not rows:
+            return
+        has_table = con.execute(
+            "SELECT count(*) FROM information_schema.tables WHERE table_name = 'lineage' "
+            "AND table_schema = 'main' AND table_catalog = current_database()").fetchone()[0]
+        con.execute(LINEAGE_DDL.replace("CREATE TABLE IF NOT EXISTS lineage",
+                                        "CREATE TEMP TABLE pending_lineage"))
+        self._insert(con, rows, table="pending_lineage")
+        db = con.execute("SELECT current_database()").fetchone()[0]
+        stored = (f'SELECT * FROM "{db}".main.lineage UNION ALL ' if has_table else "")
+        con.execute(f"CREATE TEMP VIEW lineage AS {stored}SELECT * FROM pending_lineage")
 
     def tables(self) -> list[str]:
         with self.connect(read_only=True) as con:
@@ -184,6 +272,17 @@ class Catalog:
                 "SELECT table_name FROM information_schema.tables ORDER BY table_name"
             ).fetchall()
         return [r[0] for r in rows]
+
+
+def parquet_files(folder: Path) -> list[Path]:
+    """The visible Parquet partitions of one asset folder (``.tmp-*`` and hidden files skipped)."""
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.glob("*.parquet") if not p.name.startswith("."))
+
+
+def _sql_strings(values: Sequence[object]) -> str:
+    return ", ".join("'" + str(v).replace("'", "''") + "'" for v in values)
 
 
 def now() -> float:

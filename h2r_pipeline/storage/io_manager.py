@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from h2r_pipeline.settings import DataPaths, data_root
-from h2r_pipeline.storage.atomic import atomic_path, atomic_write_text, sha256_file
+from h2r_pipeline.storage.atomic import atomic_write_text, publish_file, sha256_file, stage_file
 from h2r_pipeline.storage.catalog import Catalog, LineageRecord
 from h2r_pipeline.storage.names import check_asset_name, check_partition_key
 
@@ -41,12 +42,18 @@ def partition_file(warehouse: Path, asset: str, partition: str | None) -> Path:
 
 def write_table(df: pd.DataFrame, path: Path, partition: str | None) -> str:
     """Write ``df`` (with a ``partition`` column) to ``path`` atomically; return its sha256."""
+    staged = stage_table(df, path, partition)
+    digest = sha256_file(staged)
+    publish_file(staged, path)
+    return digest
+
+
+def stage_table(df: pd.DataFrame, path: Path, partition: str | None) -> Path:
+    """Write ``df`` (with a ``partition`` column) to a hidden temporary file beside ``path``."""
     out = df.copy()
     out["partition"] = partition or UNPARTITIONED
     table = pa.Table.from_pandas(out, preserve_index=False)
-    with atomic_path(path) as tmp:
-        pq.write_table(table, tmp)
-    return sha256_file(path)
+    return stage_file(path, lambda tmp: pq.write_table(table, tmp))
 
 
 def read_table(path: Path) -> pd.DataFrame:
@@ -121,8 +128,32 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         path = partition_file(self.paths.warehouse, asset, partition)
         digest = _reused_digest(obj, path)
         written = digest is None
-        if digest is None:
-            digest = write_table(obj, path, partition)
+        if written:
+            # staged, its lineage row committed, and only then renamed into view
+            staged = stage_table(obj, path, partition)
+            try:
+                digest = sha256_file(staged)
+                self._record(context, asset, partition, path, digest, len(obj),
+                             publish=lambda: publish_file(staged, path))
+            finally:
+                staged.unlink(missing_ok=True)
+        else:
+            self._record(context, asset, partition, path, digest, len(obj), publish=None)
+        context.add_output_metadata(
+            {
+                "path": dg.MetadataValue.path(str(path)),
+                "sha256": digest,
+                "dagster/row_count": len(obj),
+                "duckdb_view": asset,
+                # True when the asset handed back the stored table (unchanged inputs) unwritten
+                "reused": not written,
+            }
+        )
+
+    def _record(self, context: dg.OutputContext, asset: str, partition: str | None, path: Path,
+                digest: str, row_count: int, publish: Callable[[], None] | None) -> None:
+        """Commit the output's lineage rows (the table's and its artifacts'); ``publish`` renames
+        a newly written table into place once they are committed (None: a reused table)."""
         finished = time.time()
 
         inputs = consumed_inputs(context.run_id, context.step_key)
@@ -134,7 +165,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             LineageRecord(
                 run_id=context.run_id, asset=asset, partition=partition, kind="table",
                 code_version=code_version, output_path=str(path), sha256=digest,
-                row_count=len(obj), started_at=started, finished_at=finished,
+                row_count=row_count, started_at=started, finished_at=finished,
                 inputs=inputs, config=config,
             )
         ]
@@ -149,19 +180,15 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             )
         # a reused table is the file already there: no view to refresh, and its lineage rows
         # are journalled rather than paying for a DuckDB connection
-        self.catalog.record(records, refresh=[asset] if written else [], defer=not written)
-        if written:  # a reused table keeps the rows of the run that computed it
+        if publish is None:  # a reused table keeps the latest rows of the run that computed it
+            self.catalog.record(records, defer=True)
+            return
+
+        def publish_with_latest() -> None:
             write_latest(self.paths.warehouse, asset, partition, records)
-        context.add_output_metadata(
-            {
-                "path": dg.MetadataValue.path(str(path)),
-                "sha256": digest,
-                "dagster/row_count": len(obj),
-                "duckdb_view": asset,
-                # True when the asset handed back the stored table (unchanged inputs) unwritten
-                "reused": not written,
-            }
-        )
+            publish()
+
+        self.catalog.record(records, refresh=[asset], publish=publish_with_latest)
 
     def load_input(self, context: dg.InputContext) -> pd.DataFrame:
         asset = self._asset_name(context)

@@ -8,6 +8,8 @@ videos, and leftovers of killed writers. The README's "Reliability" section list
 from __future__ import annotations
 
 import dagster as dg
+import numpy as np
+import pandas as pd
 import pytest
 from conftest import write_moving_square_video
 
@@ -79,13 +81,16 @@ def test_sensor_skips_folders_with_unsafe_names(tmp_path):
     assert sorted(skipped) == sorted(["bad name!", "ünï", "-lead"])
 
 
-def _materialise_batch_assets(root, batch):
+def _materialise_batch_assets(root, batch, extra=(), instance=None):
     from h2r_pipeline.definitions import BATCH_ASSET_MODULES
 
-    instance = dg.DagsterInstance.ephemeral()
-    instance.add_dynamic_partitions(video_batches.name, [batch])  # what the UI dialog does too
+    if instance is None:
+        instance = dg.DagsterInstance.ephemeral()
+    if not instance.has_dynamic_partition(video_batches.name, batch):
+        instance.add_dynamic_partitions(video_batches.name, [batch])  # what the UI dialog does
     return dg.materialize(
-        dg.load_assets_from_modules(BATCH_ASSET_MODULES), partition_key=batch, instance=instance,
+        [*dg.load_assets_from_modules(BATCH_ASSET_MODULES), *extra], partition_key=batch,
+        instance=instance,
         resources={"io_manager": ParquetIOManager(root=str(root)),
                    "paths": H2RPaths(root=str(root)), "profile": H2RProfile(name="smoke")},
         raise_on_error=False,
@@ -120,3 +125,257 @@ def test_cli_synth_refuses_a_batch_name_that_escapes(tmp_path, capsys):
     assert code == 2
     assert "refused" in capsys.readouterr().err
     assert _files_under(tmp_path) == []
+
+
+# --- 3. h2r query is read-only --------------------------------------------------------------
+
+def _warehouse_with_a_table(root):
+    from h2r_pipeline.storage.catalog import Catalog, LineageRecord
+    from h2r_pipeline.storage.io_manager import write_table
+
+    cat = Catalog(root / "h2r.duckdb", root / "warehouse")
+    path = partition_file(cat.warehouse, "keyframes", "b")
+    digest = write_table(pd.DataFrame({"video_id": ["a", "b"]}), path, "b")
+    cat.record([LineageRecord(run_id="r1", asset="keyframes", partition="b", kind="table",
+                              code_version="v", output_path=str(path), sha256=digest, row_count=2,
+                              started_at=1.0, finished_at=2.0)], refresh=["keyframes"])
+    return cat, path
+
+
+def _query(root, sql, capsys):
+    code = cli.main(["--data-root", str(root), "query", sql, "--format", "csv"])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_query_reads_views_and_lineage(tmp_path, capsys):
+    _warehouse_with_a_table(tmp_path)
+    code, out, _ = _query(tmp_path, "SELECT count(*) AS n FROM keyframes", capsys)
+    assert code == 0 and out.split() == ["n", "2"]
+    code, out, _ = _query(tmp_path, "SELECT run_id FROM lineage", capsys)
+    assert code == 0 and out.split() == ["run_id", "r1"]
+    code, out, _ = _query(tmp_path, "PIVOT keyframes ON video_id USING count(*)", capsys)
+    assert code == 0 and out.split()[0] == "partition,a,b"
+
+
+@pytest.mark.parametrize("sql", [
+    "COPY (SELECT 'pwned' AS video_id) TO '{table}' (FORMAT parquet)",
+    "COPY (SELECT 'pwned' AS video_id) TO '{table}' (FORMAT parquet, USE_TMP_FILE false)",
+    "SELECT 1; COPY (SELECT 'pwned' AS video_id) TO '{table}' (FORMAT parquet)",
+    "EXPORT DATABASE '{root}/export'",
+    "DROP TABLE lineage",
+    "DELETE FROM lineage",
+    "CREATE TABLE t AS SELECT 1",
+    "INSTALL httpfs",
+    "LOAD httpfs",
+    "SET enable_external_access = true",
+    "ATTACH '{root}/other.duckdb' (READ_WRITE)",
+    "CALL pragma_version()",
+])
+def test_query_refuses_statements_that_write_or_reconfigure(tmp_path, capsys, sql):
+    cat, table = _warehouse_with_a_table(tmp_path)
+    import duckdb
+
+    other = duckdb.connect(str(tmp_path / "other.duckdb"))
+    other.execute("CREATE TABLE keep AS SELECT 1 AS x")
+    other.close()
+    before = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    code, _, err = _query(tmp_path, sql.format(table=table, root=tmp_path), capsys)
+    assert code == 1 and "refused" in err and "read-only" in err
+    after = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    assert after == before
+    con = duckdb.connect(str(tmp_path / "other.duckdb"), read_only=True)
+    assert con.execute("SELECT x FROM keep").fetchall() == [(1,)]
+    con.close()
+
+
+@pytest.mark.parametrize("sql", [
+    "SELECT * FROM read_csv('/etc/passwd')",
+    "SELECT * FROM read_text('/etc/passwd')",
+    "SELECT * FROM glob('/root/*')",
+    "SELECT * FROM glob('{root}/*')",
+    "SELECT * FROM read_blob('{root}/other.parquet')",
+    "SELECT * FROM read_blob('{root}/h2r.duckdb.lock')",
+    "SELECT * FROM read_parquet('{root}/warehouse/keyframes/../../other.parquet')",
+    "SELECT * FROM 'https://example.com/x.parquet'",
+])
+def test_query_cannot_read_outside_the_warehouse_views(tmp_path, capsys, sql):
+    _warehouse_with_a_table(tmp_path)
+    pd.DataFrame({"secret": [1]}).to_parquet(tmp_path / "other.parquet")
+    code, out, err = _query(tmp_path, sql.format(root=tmp_path), capsys)
+    assert code == 1, out[:300]
+    assert "disabled" in err or "Permission" in err
+
+
+def test_a_read_only_catalog_connection_stays_read_only_with_a_journal(tmp_path):
+    import duckdb
+
+    from h2r_pipeline.storage.catalog import LineageRecord
+
+    cat, path = _warehouse_with_a_table(tmp_path)
+    cat.record([LineageRecord(run_id="r2", asset="keyframes", partition="b", kind="table",
+                              code_version="v", output_path=str(path), sha256="x", row_count=2,
+                              started_at=3.0, finished_at=4.0)], defer=True)
+    assert cat.pending.exists()
+    with cat.connect(read_only=True) as con, pytest.raises(duckdb.Error, match="read-only"):
+        con.execute("DELETE FROM lineage")
+    assert cat.pending.exists()
+    assert sorted(cat.query("SELECT run_id FROM lineage")["run_id"]) == ["r1", "r2"]
+
+
+# --- 2. caches key on content -------------------------------------------------------------
+
+def test_a_replaced_video_of_the_same_length_gets_its_own_keyframes_and_crops(tmp_path):
+    import shutil
+
+    import cv2
+    import numpy as np
+    from robustness_checks import write_batch
+
+    from h2r_pipeline.defs.objects import hand_object_crops
+    from h2r_pipeline.video_understanding import hoi
+
+    root, batch = tmp_path / "data", "swap"
+    write_batch(root / "raw" / batch, n_videos=2, n_frames=24)
+    instance = dg.DagsterInstance.ephemeral()
+    assert _materialise_batch_assets(root, batch, [hand_object_crops], instance).success
+    shutil.copyfile(root / "raw" / batch / "v001.mp4", root / "raw" / batch / "v000.mp4")
+    result = _materialise_batch_assets(root, batch, [hand_object_crops], instance)
+    assert result.success
+    for asset in ("keyframes", "hand_object_crops"):
+        meta = result.asset_materializations_for_node(asset)[0].metadata
+        assert meta["reused"].value is False, f"{asset}: the stored table was reused"
+
+    kf = pd.read_parquet(partition_file(root / "warehouse", "keyframes", batch))
+    kf = kf[kf["video_id"] == "v000"]
+    assert len(kf)
+    for row in kf.itertuples():  # each keyframe is the new clip's frame, not the old video's
+        diff = np.abs(cv2.imread(row.path).astype(int) - cv2.imread(row.clip_frame_path).astype(int))
+        assert diff.max() == 0, f"{row.path}: differs from its clip frame by {diff.mean():.1f}"
+    crops = pd.read_parquet(partition_file(root / "warehouse", "hand_object_crops", batch))
+    crops = crops[crops["video_id"] == "v000"]
+    clips = pd.read_parquet(partition_file(root / "warehouse", "downsampled_clips", batch))
+    frame_of = dict(zip(clips[clips["video_id"] == "v000"]["frame_index"],
+                        clips[clips["video_id"] == "v000"]["path"], strict=True))
+    assert len(crops)
+    for row in crops.itertuples():
+        want = hoi.crop(cv2.imread(frame_of[row.frame_index]), (row.x1, row.y1, row.x2, row.y2))
+        assert np.array_equal(cv2.imread(row.crop_path), want), f"{row.crop_path}: stale crop"
+
+
+def test_cached_keyframe_rows_round_trip_exactly(tmp_path):
+    from h2r_pipeline.storage.artifacts import read_records, write_records
+
+    rows = [{"timestamp": 1 / 3, "score": 0.1 + 0.2, "n": np.int64(3), "x": np.float32(0.7)}]
+    write_records(tmp_path / "r.json", rows)
+    back = read_records(tmp_path / "r.json")
+    assert back[0]["timestamp"] == 1 / 3 and back[0]["score"] == 0.1 + 0.2
+    assert back[0]["n"] == 3 and back[0]["x"] == float(np.float32(0.7))
+
+
+def test_a_resumed_keyframes_run_writes_the_same_table(tmp_path):
+    """The cache hit path (rows read back from keyframes.json) gives the table bit for bit."""
+    import os
+
+    from robustness_checks import write_batch
+
+    from h2r_pipeline.storage.atomic import sha256_file
+
+    root, batch = tmp_path / "data", "resume"
+    write_batch(root / "raw" / batch, n_videos=2, n_frames=24)
+    assert _materialise_batch_assets(root, batch).success
+    table = partition_file(root / "warehouse", "keyframes", batch)
+    first = sha256_file(table)
+    os.environ["H2R_RECOMPUTE"] = "keyframes"  # the table is recomputed from the folder caches
+    try:
+        result = _materialise_batch_assets(root, batch)
+    finally:
+        del os.environ["H2R_RECOMPUTE"]
+    assert result.success
+    assert result.asset_materializations_for_node("keyframes")[0].metadata["reused"].value is False
+    assert sha256_file(table) == first
+
+
+# --- 6. kills and leftovers -----------------------------------------------------------------
+
+class _Killed(Exception):
+    """Stands for SIGKILL at a chosen point of the IO manager's write."""
+
+
+def _lineage_of(root):
+    from h2r_pipeline.storage.catalog import Catalog
+
+    return Catalog(root / "h2r.duckdb", root / "warehouse").query(
+        "SELECT asset, partition, sha256 FROM lineage WHERE kind = 'table'")
+
+
+@pytest.mark.parametrize("when", ["before_rename", "after_rename"])
+def test_a_kill_around_the_parquet_rename_never_shows_a_table_without_lineage(
+        tmp_path, monkeypatch, when):
+    from h2r_pipeline.storage import io_manager
+    from h2r_pipeline.storage.atomic import sha256_file
+
+    real_publish = io_manager.publish_file
+
+    def killed(staged, target):
+        if when == "after_rename":
+            real_publish(staged, target)
+        raise _Killed(when)
+
+    @dg.asset
+    def things() -> pd.DataFrame:
+        return pd.DataFrame({"x": [1, 2, 3]})
+
+    monkeypatch.setattr(io_manager, "publish_file", killed)
+    result = dg.materialize([things], resources={"io_manager": ParquetIOManager(root=str(tmp_path))},
+                            raise_on_error=False)
+    assert not result.success
+    path = partition_file(tmp_path / "warehouse", "things", None)
+    lineage = _lineage_of(tmp_path)
+    assert lineage["asset"].tolist() == ["things"]  # committed before the rename
+    if when == "before_rename":
+        assert not path.exists()
+        with pytest.raises(Exception, match="things"):
+            cli_catalog_query(tmp_path, "SELECT * FROM things")
+    else:  # the visible table has its lineage row, and h2r query shows both
+        assert lineage["sha256"].tolist() == [sha256_file(path)]
+        assert cli_catalog_query(tmp_path, "SELECT sum(x) AS s FROM things")["s"].tolist() == [6]
+    assert not [p for p in (tmp_path / "warehouse").rglob(".tmp-*")]
+
+
+def cli_catalog_query(root, sql):
+    from h2r_pipeline.storage.catalog import Catalog
+
+    return Catalog(root / "h2r.duckdb", root / "warehouse").query(sql)
+
+
+def test_stale_temporaries_of_killed_writers_are_removed_by_the_next_writer(tmp_path):
+    import os
+    import time
+
+    from h2r_pipeline.storage.artifacts import atomic_dir
+    from h2r_pipeline.storage.io_manager import write_table
+
+    folder = tmp_path / "artifacts" / "keyframes" / "b"
+    warehouse = tmp_path / "warehouse" / "keyframes"
+    old = time.time() - 2 * 3600
+    stale = [folder / ".tmp-v000-abc", folder / ".tmp-old-v001-12", folder / ".tmp-v002.lock",
+             warehouse / ".tmp-xyz.parquet"]
+    fresh = [folder / ".tmp-v003-live", warehouse / ".tmp-live.parquet"]
+    for p in stale + fresh:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        if p.suffix in (".lock", ".parquet"):
+            p.write_bytes(b"x" * 100)
+        else:
+            p.mkdir()
+            (p / "000001.png").write_bytes(b"x" * 1000)
+            os.utime(p / "000001.png", (old, old))
+    for p in stale:
+        os.utime(p, (old, old))
+    with atomic_dir(folder / "v009", "k") as tmp:
+        (tmp / "a.txt").write_text("a")
+    write_table(pd.DataFrame({"x": [1]}), warehouse / "b.parquet", "b")
+    assert [p for p in stale if p.exists()] == []
+    assert all(p.exists() for p in fresh)  # maybe another run's work in progress
+    # one swap lock per folder, not a lock file per item
+    assert sorted(p.name for p in folder.iterdir() if p.name.endswith(".lock")) == [".swap.lock"]

@@ -37,7 +37,11 @@ def test_deferred_lineage_rows_reach_the_table_at_the_next_connection(tmp_path):
         fh.write('{"run_id": "cut sho')  # a writer killed mid-line
     df = cat.query("SELECT run_id, asset, inputs FROM lineage")
     assert df["run_id"].tolist() == ["r1"] and '"up"' in df["inputs"].iloc[0]
+    assert cat.pending.exists() and not cat.db_path.exists()  # a query writes nothing
+    with cat.connect():  # the next writer moves them into the table
+        pass
     assert not cat.pending.exists()
+    assert cat.query("SELECT run_id FROM lineage")["run_id"].tolist() == ["r1"]
 
 
 def test_latest_stored_reads_the_copy_beside_the_table_or_else_the_lineage_table(tmp_path):
