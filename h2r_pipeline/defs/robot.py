@@ -69,7 +69,7 @@ def _policy_card(context, paths: H2RPaths, profile: str, action: str, algorithm:
         context.log.info(f"{algorithm}/{action}: reusing committed policy {committed}")
     else:
         name = params.configuration if algorithm == "td3" else "paper"
-        config = training.default_config(algorithm, name)
+        config, name = _training_config(training, profile, algorithm, name)
         steps = params.total_steps or training.profile_steps(profile, action)
         key = cache_key(config=training.config_to_dict(config), steps=steps, seed=params.seed,
                         code=RL_VERSION)
@@ -99,6 +99,15 @@ def _policy_card(context, paths: H2RPaths, profile: str, action: str, algorithm:
         meta["training_curve"] = image_metadata(png)
         meta.update(file_artifact_metadata([png]))
     return card, meta
+
+
+def _training_config(training, profile: str, algorithm: str, name: str):
+    """(configuration, its name): the smoke profile trains its small one (a few
+    demonstrations, small nets: ``training.profile_config``) whatever the named one; the
+    other profiles train the named one."""
+    if profile == "smoke":
+        return training.profile_config("smoke", algorithm), "smoke"
+    return training.default_config(algorithm, name), name
 
 
 @dg.asset(partitions_def=robot_actions, group_name=GROUP_ROBOT, code_version=RL_VERSION)

@@ -43,6 +43,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from h2r_pipeline.robot_imitation import checkpoints
 from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy, PrivilegedObservation
 from h2r_pipeline.robot_imitation.normalization import WelfordNormalize
 from h2r_pipeline.storage.atomic import (  # noqa: F401  (atomic_write_bytes re-exported)
@@ -84,8 +85,12 @@ class CommonConfig:
     anneal_reward: bool = True
     #: steps over which the annealing runs (None: the run's total steps)
     reward_anneal_steps: int | None = None
-    #: checkpoint and curve flush every this many steps (0: only at the end)
+    #: checkpoint and curve flush every this many steps (0: only at the end), and at least
+    #: four times per run (``_Runner.checkpoint_every``)
     checkpoint_every: int = 10_000
+    #: also checkpoint (every phase: demonstrations, behaviour cloning, TD3) when this many
+    #: seconds passed since the last save; 0 ties checkpoints to the phase length alone
+    checkpoint_seconds: float = 60.0
     #: keep the replay buffer in checkpoints when it is at most this many MB
     replay_buffer_checkpoint_mb: float = 300.0
     #: call ``progress`` every this many steps
@@ -886,8 +891,8 @@ class _TrainingCallback(BaseCallback):
         if steps - self.last_log >= r.config.log_every:
             self.last_log = steps
             r.report()
-        every = r.config.checkpoint_every
-        if every and steps // every > self.last_ckpt // every:
+        every = r.checkpoint_every()
+        if every and (steps // every > self.last_ckpt // every or r.phases.clock_due()):
             self.last_ckpt = steps
             self.checkpoint_due = True
         if self.stop_pending:
@@ -936,6 +941,8 @@ class _Runner:
         self._cpu0, self._cpu_start = 0.0, time.process_time()
         self.resumed_from: int | None = None
         self._normalizer_frozen = False
+        #: mid-phase checkpoints of demonstrations and behaviour cloning
+        self.phases = checkpoints.PhaseStore(out_dir, every_s=config.checkpoint_seconds)
 
     def seconds(self) -> float:
         return self._seconds0 + time.perf_counter() - self._t0
@@ -1007,7 +1014,14 @@ class _Runner:
             "success_rate": float(np.mean([r["is_success"] for r in recent])) if recent else math.nan,
             "seconds": round(self.seconds(), 2), "cpu_seconds": round(self.cpu_seconds(), 2)})
 
+    def checkpoint_every(self) -> int:
+        """TD3-phase steps between checkpoints: the config's, but at least four per run (a
+        short run would otherwise checkpoint only at its end); 0 keeps "only at the end"."""
+        every = self.config.checkpoint_every
+        return min(every, checkpoints.phase_cadence(self.total_steps, saves=4)) if every else 0
+
     def checkpoint(self) -> Path:
+        self.phases.mark_saved()  # the clock cadence counts from any save
         self.state.seconds = self.seconds()
         self.state.cpu_seconds = self.cpu_seconds()
         return _save_checkpoint(self.out_dir, self.model, self.venv, self.state, self.curve,
@@ -1026,13 +1040,7 @@ class _Runner:
         demo_kwargs = dict(self.env_kwargs)
         if demo_tau is not None:
             demo_kwargs["tau_d"] = demo_tau
-        if noise > 0:
-            demos = [planner_rollouts(None, None, self.action, n_demo, self.seed + 10_000,
-                                      demo_kwargs, self.env_factory, noise=noise,
-                                      noise_seed=self.seed)]
-        else:
-            demos = collect_planner_demonstrations(self.action, n_demo, self.seed + 10_000,
-                                                   demo_kwargs, self.env_factory)
+        demos = self._demonstrations(n_demo, noise, demo_kwargs)
         norm = self._warm_normalizer(demos)
         obs = normalize_with(norm, np.concatenate([d["obs"] for d in demos]))
         nxt = normalize_with(norm, np.concatenate([d["next_obs"] for d in demos]))
@@ -1042,11 +1050,12 @@ class _Runner:
         term = np.concatenate([d["terminated"] for d in demos]).astype(bool)
         trunc = np.concatenate([d["truncated"] for d in demos]).astype(bool)
         if noise > 0:
-            self.report_stage("demonstrations", demos[0])
+            self.report_stage("demonstrations", _merge_rollouts(demos))
         add_transitions(self.model, obs, nxt, executed, rew, term, trunc)
         self.state.demo_transitions = len(obs)
         if isinstance(cfg, TD3Config) and cfg.bc_updates > 0:
-            behaviour_clone(self.model, obs, act, cfg.bc_updates, cfg.bc_learning_rate, self.seed)
+            behaviour_clone(self.model, obs, act, cfg.bc_updates, cfg.bc_learning_rate, self.seed,
+                            progress=checkpoints.BCProgress(self.phases, cfg.bc_updates))
             for k in range(cfg.dagger_rounds):
                 batch = planner_rollouts(self.model, norm, self.action, cfg.dagger_episodes,
                                          self.seed + 20_000 + k * cfg.dagger_episodes,
@@ -1071,6 +1080,18 @@ class _Runner:
         if cfg.freeze_normalizer_after == 0:
             self.freeze_normalizer()
         self.state.bc_done = True
+
+    def _demonstrations(self, n_demo: int, noise: float,
+                        demo_kwargs: dict[str, Any]) -> list[dict[str, np.ndarray]]:
+        """The planner's demonstrations, collected in resumable chunks (``checkpoints``)."""
+        def collect(first: int, n: int, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
+            if noise > 0:
+                return [planner_rollouts(None, None, self.action, n, self.seed + 10_000 + first,
+                                         demo_kwargs, self.env_factory, noise=noise, rng=rng)]
+            return collect_planner_demonstrations(self.action, n, self.seed + 10_000 + first,
+                                                  demo_kwargs, self.env_factory)
+
+        return checkpoints.resumable_demonstrations(self.phases, n_demo, self.seed, collect)
 
     def report_stage(self, stage: str, batch: dict[str, Any]) -> None:
         if self.progress is not None:
@@ -1122,6 +1143,7 @@ class _Runner:
         curve_path = self.out_dir / "curve.csv"
         _write_curve(curve_path, self.curve)
         self.venv.close()
+        self.phases.clear()  # the step checkpoint and the policy now hold everything
         return TrainResult(self.action, self.algorithm, self.out_dir / "policy", ckpt, curve_path,
                            self.state.steps, self.state.episodes, self.seconds(),
                            self.resumed_from, config_to_dict(self.config))
@@ -1206,7 +1228,8 @@ def planner_rollouts(model: BaseAlgorithm | None, normalizer: dict[str, Any] | N
                      action: str, n_episodes: int, seed: int,
                      env_kwargs: dict[str, Any] | None = None,
                      env_factory: EnvFactory | None = None, noise: float = 0.0,
-                     noise_seed: int = 0, beta: float = 0.0) -> dict[str, np.ndarray]:
+                     noise_seed: int = 0, beta: float = 0.0,
+                     rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
     """Episodes in which every visited state is labelled with the scripted planner's action.
 
     With ``model`` (DAgger, Ross et al. 2011) its deterministic actor drives, except that the
@@ -1219,7 +1242,8 @@ def planner_rollouts(model: BaseAlgorithm | None, normalizer: dict[str, Any] | N
 
     env = env_factory() if env_factory is not None else make_env(action, **(env_kwargs or {}))
     actor = model.policy.actor if model is not None else None  # type: ignore[attr-defined]
-    rng = np.random.default_rng(noise_seed)
+    # a caller collecting in resumable chunks passes one generator through all of them
+    rng = rng if rng is not None else np.random.default_rng(noise_seed)
     keys = ("obs", "next_obs", "action", "reward", "terminated", "truncated", "label")
     out: dict[str, list] = {k: [] for k in keys}
     returns, successes = [], []
@@ -1256,6 +1280,11 @@ def planner_rollouts(model: BaseAlgorithm | None, normalizer: dict[str, Any] | N
     return batch
 
 
+def _merge_rollouts(batches: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Chunks of ``planner_rollouts`` as one batch."""
+    return {k: np.concatenate([b[k] for b in batches]) for k in batches[0]}
+
+
 def add_transitions(model: OffPolicyAlgorithm, obs: np.ndarray, next_obs: np.ndarray,
                     actions: np.ndarray, rewards: np.ndarray, terminated: np.ndarray,
                     truncated: np.ndarray) -> int:
@@ -1273,21 +1302,26 @@ def add_transitions(model: OffPolicyAlgorithm, obs: np.ndarray, next_obs: np.nda
 
 
 def behaviour_clone(model: BaseAlgorithm, obs: np.ndarray, actions: np.ndarray, updates: int,
-                    lr: float, seed: int, batch_size: int = 256) -> float:
+                    lr: float, seed: int, batch_size: int = 256,
+                    progress: checkpoints.BCProgress | None = None) -> float:
     """Fit the actor (and its target) to demonstration actions by MSE with ``updates`` Adam
-    steps on random minibatches; returns the last loss."""
+    steps on random minibatches; returns the last loss. With ``progress`` the loop resumes
+    from, and saves to, its mid-phase checkpoint."""
     actor = model.policy.actor  # type: ignore[attr-defined]
     gen = th.Generator().manual_seed(seed)
     x = th.as_tensor(obs, dtype=th.float32, device=model.device)
     y = th.as_tensor(actions, dtype=th.float32, device=model.device)
     opt = th.optim.Adam(actor.parameters(), lr=lr)
     loss = th.tensor(0.0)
-    for _ in range(updates):
+    start = progress.restore(actor, opt, gen) if progress is not None else 0
+    for done in range(start + 1, updates + 1):
         b = th.randint(0, len(x), (min(batch_size, len(x)),), generator=gen)
         loss = th.nn.functional.mse_loss(actor(x[b]), y[b])
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if progress is not None:
+            progress.after_update(done, actor, opt, gen)
     model.policy.actor_target.load_state_dict(actor.state_dict())  # type: ignore[attr-defined]
     return float(loss.item())
 

@@ -19,7 +19,9 @@ SMALL_ENV = {"n_objects": 19, "max_steps": 40}
 
 def tiny_config(algorithm: str, **overrides):
     cfg = T.default_config(algorithm)
-    kw: dict = {"net_arch": (16, 16), "checkpoint_every": 100, "log_every": 50}
+    # checkpoints at fixed steps only (no wall-clock cadence): the tests name the steps
+    kw: dict = {"net_arch": (16, 16), "checkpoint_every": 100, "log_every": 50,
+                "checkpoint_seconds": 0.0}
     if algorithm in ("td3", "ddpg", "sac"):
         kw.update(learning_starts=50, buffer_size=2_000, batch_size=16)
     else:

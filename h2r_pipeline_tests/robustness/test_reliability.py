@@ -7,6 +7,8 @@ videos, and leftovers of killed writers. The README's "Reliability" section list
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import dagster as dg
 import numpy as np
 import pandas as pd
@@ -379,3 +381,115 @@ def test_stale_temporaries_of_killed_writers_are_removed_by_the_next_writer(tmp_
     assert all(p.exists() for p in fresh)  # maybe another run's work in progress
     # one swap lock per folder, not a lock file per item
     assert sorted(p.name for p in folder.iterdir() if p.name.endswith(".lock")) == [".swap.lock"]
+
+
+# --- 4. training killed in each phase resumes mid-phase -------------------------------------
+
+TRAIN_KILLED = Path(__file__).with_name("train_killed.py")
+SMALL_ENV = {"n_objects": 19, "max_steps": 40}
+
+
+def _rl_config():
+    from dataclasses import replace
+
+    from h2r_pipeline.robot_imitation import training as T
+
+    return replace(T.default_config("td3"), net_arch=(16, 16), checkpoint_every=40,
+                   log_every=50, learning_starts=50, buffer_size=2_000, batch_size=16,
+                   demo_episodes=4, demo_noise=0.1, bc_updates=40, critic_warmup_updates=10,
+                   checkpoint_seconds=0.0)
+
+
+def _train(out, monkeypatch=None):
+    from h2r_pipeline.robot_imitation import training as T
+
+    return T.train_policy("reach", "td3", _rl_config(), out, seed=0, total_steps=120,
+                          env_kwargs=SMALL_ENV)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_phases(tmp_path_factory):
+    """The demonstrations and behaviour-cloned actor of an uninterrupted run."""
+    from h2r_pipeline.robot_imitation import checkpoints
+
+    out = tmp_path_factory.mktemp("rl_reference")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(checkpoints.PhaseStore, "clear", lambda self: None)
+        _train(out)
+    store = checkpoints.PhaseStore(out)
+    return store.load("demonstrations"), store.load("behaviour_cloning")
+
+
+def _killed_run(out, phase, nth):
+    import json
+    import subprocess
+    import sys
+
+    from h2r_pipeline.robot_imitation import training as T
+
+    proc = subprocess.run(
+        [sys.executable, str(TRAIN_KILLED), str(out), json.dumps(T.config_to_dict(_rl_config())),
+         phase, str(nth)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == -9, f"not killed (exit {proc.returncode}):\n{proc.stderr[-3000:]}"
+
+
+@pytest.mark.parametrize("phase,nth,done", [("demonstrations", 2, 2),
+                                            ("behaviour_cloning", 2, 8)])
+def test_training_killed_in_a_pre_td3_phase_resumes_mid_phase_and_matches(
+        tmp_path, monkeypatch, uninterrupted_phases, phase, nth, done):
+    from h2r_pipeline.robot_imitation import checkpoints
+
+    _killed_run(tmp_path, phase, nth)
+    store = checkpoints.PhaseStore(tmp_path)
+    saved = store.load(phase)
+    assert saved["done"] == done  # killed right after that save, mid-phase
+    assert not (tmp_path / "policy").exists()
+
+    loaded = {}
+    real_load = checkpoints.PhaseStore.load
+
+    def recording_load(self, name):
+        state = real_load(self, name)
+        loaded.setdefault(name, None if state is None else state["done"])
+        return state
+
+    monkeypatch.setattr(checkpoints.PhaseStore, "load", recording_load)
+    monkeypatch.setattr(checkpoints.PhaseStore, "clear", lambda self: None)
+    result = _train(tmp_path)
+    assert loaded[phase] == done  # resumed where it was killed, not from the start
+    assert result.steps == 120 and (tmp_path / "policy").is_dir()
+
+    demos, bc = store.load("demonstrations"), store.load("behaviour_cloning")
+    ref_demos, ref_bc = uninterrupted_phases
+    assert len(demos["demos"]) == len(ref_demos["demos"])
+    for got, want in zip(demos["demos"], ref_demos["demos"], strict=True):
+        for key in ("obs", "action", "reward"):
+            assert np.array_equal(got[key], want[key]), f"demonstration {key} differs"
+    assert bc["done"] == ref_bc["done"] == 40
+    for name, tensor in bc["actor"].items():
+        assert (tensor == ref_bc["actor"][name]).all(), f"behaviour-cloned {name} differs"
+
+
+def test_training_killed_in_the_td3_phase_resumes_from_its_step_checkpoint(tmp_path):
+    import json
+
+    from h2r_pipeline.robot_imitation import training as T
+
+    _killed_run(tmp_path, "td3", 1)
+    ckpt = T.latest_checkpoint(tmp_path)
+    assert ckpt is not None
+    at_kill = json.loads((ckpt / "state.json").read_text())["steps"]
+    assert 0 < at_kill < 120  # a short run checkpoints before its end (4 per run at least)
+    result = _train(tmp_path)
+    assert result.resumed_from_steps == at_kill and result.steps == 120
+
+
+def test_td3_policies_trains_the_smoke_configuration_under_the_smoke_profile():
+    from h2r_pipeline.defs.robot import _training_config
+    from h2r_pipeline.robot_imitation import training as T
+
+    config, name = _training_config(T, "smoke", "td3", "fast")
+    assert name == "smoke" and config == T.profile_config("smoke", "td3")
+    assert config.demo_episodes <= 3 and config.bc_updates <= 200
+    config, name = _training_config(T, "quick", "td3", "fast")
+    assert name == "fast" and config == T.TD3Config.fast()
