@@ -61,6 +61,10 @@ VIDEO_REASONS: dict[str, str] = {
 }
 
 
+#: a stream time stamp this close to the constant-rate grid ``index / fps`` is taken as on it
+GRID_SNAP_S = 0.0015
+
+
 @dataclass(frozen=True)
 class VideoLimits:
     """What ``probe_video`` accepts. Sizes are in pixels, orientation-free (portrait is fine)."""
@@ -221,12 +225,19 @@ def _check_resolution(path: str, width: int, height: int, limits: VideoLimits) -
 
 def _count_decodable(path: str) -> int:
     """Frames that decode from the start, on a fresh capture (grab only: no colour conversion)."""
+    return _decodable_extent(path)[0]
+
+
+def _decodable_extent(path: str) -> tuple[int, float]:
+    """(frames that decode from the start, the stream time stamp of the last one in seconds)."""
     cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
     try:
-        n = 0
+        n, first, last = 0, None, 0.0
         while cap.grab():
             n += 1
-        return n
+            last = float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
+            first = last if first is None else first
+        return n, last - (first or 0.0)
     finally:
         cap.release()
 
@@ -278,11 +289,18 @@ def probe_video(path: str | os.PathLike[str], limits: VideoLimits = VideoLimits(
             cap.set(cv2.CAP_PROP_POS_FRAMES, probe_at)
             ok, _ = cap.read()
             if not ok:
-                decodable = _count_decodable(path)
-                if decodable < frame_count * (1.0 - limits.truncation_tolerance):
+                decodable, last_s = _decodable_extent(path)
+                # a variable-frame-rate file: the header's count is its duration times the
+                # highest rate, so fewer frames decode, but they reach the end of the duration
+                header_s = frame_count / fps
+                reaches_end = last_s + 1.0 / fps >= header_s * (1.0 - limits.truncation_tolerance)
+                if decodable < frame_count * (1.0 - limits.truncation_tolerance) and not reaches_end:
                     raise VideoError(path, "truncated",
                                      f"header promises {frame_count} frames but decoding "
-                                     f"stops after {decodable}")
+                                     f"stops after {decodable} (at {last_s:.2f} s of "
+                                     f"{header_s:.2f} s)")
+                if decodable < frame_count:
+                    fps = decodable / max(last_s + 1.0 / fps, 1e-9)  # the mean rate
                 frame_count = decodable
         if frame_count < limits.min_frames:
             raise VideoError(path, "too_few_frames",
@@ -303,8 +321,10 @@ def probe_video(path: str | os.PathLike[str], limits: VideoLimits = VideoLimits(
 def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[int, float, np.ndarray]]:
     """Stream ``(index, timestamp_s, BGR frame)``; holds one frame at a time.
 
-    Timestamps are ``index / fps`` from the header (constant frame rate), which is exact for the
-    files this pipeline writes and avoids the jitter of container time stamps.
+    Timestamps come from the stream (each frame's presentation time, from the first frame's),
+    so a variable-frame-rate phone video is timed as recorded. A time stamp within
+    ``GRID_SNAP_S`` of ``index / fps`` is snapped to it: constant-rate files keep exact times
+    instead of the container's rounded ones (Matroska stores milliseconds).
     """
     path = str(path)
     cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
@@ -314,12 +334,17 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[int, float, np.n
         fps = float(cap.get(cv2.CAP_PROP_FPS))
         if not math.isfinite(fps) or fps <= 0:
             raise VideoError(path, "bad_fps", f"frame rate {fps:g} cannot time the frames")
-        index = 0
+        index, first = 0, None
         while True:
             ok, frame = cap.read()
             if not ok:
                 return
-            yield index, index / fps, frame
+            stamp = float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
+            first = stamp if first is None else first
+            ts = stamp - first
+            if not math.isfinite(ts) or abs(ts - index / fps) <= GRID_SNAP_S:
+                ts = index / fps
+            yield index, ts, frame
             index += 1
     finally:
         cap.release()

@@ -88,7 +88,8 @@ def test_killed_training_resumes_from_last_checkpoint_with_its_step_count(tmp_pa
 
 
 def test_resume_restores_replay_buffer_and_frozen_normaliser(tmp_path):
-    cfg = tiny_config("td3", freeze_normalizer_after=60)
+    # every 50 steps: a 300-step run checkpoints at least every 75 (four per run)
+    cfg = tiny_config("td3", freeze_normalizer_after=60, checkpoint_every=50)
     T.train_policy("reach", "td3", cfg, tmp_path, seed=0, total_steps=300,
                    env_kwargs=SMALL_ENV, stop_after_steps=100)
     ckpt = T.latest_checkpoint(tmp_path)

@@ -493,3 +493,36 @@ def test_td3_policies_trains_the_smoke_configuration_under_the_smoke_profile():
     assert config.demo_episodes <= 3 and config.bc_updates <= 200
     config, name = _training_config(T, "quick", "td3", "fast")
     assert name == "fast" and config == T.TD3Config.fast()
+
+
+# --- 5. variable-frame-rate videos --------------------------------------------------------
+
+@pytest.mark.parametrize("suffix", [".mkv", ".mp4"])
+def test_a_variable_frame_rate_video_is_accepted_and_timed_from_its_stream(tmp_path, suffix):
+    from vfr_videos import write_vfr_video
+
+    from h2r_pipeline.video_understanding.video_io import iter_frames, probe_video
+
+    path = tmp_path / f"vfr{suffix}"
+    want = write_vfr_video(path, n_frames=45)
+    info = probe_video(path)  # the .mkv was rejected as truncated (header promised 91 frames)
+    assert info.frame_count == 45
+    assert abs(info.duration_s - (want[-1] + 0.1)) < 0.15
+    got = list(iter_frames(path))
+    assert len(got) == 45
+    for (index, ts, frame), expected in zip(got, want, strict=True):
+        assert abs(ts - expected) < 0.001, f"frame {index}: {ts:.4f} s, recorded {expected:.4f} s"
+        assert abs(int(frame[0, 0, 0]) - (4 * index + 10)) <= 6  # the frame's own content
+
+
+def test_a_truly_truncated_matroska_file_is_still_rejected(tmp_path):
+    from vfr_videos import write_vfr_video
+
+    from h2r_pipeline.video_understanding.video_io import VideoError, probe_video
+
+    path = tmp_path / "cut.mkv"
+    write_vfr_video(path, n_frames=45)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(VideoError, match="truncated"):
+        probe_video(path)
