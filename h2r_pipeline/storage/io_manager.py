@@ -22,7 +22,7 @@ import pyarrow.parquet as pq
 from h2r_pipeline.settings import DataPaths, data_root
 from h2r_pipeline.storage.atomic import atomic_write_text, publish_file, sha256_file, stage_file
 from h2r_pipeline.storage.catalog import Catalog, LineageRecord
-from h2r_pipeline.storage.names import check_asset_name, check_partition_key
+from h2r_pipeline.storage.names import UnsafeNameError, check_asset_name, check_partition_key
 
 UNPARTITIONED = "_all"
 # inputs consumed per (run, step), so the output's lineage row can name them (kept for every
@@ -203,9 +203,15 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             len(keys) == 1 and context.has_partition_key and keys[0] == context.partition_key
         )
         fan_in = context.has_asset_partitions and not same_partition
-        frames, consumed, missing = [], [], []
+        frames, consumed, missing, unsafe = [], [], [], []
         for key in keys:
-            path = partition_file(warehouse, asset, key)
+            try:
+                path = partition_file(warehouse, asset, key)
+            except UnsafeNameError:
+                if not fan_in:
+                    raise
+                unsafe.append(key)  # a partition added by hand with a name no path may have
+                continue
             if not path.exists():
                 if fan_in:
                     missing.append(key)
@@ -219,6 +225,9 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         step_key = context.step_context.step.key if context.step_context is not None else ""
         run_id = context.step_context.run_id if context.step_context is not None else ""
         add_consumed(run_id, step_key, consumed)
+        if unsafe:
+            context.log.warning(f"{asset}: skipping {len(unsafe)} partition(s) whose names are "
+                                "refused as paths: " + ", ".join(map(repr, unsafe[:10])))
         if missing:
             context.log.warning(
                 f"{asset}: skipping {len(missing)} partition(s) not materialised yet: "

@@ -120,6 +120,27 @@ def test_partition_added_through_the_api_is_refused_before_reading_or_writing(tm
     assert not (root / "warehouse").exists() and not (root / "artifacts").exists()
 
 
+def test_a_fan_in_over_every_batch_skips_a_partition_with_an_unsafe_name(tmp_path):
+    @dg.asset(partitions_def=video_batches)
+    def per_batch(context) -> pd.DataFrame:
+        return pd.DataFrame({"batch": [context.partition_key]})
+
+    @dg.asset(ins={"per_batch": dg.AssetIn(partition_mapping=dg.AllPartitionMapping())})
+    def every_batch(per_batch: pd.DataFrame) -> pd.DataFrame:
+        return per_batch
+
+    instance = dg.DagsterInstance.ephemeral()
+    instance.add_dynamic_partitions(video_batches.name, ["good", "../../escape"])
+    resources = {"io_manager": ParquetIOManager(root=str(tmp_path))}
+    assert dg.materialize([per_batch], partition_key="good", instance=instance,
+                          resources=resources).success
+    result = dg.materialize([per_batch, every_batch], selection=[every_batch], instance=instance,
+                            resources=resources)
+    assert result.success
+    table = pd.read_parquet(partition_file(tmp_path / "warehouse", "every_batch", None))
+    assert table["batch"].tolist() == ["good"]
+
+
 def test_cli_synth_refuses_a_batch_name_that_escapes(tmp_path, capsys):
     root = tmp_path / "data"
     code = cli.main(["--data-root", str(root), "synth", "--batch", "../../synth_escape",
