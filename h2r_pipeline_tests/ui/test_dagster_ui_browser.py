@@ -37,6 +37,8 @@ REPO = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
 SHOTS = REPO / "test-artifacts" / "ui"
 BATCH = "tiny"
+#: how long a run launched from the UI may take (see test_materialising_one_partition_...)
+RUN_CEILING_S = 480
 PLOT_MODULE = "h2r_pipeline_tests.ui.plot_location"
 CHROMIUM_ARGS = [
     "--no-sandbox", "--disable-gpu", "--disable-background-networking",
@@ -135,7 +137,10 @@ def site(tmp_path_factory) -> Site:
     base = tmp_path_factory.mktemp("ui")
     home, root = base / "dagster_home", base / "data"
     home.mkdir()
-    (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
+    # runs launched from the UI start at once (no queue for the daemon to poll)
+    (home / "dagster.yaml").write_text(
+        "telemetry:\n  enabled: false\nrun_coordinator:\n"
+        "  module: dagster._core.run_coordinator\n  class: DefaultRunCoordinator\n")
     _write_tiny_batch(root / "raw")
     instance = _add_batch_partition(home)
     if SHOTS.exists():
@@ -326,14 +331,16 @@ def test_materialising_one_partition_from_the_ui_succeeds(site, page):
     shot(page, "04_materialize_partition_dialog")
     dialog.get_by_role("button", name="Launch 1 run").click()
 
-    run, deadline = None, time.time() + 180
+    # the run process imports the whole code location first: on a loaded 2-core machine that
+    # alone took over 180 s, so the ceiling is generous (a run that hangs still fails)
+    run, deadline = None, time.time() + RUN_CEILING_S
     while time.time() < deadline:
         new = [r for r in _ui_runs(site) if r["runId"] not in before]
         if new and new[0]["status"] in ("SUCCESS", "FAILURE", "CANCELED"):
             run = new[0]
             break
         time.sleep(1.0)
-    assert run is not None, "the run launched from the UI did not finish within 180 s"
+    assert run is not None, f"the run launched from the UI did not finish within {RUN_CEILING_S} s"
     assert {"key": "dagster/partition", "value": BATCH} in run["tags"]
     assert run["assetSelection"] == [{"path": ["keyframes"]}]
     if run["status"] != "SUCCESS":
