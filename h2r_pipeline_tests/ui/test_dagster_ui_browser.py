@@ -186,6 +186,8 @@ def page(site):
         browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
         pg = browser.new_page(viewport={"width": 1920, "height": 1200})
         pg.set_default_timeout(60_000)
+        # assertions wait as long as actions (their 5 s default failed on a loaded machine)
+        sync_api.expect.set_options(timeout=60_000)
         # the first-run "Join the Dagster community" pop-up of a fresh instance: skip it when
         # it comes on the first page, and whenever it shows up again later
         popup = pg.get_by_text("Join the Dagster community")
