@@ -94,7 +94,7 @@ def resumable_demonstrations(store: PhaseStore, n_episodes: int, noise_seed: int
     rng = np.random.default_rng(noise_seed)
     demos: list[dict[str, np.ndarray]] = []
     done = 0
-    if saved is not None:
+    if saved is not None and (saved["total"], saved.get("noise_seed")) == (n_episodes, noise_seed):
         demos, done = list(saved["demos"]), int(saved["done"])
         rng.bit_generator.state = saved["rng"]
     chunk = phase_cadence(n_episodes)
@@ -102,8 +102,8 @@ def resumable_demonstrations(store: PhaseStore, n_episodes: int, noise_seed: int
         n = min(chunk, n_episodes - done)
         demos.extend(collect(done, n, rng))
         done += n
-        store.save("demonstrations", {"done": done, "total": n_episodes, "demos": demos,
-                                      "rng": rng.bit_generator.state})
+        store.save("demonstrations", {"done": done, "total": n_episodes, "noise_seed": noise_seed,
+                                      "demos": demos, "rng": rng.bit_generator.state})
     return demos
 
 

@@ -114,14 +114,19 @@ class Catalog:
     def _flush_pending(self, con: duckdb.DuckDBPyConnection) -> None:
         if not self.pending.exists():
             return
-        rows = []
-        for line in self.pending.read_text().splitlines():
-            try:
-                rows.append(LineageRecord(**json.loads(line)))
-            except (json.JSONDecodeError, TypeError):
-                continue  # a line cut short by a killed writer
-        self._insert(con, rows)
+        self._insert(con, self._pending_records())
         self.pending.unlink()
+
+    def _pending_records(self) -> list[LineageRecord]:
+        """The journalled lineage rows (none when there is no journal)."""
+        rows = []
+        if self.pending.exists():
+            for line in self.pending.read_text().splitlines():
+                try:
+                    rows.append(LineageRecord(**json.loads(line)))
+                except (json.JSONDecodeError, TypeError):
+                    continue  # a line cut short by a killed writer
+        return rows
 
     @staticmethod
     def _insert(con: duckdb.DuckDBPyConnection, records: Sequence[LineageRecord],
@@ -247,13 +252,7 @@ class Catalog:
 
     def _pending_lineage_view(self, con: duckdb.DuckDBPyConnection) -> None:
         """Make journalled lineage rows visible as part of ``lineage`` without writing them."""
-        rows = []
-        if self.pending.exists():
-            for line in self.pending.read_text().splitlines():
-                try:
-                    rows.append(LineageRecord(**json.loads(line)))
-                except (json.JSONDecodeError, TypeError):
-                    continue
+        rows = self._pending_records()
         if not rows:
             return
         has_table = con.execute(

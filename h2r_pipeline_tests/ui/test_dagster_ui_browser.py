@@ -365,3 +365,51 @@ def test_plot_in_asset_metadata_is_shown_as_an_image(site, page):
     width, height = image.evaluate("img => [img.naturalWidth, img.naturalHeight]")
     assert width > 100 and height > 100, (width, height)  # a decoded plot, not a broken icon
     shot(page, "06_plot_metadata_image")
+
+
+ADD_PARTITION = """
+mutation($repo: RepositorySelector!, $name: String!, $key: String!) {
+  addDynamicPartition(repositorySelector: $repo, partitionsDefName: $name, partitionKey: $key) {
+    __typename ... on PythonError { message } ... on UnauthorizedError { message }
+} }
+"""
+LAUNCH_RUN = """
+mutation($params: ExecutionParams!) { launchRun(executionParams: $params) {
+    __typename ... on LaunchRunSuccess { run { runId } } ... on PythonError { message }
+} }
+"""
+RUN_STATUS = "query($id: ID!) { runOrError(runId: $id) { ... on Run { status } } }"
+STEP_ERRORS = """
+query($id: ID!) { logsForRun(runId: $id) { ... on EventConnection { events {
+    ... on ExecutionStepFailureEvent { error { message causes { message } } }
+} } } }
+"""
+
+
+def test_a_partition_added_with_an_unsafe_name_from_the_ui_is_refused_at_its_first_step(site):
+    """The add-partition dialog sends ``addDynamicPartition``; a run of the new partition then
+    fails at ingest with the name rule, and nothing is read or written outside the data root."""
+    bad = "../../escape"
+    repo = {"repositoryLocationName": site.location_of("raw_videos"),
+            "repositoryName": "__repository__"}
+    added = site.graphql(ADD_PARTITION, {"repo": repo, "name": video_batches.name, "key": bad})
+    assert added["addDynamicPartition"]["__typename"] == "AddDynamicPartitionSuccess", added
+    params = {"selector": {**repo, "jobName": "video_prep_job"},
+              "executionMetadata": {"tags": [{"key": "dagster/partition", "value": bad}]}}
+    launched = site.graphql(LAUNCH_RUN, {"params": params})["launchRun"]
+    assert launched["__typename"] == "LaunchRunSuccess", launched
+    run_id = launched["run"]["runId"]
+    status, deadline = None, time.time() + RUN_CEILING_S
+    while time.time() < deadline:
+        status = site.graphql(RUN_STATUS, {"id": run_id})["runOrError"].get("status")
+        if status in ("SUCCESS", "FAILURE", "CANCELED"):
+            break
+        time.sleep(1.0)
+    assert status == "FAILURE", status
+    events = site.graphql(STEP_ERRORS, {"id": run_id})["logsForRun"]["events"]
+    text = " ".join(c["message"] for e in events if e.get("error")
+                    for c in [e["error"], *e["error"]["causes"]])
+    assert "batch name '../../escape' refused" in text, text[:2000]
+    outside = site.root.parent  # where ../../escape leads from data/raw/
+    assert not (outside / "escape").exists() and not (outside / "escape.parquet").exists()
+    assert not list((site.root / "warehouse").glob("*/*escape*"))
