@@ -1,24 +1,33 @@
 """Admission of a video batch: which demonstrations enter the pipeline and why others do not.
 
-A batch is one folder with video files and an ``annotations.csv`` (one row per video, its
-ground-truth command). ``scan_batch`` validates both and returns two tables: the accepted
-videos with their header facts and hash (the ``raw_videos`` asset) and the rejected files with a
-reason code from ``REJECTION_REASONS`` (the ``rejected_videos`` asset). One bad video never stops
-the rest.
+A batch is one folder of video files. An ``annotations.csv`` is optional: it may assign videos
+an id and a split, and give ground-truth labels (action, object, target, command), and any of
+those columns may be left empty. ``scan_batch`` returns three tables: the accepted videos with
+their header facts, hash and split (the ``raw_videos`` asset, which carries no labels), the
+rejected files with a reason code from ``REJECTION_REASONS`` (``rejected_videos``), and the
+ground truth of the accepted videos that have any (``annotations``, read only by evaluation).
+One bad video never stops the rest.
 
 File-name rule (``check_filename``): a plain name in the batch folder, at most 255 characters,
 made of ASCII letters, digits, ``.``, ``_``, ``-`` and inner spaces, not starting with a dot,
 without ``..``, and ending in one of ``VIDEO_EXTENSIONS`` (any case). Names travel into artifact
 paths, shells and URLs, so anything else is refused rather than guessed at. Files in the folder
 whose suffix marks them as documentation or metadata (``SIDECAR_SUFFIXES``) and sub-folders
-are ignored; every other file is either a video of an annotation row or reported.
+are ignored; every other file is a video of the batch or reported. A symbolic link is followed
+only when it points at a file inside the batch folder.
 
-Checks run per annotation row, in file order, and the first failing one names the rejection:
-duplicate id, row fields (``bad_annotation``, ``bad_filename``, ``unknown_action``), duplicate
-file, file presence, then ``probe_video``. Commands are ground truth, so a command must parse
-with ``vocabulary.parse_command`` and agree with the row's action, object and target (an
-object or target column may give the full phrase, ``red block``, or the category, ``block``;
-an empty one defers to the command).
+A video without an annotation row (or in a folder without ``annotations.csv``) is accepted
+unlabelled, with its file name's stem as ``video_id`` (spaces become ``_``) and split ``test``.
+
+``annotations.csv`` needs a ``file`` column; ``video_id``, ``action``, ``object``, ``target``,
+``command``, ``split`` and ``seed`` are optional, other columns are ignored. A column named
+twice refuses the file. Checks run per row, in file order, and the first failing one names the
+rejection: field content (NUL bytes, over ``MAX_FIELD_CHARS``), video id, file name, split,
+labels, duplicate id, duplicate file, file presence, link target, then ``probe_video``. Labels
+are open-vocabulary (``vocabulary.parse_command``): ``put can onto tray`` is accepted verbatim;
+an object or target column may give the command's phrase or its last word (``block`` for
+``wooden block``); an empty column defers to the command, and a command left empty is rendered
+from the action, object and target columns when they suffice.
 """
 
 from __future__ import annotations
@@ -26,6 +35,8 @@ from __future__ import annotations
 import csv
 import os
 import re
+import sys
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -42,33 +53,50 @@ from h2r_pipeline.video_understanding.video_io import (
 )
 
 ANNOTATIONS_FILE = "annotations.csv"
-REQUIRED_COLUMNS: tuple[str, ...] = ("video_id", "file", "action", "object", "target", "command",
-                                     "split")
-OPTIONAL_COLUMNS: tuple[str, ...] = ("seed",)
+REQUIRED_COLUMNS: tuple[str, ...] = ("file",)
+LABEL_COLUMNS: tuple[str, ...] = ("action", "object", "target", "command")
+OPTIONAL_COLUMNS: tuple[str, ...] = ("video_id", *LABEL_COLUMNS, "split", "seed")
 ACCEPTED_COLUMNS: tuple[str, ...] = (
     "video_id", "file", "path", "sha256", "codec", "fps", "frame_count", "width", "height",
-    "duration_s", "action", "object", "target", "command", "split", "size_bytes",
+    "duration_s", "split", "size_bytes",
 )
+ANNOTATION_COLUMNS: tuple[str, ...] = ("video_id", *LABEL_COLUMNS, "split", "seed")
 REJECTED_COLUMNS: tuple[str, ...] = ("file", "video_id", "reason", "detail")
 #: files in a batch folder that are not videos and are not reported (notes, manifests)
 SIDECAR_SUFFIXES: tuple[str, ...] = (".csv", ".json", ".md", ".txt", ".yaml", ".yml", ".parquet")
+#: The splits a video may be in; an empty split means ``DEFAULT_SPLIT``.
+SPLITS: dict[str, str] = {
+    "train": "trains the models (never evaluated)",
+    "test": "evaluated on the standard object set (Table 3 test set 1, Tables 5-6 standard)",
+    "novel": "evaluated on novel objects (Table 3 test set 2, Tables 5-6 novel)",
+}
+#: a video is never trained on unless its row says so; labelled ones fill the evaluation tables
+DEFAULT_SPLIT = "test"
+#: longest annotation field accepted; a longer one refuses its row (not the file)
+MAX_FIELD_CHARS = 4096
+#: the csv module's own limit while reading, so a long field reaches the per-row check
+_READ_FIELD_LIMIT = 64 * 1024 * 1024
 
 #: Every reason a video can be rejected for, with its one-line meaning (shown in the user guide).
 REJECTION_REASONS: dict[str, str] = {
     **VIDEO_REASONS,
     "missing_file": "an annotation row names a file that is not in the batch folder",
-    "missing_annotations_file": f"the batch folder has no {ANNOTATIONS_FILE}: no video can be "
-    "labelled",
-    "unreadable_annotations_file": f"{ANNOTATIONS_FILE} is not a readable UTF-8 CSV table",
-    "annotation_missing_columns": f"{ANNOTATIONS_FILE} lacks required columns "
-    f"({', '.join(REQUIRED_COLUMNS)})",
-    "bad_annotation": "an annotation row with an empty or unsafe video_id, an empty file, or a "
-    "command that does not parse or disagrees with its action/object/target columns",
+    "unreadable_annotations_file": f"{ANNOTATIONS_FILE} is not a readable UTF-8 CSV table; "
+    "every video of the batch waits until it is fixed",
+    "annotation_missing_columns": f"{ANNOTATIONS_FILE} has no 'file' column",
+    "duplicate_annotation_columns": f"{ANNOTATIONS_FILE} names a column twice (which one "
+    "holds the labels is unknowable), so the file is refused",
+    "bad_annotation": "an annotation row with an unsafe video_id, a NUL byte or an over-long "
+    "field, or labels that disagree with each other",
     "bad_filename": "a file name that is not a plain, safe video file name (see ingest docs)",
-    "unknown_action": "the action is not one of the vocabulary's action classes",
-    "duplicate_video_id": "a video_id already used by an earlier annotation row",
+    "unknown_action": "the action column is not one of the vocabulary's action classes",
+    "unknown_action_word": "the command starts with a word that starts no command template",
+    "bad_command": "the command has a known action word but not the form of its template, or "
+    "an object phrase that is not 1-3 plain words",
+    "unknown_split": f"the split is not one of {', '.join(SPLITS)} (or empty)",
+    "link_outside_batch": "a symbolic link to a file outside the batch folder",
+    "duplicate_video_id": "a video_id already used by an earlier annotation row or video",
     "duplicate_file": "a file already claimed by an earlier annotation row",
-    "no_annotation": "a video file in the folder without an annotation row",
 }
 
 _NAME_CHARS = re.compile(r"^[A-Za-z0-9._\- ]+$")
@@ -109,8 +137,21 @@ def check_filename(name: str) -> str | None:
     return None
 
 
+def video_id_for(file: str) -> str:
+    """The id of a video that has no row (or an empty video_id): its stem, spaces as ``_``."""
+    return os.path.splitext(file)[0].replace(" ", "_")
+
+
+def check_video_id(video_id: str) -> str | None:
+    """Why ``video_id`` is unsafe, or None."""
+    if not _VIDEO_ID.match(video_id) or ".." in video_id or len(video_id) > 128:
+        return (f"video_id {video_id!r} must be 1-128 characters of A-Z a-z 0-9 . _ - not "
+                "starting with a dot")
+    return None
+
+
 def _phrase_matches(column: str, phrase: str | None) -> bool:
-    """An object/target column agrees with the command's phrase: the phrase or its category."""
+    """An object/target column agrees with the command's phrase: the phrase or its last word."""
     if not column:
         return True  # an empty column defers to the command
     if phrase is None:
@@ -118,64 +159,101 @@ def _phrase_matches(column: str, phrase: str | None) -> bool:
     return column.lower() in (phrase, phrase.split()[-1])
 
 
+def check_labels(row: dict[str, str]) -> tuple[str, str] | dict[str, str]:
+    """The row's labels completed from each other (``action``, ``object``, ``target``,
+    ``command``; empty where unknown), or (reason, detail) when they cannot be ground truth."""
+    action, obj, target, command = (row.get(c, "") for c in LABEL_COLUMNS)
+    if action and action not in vocabulary.ACTIONS:
+        return "unknown_action", (f"action {action!r} is not one of "
+                                  f"{', '.join(vocabulary.ACTION_NAMES)}")
+    for name, phrase in (("object", obj), ("target", target)):
+        why = phrase and vocabulary.phrase_problem(phrase.lower())
+        if why:
+            return "bad_annotation", f"{name} column: {why}"
+    if not command:
+        if action and obj and (bool(target) == vocabulary.ACTIONS[action].needs_target):
+            command = vocabulary.render_command(action, obj.lower(), target.lower() or None,
+                                                max_words=None)
+        return {"action": action, "object": obj.lower(), "target": target.lower(),
+                "command": command}
+    try:
+        parsed = vocabulary.parse_command(command)
+    except vocabulary.CommandError as exc:
+        return ("unknown_action_word" if exc.kind == "unknown_action_word" else "bad_command",
+                str(exc))
+    if action and parsed.action != action:
+        return "bad_annotation", (f"command {command!r} is a {parsed.action!r} command, the "
+                                  f"action column says {action!r}")
+    if not _phrase_matches(obj, parsed.object):
+        return "bad_annotation", f"object {obj!r} disagrees with command {command!r}"
+    if target and not _phrase_matches(target, parsed.target):
+        return "bad_annotation", f"target {target!r} disagrees with command {command!r}"
+    return {"action": parsed.action, "object": parsed.object, "target": parsed.target or "",
+            "command": " ".join(command.lower().split())}
+
+
 def check_annotation(row: dict[str, str]) -> tuple[str, str] | None:
-    """(reason, detail) for a row that cannot be ground truth, or None. File checks are separate."""
-    video_id, file = row["video_id"], row["file"]
-    if not video_id:
-        return "bad_annotation", "empty video_id"
-    if not _VIDEO_ID.match(video_id) or ".." in video_id or len(video_id) > 128:
-        return "bad_annotation", (f"video_id {video_id!r} must be 1-128 characters of "
-                                  "A-Z a-z 0-9 . _ - not starting with a dot")
+    """(reason, detail) for a row whose fields, id, file name or split are unusable, or None.
+    Labels (``check_labels``) and the file itself are judged separately."""
+    for column, value in row.items():
+        if "\x00" in value:
+            return "bad_annotation", f"column {column!r} contains a NUL byte"
+        if len(value) > MAX_FIELD_CHARS:
+            return "bad_annotation", (f"column {column!r} has {len(value)} characters "
+                                      f"(at most {MAX_FIELD_CHARS})")
+    file = row.get("file", "")
     if not file:
         return "bad_annotation", "empty file"
     why = check_filename(file)
     if why:
         return "bad_filename", f"file {file!r} {why}"
-    action = row["action"]
-    if action not in vocabulary.ACTIONS:
-        return "unknown_action", (f"action {action!r} is not one of "
-                                  f"{', '.join(vocabulary.ACTION_NAMES)}")
-    try:
-        parsed = vocabulary.parse_command(row["command"])
-    except ValueError as exc:
-        return "bad_annotation", str(exc)
-    if parsed.action != action:
-        return "bad_annotation", (f"command {row['command']!r} is a {parsed.action!r} command, "
-                                  f"the action column says {action!r}")
-    if not _phrase_matches(row["object"], parsed.object):
-        return "bad_annotation", (f"object {row['object']!r} disagrees with command "
-                                  f"{row['command']!r}")
-    if row["target"] and not _phrase_matches(row["target"], parsed.target):
-        return "bad_annotation", (f"target {row['target']!r} disagrees with command "
-                                  f"{row['command']!r}")
+    why = check_video_id(row.get("video_id") or video_id_for(file))
+    if why:
+        return "bad_annotation", why
+    split = row.get("split", "")
+    if split and split not in SPLITS:
+        return "unknown_split", (f"split {split!r} is not one of {', '.join(SPLITS)}; leave it "
+                                 f"empty for {DEFAULT_SPLIT!r}")
     return None
 
 
 def _read_annotations(path: Path) -> tuple[list[dict[str, str]] | None, Rejection | None]:
-    """Rows of annotations.csv as stripped strings, or a batch-wide rejection template."""
-    if not path.is_file():
-        return None, Rejection("", "", "missing_annotations_file", f"{path} does not exist")
+    """Rows of annotations.csv as stripped strings (None, None without the file), or a
+    batch-wide rejection template."""
+    if not path.exists():
+        return None, None
+    old_limit = csv.field_size_limit()
     try:
+        csv.field_size_limit(min(sys.maxsize, _READ_FIELD_LIMIT))
         with open(path, newline="", encoding="utf-8-sig") as fh:
-            reader = csv.DictReader(fh)
-            columns = [c.strip() for c in (reader.fieldnames or [])]
+            reader = csv.reader(fh)
+            header = [c.strip() for c in next(reader, [])]
             raw_rows = list(reader)
-    except (UnicodeDecodeError, csv.Error) as exc:
+    except (UnicodeDecodeError, csv.Error, OSError) as exc:
         return None, Rejection("", "", "unreadable_annotations_file", f"{path}: {exc}")
-    missing = [c for c in REQUIRED_COLUMNS if c not in columns]
+    finally:
+        csv.field_size_limit(old_limit)
+    twice = sorted(c for c, n in Counter(c for c in header if c).items() if n > 1)
+    if twice:
+        return None, Rejection("", "", "duplicate_annotation_columns",
+                               f"{path} names column(s) {', '.join(map(repr, twice))} more than "
+                               "once; keep one of each")
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
         return None, Rejection("", "", "annotation_missing_columns",
-                               f"{path} lacks column(s): {', '.join(missing)}")
+                               f"{path} lacks column(s): {', '.join(missing)} (optional: "
+                               f"{', '.join(OPTIONAL_COLUMNS)})")
+    keep = [(i, c) for i, c in enumerate(header) if c in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
     rows = []
     for raw in raw_rows:
-        row = {(k or "").strip(): (v if isinstance(v, str) else "").strip()
-               for k, v in raw.items()}
-        rows.append(row)
+        if not any(v.strip() for v in raw):
+            continue  # blank line
+        rows.append({c: (raw[i].strip() if i < len(raw) else "") for i, c in keep})
     return rows, None
 
 
 def _folder_files(batch_dir: Path) -> list[str]:
-    """Names of the regular files in the batch folder that may be videos."""
+    """Names of the files (or links to files) in the batch folder that may be videos."""
     names = []
     for entry in os.scandir(batch_dir):
         if not entry.is_file() or entry.name == ANNOTATIONS_FILE:
@@ -186,104 +264,161 @@ def _folder_files(batch_dir: Path) -> list[str]:
     return sorted(names)
 
 
-def scan_batch(batch_dir: Path | str,
-               limits: VideoLimits = VideoLimits()) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Validate one batch folder; return ``(accepted, rejected)`` DataFrames sorted by video_id.
+def _outside_link(batch_dir: Path, file: str) -> str | None:
+    """Where ``file`` links to when that is outside the batch folder, else None."""
+    path = batch_dir / file
+    if not path.is_symlink():
+        return None
+    target = path.resolve()
+    return None if target.parent == batch_dir.resolve() else str(target)
 
-    ``accepted`` has ``ACCEPTED_COLUMNS`` (plus ``seed`` when the annotations carry it);
-    ``rejected`` has ``REJECTED_COLUMNS`` with reasons from ``REJECTION_REASONS``. Raises
-    FileNotFoundError only when ``batch_dir`` itself is not a folder.
+
+class _Admission:
+    """The running state of one scan: what was claimed, accepted and rejected so far."""
+
+    def __init__(self, batch_dir: Path, limits: VideoLimits):
+        self.batch_dir, self.limits = batch_dir, limits
+        self.rejected: list[Rejection] = []
+        self.accepted: list[dict[str, object]] = []
+        self.labels: list[dict[str, object]] = []
+        self.ids: set[str] = set()
+
+    def reject(self, file: str, video_id: str, reason: str, detail: str) -> None:
+        self.rejected.append(Rejection(file, video_id, reason, detail))
+
+    def admit(self, file: str, video_id: str, split: str, where: str,
+              labels: dict[str, str] | None = None, seed: str = "") -> None:
+        """Probe one video and accept it (with its labels, if any) or reject it."""
+        path = self.batch_dir / file
+        if not path.is_file():
+            return self.reject(file, video_id, "missing_file", f"{where}{path} does not exist")
+        outside = _outside_link(self.batch_dir, file)
+        if outside:
+            return self.reject(file, video_id, "link_outside_batch",
+                               f"{where}{file} is a symbolic link to {outside}, outside the "
+                               f"batch folder {self.batch_dir}; copy the video in instead")
+        if video_id in self.ids:
+            return self.reject(file, video_id, "duplicate_video_id",
+                               f"{where}video_id {video_id!r} already used by another video")
+        try:
+            info = probe_video(path, self.limits)
+        except VideoError as exc:
+            return self.reject(file, video_id, exc.reason, exc.detail)
+        self.ids.add(video_id)
+        self.accepted.append({
+            "video_id": video_id, "file": file, "path": str(path.resolve()),
+            "sha256": sha256_file(path), "codec": info.codec, "fps": info.fps,
+            "frame_count": info.frame_count, "width": info.width, "height": info.height,
+            "duration_s": info.duration_s, "split": split, "size_bytes": path.stat().st_size,
+        })
+        if labels and any(labels.values()):
+            self.labels.append({"video_id": video_id, **labels, "split": split, "seed": seed})
+
+
+def scan_batch(batch_dir: Path | str, limits: VideoLimits = VideoLimits()
+               ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    """Validate one batch folder; return ``(accepted, rejected, annotations)`` sorted by video_id.
+
+    ``accepted`` has ``ACCEPTED_COLUMNS``; ``rejected`` has ``REJECTED_COLUMNS`` with reasons
+    from ``REJECTION_REASONS``; ``annotations`` has ``ANNOTATION_COLUMNS``, one row per accepted
+    video with any label (empty strings where a label is unknown). Raises FileNotFoundError only
+    when ``batch_dir`` itself is not a folder.
     """
     batch_dir = Path(batch_dir)
     if not batch_dir.is_dir():
         raise FileNotFoundError(f"{batch_dir}: batch folder does not exist")
     on_disk = _folder_files(batch_dir)
-    rejected: list[Rejection] = []
-    accepted: list[dict[str, object]] = []
-
+    scan = _Admission(batch_dir, limits)
     rows, batch_problem = _read_annotations(batch_dir / ANNOTATIONS_FILE)
     if batch_problem is not None:
         for name in on_disk:
             why = check_filename(name)
             if why:
-                rejected.append(Rejection(name, "", "bad_filename", f"file {name!r} {why}"))
+                scan.reject(name, "", "bad_filename", f"file {name!r} {why}")
             else:
-                rejected.append(Rejection(name, "", batch_problem.reason, batch_problem.detail))
-        return _accepted_frame(accepted, False), _rejected_frame(rejected)
+                scan.reject(name, "", batch_problem.reason, batch_problem.detail)
+        return _frames(scan)
 
-    assert rows is not None
-    has_seed = any("seed" in r for r in rows)
     claimed: set[str] = set()
-    seen_ids: set[str] = set()
-    valid_files: set[str] = set()  # files of earlier rows that passed the annotation checks
-    for line, row in enumerate(rows, start=2):  # line 1 is the header
-        video_id, file = row["video_id"], row["file"]
-        if file:
+    valid_files: set[str] = set()  # files of earlier rows that passed the row checks
+    for line, row in enumerate(rows or [], start=2):  # line 1 is the header
+        file = row.get("file", "")
+        if file and "\x00" not in file:
             claimed.add(file)
-        if video_id and video_id in seen_ids:
-            rejected.append(Rejection(file, video_id, "duplicate_video_id",
-                                      f"line {line}: video_id {video_id!r} already used above"))
-            continue
-        if video_id:
-            seen_ids.add(video_id)
+        video_id = row.get("video_id") or (video_id_for(file) if file else "")
+        where = f"line {line}: "
         problem = check_annotation(row)
+        labels = None if problem else check_labels(row)
+        if isinstance(labels, tuple):
+            problem, labels = labels, None
         if problem:
-            rejected.append(Rejection(file, video_id, problem[0], f"line {line}: {problem[1]}"))
+            scan.reject(_shown(file), _shown(video_id), problem[0], where + problem[1])
             continue
         if file in valid_files:
-            rejected.append(Rejection(file, video_id, "duplicate_file",
-                                      f"line {line}: file {file!r} already annotated above"))
+            scan.reject(file, video_id, "duplicate_file",
+                        f"{where}file {file!r} already annotated above")
             continue
         valid_files.add(file)
-        path = batch_dir / file
-        if not path.is_file():
-            rejected.append(Rejection(file, video_id, "missing_file",
-                                      f"line {line}: {path} does not exist"))
-            continue
-        try:
-            info = probe_video(path, limits)
-        except VideoError as exc:
-            rejected.append(Rejection(file, video_id, exc.reason, exc.detail))
-            continue
-        record: dict[str, object] = {
-            "video_id": video_id, "file": file, "path": str(path.resolve()),
-            "sha256": sha256_file(path), "codec": info.codec, "fps": info.fps,
-            "frame_count": info.frame_count, "width": info.width, "height": info.height,
-            "duration_s": info.duration_s, "action": row["action"], "object": row["object"],
-            "target": row["target"], "command": row["command"], "split": row["split"],
-            "size_bytes": path.stat().st_size,
-        }
-        if has_seed:
-            record["seed"] = row.get("seed", "")
-        accepted.append(record)
+        scan.admit(file, video_id, row.get("split") or DEFAULT_SPLIT, where, labels,
+                   row.get("seed", ""))
 
-    for name in on_disk:
+    for name in on_disk:  # videos without a row: accepted unlabelled
         if name in claimed:
             continue
         why = check_filename(name)
         if why:
-            rejected.append(Rejection(name, "", "bad_filename", f"file {name!r} {why}"))
-        else:
-            rejected.append(Rejection(name, "", "no_annotation",
-                                      f"{name} has no row in {ANNOTATIONS_FILE}"))
-    return _accepted_frame(accepted, has_seed), _rejected_frame(rejected)
+            scan.reject(name, "", "bad_filename", f"file {name!r} {why}")
+            continue
+        video_id = video_id_for(name)
+        why = check_video_id(video_id)
+        if why:
+            scan.reject(name, "", "bad_filename", f"{why}; give {name} a row with a shorter "
+                        f"video_id in {ANNOTATIONS_FILE}")
+            continue
+        scan.admit(name, video_id, DEFAULT_SPLIT, "")
+    return _frames(scan)
 
 
-def _accepted_frame(records: list[dict[str, object]], has_seed: bool) -> pd.DataFrame:
-    columns = list(ACCEPTED_COLUMNS) + (["seed"] if has_seed else [])
-    df = pd.DataFrame.from_records(records, columns=columns)
+def _shown(value: str) -> str:
+    """A field as a rejection may store it: no NUL bytes, at most 255 characters."""
+    value = value.replace("\x00", "")
+    return value if len(value) <= 255 else value[:255] + "..."
+
+
+def _frames(scan: _Admission) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    return (_accepted_frame(scan.accepted), _rejected_frame(scan.rejected),
+            _annotation_frame(scan.labels))
+
+
+def _accepted_frame(records: list[dict[str, object]]) -> pd.DataFrame:
+    df = pd.DataFrame.from_records(records, columns=list(ACCEPTED_COLUMNS))
     dtypes = {"fps": "float64", "duration_s": "float64", "frame_count": "int64",
               "width": "int64", "height": "int64", "size_bytes": "int64"}
     df = df.astype(dtypes)
-    for col in columns:
-        if col not in dtypes and col != "seed":
+    for col in ACCEPTED_COLUMNS:
+        if col not in dtypes:
             df[col] = df[col].astype("object")
-    if has_seed:
-        df["seed"] = pd.to_numeric(df["seed"], errors="coerce").astype("Int64")
     return df.sort_values(["video_id", "file"], kind="stable").reset_index(drop=True)
+
+
+def _annotation_frame(records: list[dict[str, object]]) -> pd.DataFrame:
+    df = pd.DataFrame.from_records(records, columns=list(ANNOTATION_COLUMNS))
+    for col in ANNOTATION_COLUMNS:
+        if col != "seed":
+            df[col] = df[col].astype("object")
+    df["seed"] = pd.to_numeric(df["seed"], errors="coerce").astype("Int64")
+    return df.sort_values("video_id", kind="stable").reset_index(drop=True)
 
 
 def _rejected_frame(rejections: list[Rejection]) -> pd.DataFrame:
     df = pd.DataFrame([(r.file, r.video_id, r.reason, r.detail) for r in rejections],
                       columns=list(REJECTED_COLUMNS), dtype="object")
     return df.sort_values(["video_id", "file", "reason"], kind="stable").reset_index(drop=True)
+
+
+def rejection_summary(rejected: pd.DataFrame) -> str:
+    """``'3 rejected: 2 unknown_split, 1 not_a_video'`` (or ``'nothing rejected'``)."""
+    if rejected.empty:
+        return "nothing rejected"
+    counts = rejected["reason"].value_counts()
+    return f"{len(rejected)} rejected: " + ", ".join(f"{n} {r}" for r, n in counts.items())

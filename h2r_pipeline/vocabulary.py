@@ -154,11 +154,13 @@ def object_phrase(colour: str, category: str) -> str:
     return f"{colour} {category}"
 
 
-def render_command(action: str, obj: str, target: str | None = None) -> str:
+def render_command(action: str, obj: str, target: str | None = None,
+                   max_words: int | None = MAX_COMMAND_WORDS) -> str:
     """Render the grammar-free command of Eq. (3), S = A + I, e.g. ``put red block into yellow bowl``.
 
     Raises ValueError when the action is unknown, a target is missing or superfluous, or the
-    command would exceed the paper's 8-word limit.
+    command would exceed ``max_words`` (the paper's 8-word limit; None: no limit, for ground
+    truth written with longer free phrases).
     """
     if action not in ACTIONS:
         raise ValueError(f"unknown action {action!r}; expected one of {', '.join(ACTIONS)}")
@@ -168,14 +170,15 @@ def render_command(action: str, obj: str, target: str | None = None) -> str:
     if not a.needs_target and target:
         raise ValueError(f"action {action!r} takes no target, got {target!r}")
     text = a.template.format(object=obj, target=target or "")
-    if len(text.split()) > MAX_COMMAND_WORDS:
-        raise ValueError(f"command {text!r} has more than {MAX_COMMAND_WORDS} words")
+    if max_words is not None and len(text.split()) > max_words:
+        raise ValueError(f"command {text!r} has more than {max_words} words")
     return text
 
 
 @dataclass(frozen=True)
 class ParsedCommand:
-    """A command split back into its parts; phrases are ``<colour> <category>``."""
+    """A command split back into its parts; phrases are free noun phrases (``can``,
+    ``black tray``, ``red block``)."""
 
     action: str
     primitive: Primitive
@@ -183,32 +186,102 @@ class ParsedCommand:
     target: str | None
 
 
+class CommandError(ValueError):
+    """A command that cannot be read; ``kind`` is ``unknown_action_word`` (the first word(s)
+    start no template), ``grammar`` (a known action word in a form no template has) or
+    ``bad_phrase`` (an object phrase that is not 1-3 plain words)."""
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
+
+
+#: Object phrases are free noun phrases of one to three words, colour optional.
+MAX_PHRASE_WORDS = 3
+_WORD = re.compile(r"^[a-z0-9][a-z0-9'-]*$")
+#: the templates' own small words; a phrase may not contain them, so a command splits one way
+RESERVED_WORDS = frozenset(
+    w for a in ACTIONS.values()
+    for w in a.template.replace("{object}", " ").replace("{target}", " ").split()
+    if w not in {"left", "right"}
+)
+
+
+def phrase_problem(phrase: str) -> str | None:
+    """Why ``phrase`` is not an object phrase (1-3 words of a-z 0-9 ' -, none of the templates'
+    own words such as ``into``), or None when it is one."""
+    words = phrase.split()
+    if not words:
+        return "an empty object phrase"
+    if len(words) > MAX_PHRASE_WORDS:
+        return (f"object phrase {phrase!r} has {len(words)} words; at most {MAX_PHRASE_WORDS} "
+                "(e.g. 'black tray', 'wooden block')")
+    bad = [w for w in words if not _WORD.match(w)]
+    if bad:
+        return f"object phrase {phrase!r} has characters outside a-z 0-9 ' - ({bad[0]!r})"
+    reserved = [w for w in words if w in RESERVED_WORDS]
+    if reserved:
+        return f"object phrase {phrase!r} contains the template word {reserved[0]!r}"
+    return None
+
+
+def split_phrase(phrase: str) -> tuple[str | None, str]:
+    """``'red block'`` -> ``('red', 'block')``, ``'wooden block'`` -> ``(None, 'wooden block')``:
+    the first colour word of the vocabulary (if any) and the remaining words."""
+    words = phrase.lower().split()
+    for i, w in enumerate(words):
+        if w in COLOURS and len(words) > 1:
+            return w, " ".join(words[:i] + words[i + 1:])
+    return None, " ".join(words)
+
+
 def _template_regex(template: str) -> re.Pattern[str]:
-    phrase = r"([a-z]+ [a-z]+)"
+    phrase = r"(.+?)"
     pattern = re.escape(template).replace(r"\{object\}", phrase).replace(r"\{target\}", phrase)
     return re.compile(f"^{pattern}$")
 
 
 _TEMPLATE_RES = [(a, _template_regex(a.template)) for a in ACTIONS.values()]
+#: the first word of each action's template (``pretend``, ``take``, ...) and its templates
+ACTION_WORDS: dict[str, list[str]] = {}
+for _a in ACTIONS.values():
+    ACTION_WORDS.setdefault(_a.template.split()[0], []).append(_a.template)
 
 
 def parse_command(text: str) -> ParsedCommand:
-    """Parse a grammar-free command back into action, object and target phrases.
+    """Parse a grammar-free command into action and its free object/target phrases.
 
-    Raises ValueError naming the command when it matches no template or names an unknown
-    colour or category.
+    ``put can onto tray``, ``reach frog`` and ``put wooden block into black bowl`` parse; the
+    phrases are not checked against the object catalogue (``robot_imitation.grounding`` maps
+    them onto the simulated scene). Raises :class:`CommandError` (a ValueError) naming the
+    command: an unknown first word, a known action word in no template's form, or a bad phrase.
     """
     norm = " ".join(text.lower().split())
+    if not norm:
+        raise CommandError("grammar", "empty command")
+    first = norm.split()[0]
+    if first not in ACTION_WORDS:
+        raise CommandError("unknown_action_word", (
+            f"command {text!r}: unknown action word {first!r}; a command starts with one of "
+            f"{', '.join(ACTION_WORDS)}"))
     for action, rx in _TEMPLATE_RES:
         m = rx.match(norm)
         if not m:
             continue
-        phrases = list(m.groups())
-        for p in phrases:
-            colour, category = p.split()
-            if colour not in COLOURS or category not in CATEGORIES:
-                raise ValueError(f"command {text!r}: unknown object {p!r}")
+        phrases = [g.strip() for g in m.groups()]
+        problems = [why for why in map(phrase_problem, phrases) if why]
+        if problems:
+            continue  # another template may split the words another way
         obj = phrases[0]
         target = phrases[1] if len(phrases) > 1 else None
         return ParsedCommand(action.name, action.primitive, obj, target)
-    raise ValueError(f"command {text!r} matches no command template")
+    forms = " | ".join(t.replace("{object}", "X").replace("{target}", "Y")
+                       for t in ACTION_WORDS[first])
+    for _action, rx in _TEMPLATE_RES:  # the form matched but a phrase did not: say which
+        m = rx.match(norm)
+        if m:
+            why = next(w for w in map(phrase_problem, (g.strip() for g in m.groups())) if w)
+            raise CommandError("bad_phrase", f"command {text!r}: {why}")
+    raise CommandError("grammar", (
+        f"command {text!r} does not fit the grammar of {first!r}: expected {forms} "
+        "(X, Y: object phrases of 1-3 words)"))

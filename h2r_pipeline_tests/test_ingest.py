@@ -11,12 +11,14 @@ import pytest
 
 from h2r_pipeline.ingest import (
     ACCEPTED_COLUMNS,
+    ANNOTATION_COLUMNS,
     REJECTED_COLUMNS,
     REJECTION_REASONS,
-    REQUIRED_COLUMNS,
     check_filename,
     scan_batch,
 )
+
+COLUMNS = ("video_id", "file", "action", "object", "target", "command", "split")
 from h2r_pipeline.video_understanding.video_io import write_video
 
 
@@ -39,7 +41,7 @@ def row(video_id: str, file: str, action: str = "pick", obj: str = "red block",
             "target": target, "command": command, "split": split, **extra}
 
 
-def write_annotations(batch: Path, rows: list[dict], columns=REQUIRED_COLUMNS) -> None:
+def write_annotations(batch: Path, rows: list[dict], columns=COLUMNS) -> None:
     with open(batch / "annotations.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(columns), extrasaction="ignore")
         writer.writeheader()
@@ -99,16 +101,22 @@ def reasons(rejected) -> dict[str, str]:
 
 
 def test_good_videos_are_accepted_in_video_id_order(scanned, mixed_batch):
-    accepted, _ = scanned
+    accepted, _, labels = scanned
     assert list(accepted.columns) == list(ACCEPTED_COLUMNS)
-    assert accepted["video_id"].tolist() == ["v01", "v02", "v04"]
+    # stray.mp4 has no row: accepted unlabelled, its stem as id, split test
+    assert accepted["video_id"].tolist() == ["stray", "v01", "v02", "v04"]
+    assert accepted.set_index("video_id").loc["stray", "split"] == "test"
+    accepted = accepted[accepted.video_id != "stray"]
     a = accepted.iloc[0]
     assert (a.file, a.frame_count, a.fps, a.width, a.height) == ("good_a.mp4", 12, 25.0, 64, 48)
     assert a.duration_s == pytest.approx(12 / 25)
     assert a.path == str((mixed_batch / "good_a.mp4").resolve())
     data = (mixed_batch / "good_a.mp4").read_bytes()
     assert a.sha256 == hashlib.sha256(data).hexdigest() and a.size_bytes == len(data)
-    b = accepted.iloc[1]
+    # the labels are not in raw_videos: they are their own table
+    assert list(labels.columns) == list(ANNOTATION_COLUMNS)
+    assert labels["video_id"].tolist() == ["v01", "v02", "v04"]
+    b = labels.iloc[1]
     assert (b.action, b.object, b.target, b.command) == (
         "put_into", "blue ball", "yellow bowl", "put blue ball into yellow bowl")
 
@@ -117,9 +125,9 @@ def test_good_videos_are_accepted_in_video_id_order(scanned, mixed_batch):
     ("v03|dance.mp4", "unknown_action"),
     ("v01|dup.mp4", "duplicate_video_id"),
     ("v05|shared.mp4", "duplicate_file"),
-    ("v06|badcmd.mp4", "bad_annotation"),
+    ("v06|badcmd.mp4", "unknown_action_word"),
     ("v07|mismatch.mp4", "bad_annotation"),
-    ("|good_b.mp4", "bad_annotation"),
+    ("good_b|good_b.mp4", "duplicate_file"),
     ("v08|ghost.mp4", "missing_file"),
     ("v09|../escape.mp4", "bad_filename"),
     ("v10|sub/clip.mp4", "bad_filename"),
@@ -128,7 +136,6 @@ def test_good_videos_are_accepted_in_video_id_order(scanned, mixed_batch):
     ("v13|still.mp4", "too_few_frames"),
     ("v14|tiny.mp4", "bad_resolution"),
     ("v15|cut.mp4", "truncated"),
-    ("|stray.mp4", "no_annotation"),
     ("|clip.exe", "bad_filename"),
     ("|.hidden.mov", "bad_filename"),
 ])
@@ -137,9 +144,9 @@ def test_each_problem_is_rejected_with_its_reason(scanned, key, reason):
 
 
 def test_rejections_are_complete_documented_and_ordered(scanned):
-    accepted, rejected = scanned
+    accepted, rejected, _ = scanned
     assert list(rejected.columns) == list(REJECTED_COLUMNS)
-    assert len(rejected) == 17  # nothing else (sidecars, folders, v04's first claim) reported
+    assert len(rejected) == 16  # nothing else (sidecars, folders, v04's first claim) reported
     assert set(rejected["reason"]) <= set(REJECTION_REASONS)
     assert rejected["detail"].str.len().min() > 0
     keys = list(zip(rejected["video_id"], rejected["file"], strict=True))
@@ -147,7 +154,7 @@ def test_rejections_are_complete_documented_and_ordered(scanned):
 
 
 def test_first_claim_on_a_shared_file_is_judged_on_its_own(scanned):
-    accepted, rejected = scanned
+    accepted, rejected, _ = scanned
     # v04 names a good video first, so it is accepted; v05 naming the same file is not
     assert accepted.loc[accepted.video_id == "v04", "file"].tolist() == ["shared.mp4"]
     assert "v04" not in set(rejected["video_id"])
@@ -155,44 +162,136 @@ def test_first_claim_on_a_shared_file_is_judged_on_its_own(scanned):
 
 def test_scanning_twice_gives_identical_tables(mixed_batch, scanned):
     again = scan_batch(mixed_batch)
-    assert again[0].equals(scanned[0]) and again[1].equals(scanned[1])
+    assert all(a.equals(b) for a, b in zip(again, scanned, strict=True))
 
 
-def test_missing_annotations_file_rejects_every_video(tmp_path):
+def test_folder_without_annotations_accepts_every_video_unlabelled(tmp_path):
     video(tmp_path / "a.mp4")
-    video(tmp_path / "b.avi")
-    accepted, rejected = scan_batch(tmp_path)
-    assert accepted.empty and list(accepted.columns) == list(ACCEPTED_COLUMNS)
-    assert rejected["file"].tolist() == ["a.mp4", "b.avi"]
-    assert set(rejected["reason"]) == {"missing_annotations_file"}
+    video(tmp_path / "Phone clip 2.avi")
+    accepted, rejected, labels = scan_batch(tmp_path)
+    assert rejected.empty and labels.empty and list(labels.columns) == list(ANNOTATION_COLUMNS)
+    assert accepted["video_id"].tolist() == ["Phone_clip_2", "a"]
+    assert set(accepted["split"]) == {"test"}
 
 
-def test_annotation_missing_columns_names_them_and_rejects_every_video(tmp_path):
+def test_annotations_without_a_file_column_name_it_and_reject_every_video(tmp_path):
     video(tmp_path / "a.mp4")
-    columns = [c for c in REQUIRED_COLUMNS if c not in ("split", "target")]
-    write_annotations(tmp_path, [row("v1", "a.mp4")], columns=columns)
-    accepted, rejected = scan_batch(tmp_path)
+    write_annotations(tmp_path, [row("v1", "a.mp4")], columns=("video_id", "command"))
+    accepted, rejected, _ = scan_batch(tmp_path)
     assert accepted.empty
     assert rejected["reason"].tolist() == ["annotation_missing_columns"]
-    assert "target" in rejected["detail"][0] and "split" in rejected["detail"][0]
+    assert "file" in rejected["detail"][0]
+
+
+def test_only_a_file_column_is_required_and_labels_may_be_empty(tmp_path):
+    for name in ("a.mp4", "b.mp4", "c.mp4", "d.mp4"):
+        video(tmp_path / name)
+    write_annotations(tmp_path, [
+        {"file": "a.mp4"},
+        {"file": "b.mp4", "action": "pick"},                       # an action label alone
+        {"file": "c.mp4", "action": "reach", "object": "frog"},    # command rendered from it
+        {"file": "d.mp4", "command": "put can onto black tray", "split": "novel"},
+    ], columns=("file", "action", "object", "command", "split"))
+    accepted, rejected, labels = scan_batch(tmp_path)
+    assert rejected.empty and accepted["video_id"].tolist() == ["a", "b", "c", "d"]
+    assert accepted["split"].tolist() == ["test", "test", "test", "novel"]
+    got = labels.set_index("video_id")
+    assert list(got.index) == ["b", "c", "d"]  # a has no label at all
+    assert tuple(got.loc["b", ["action", "command"]]) == ("pick", "")
+    assert tuple(got.loc["c", ["action", "object", "command"]]) == ("reach", "frog", "reach frog")
+    assert tuple(got.loc["d", ["action", "object", "target"]]) == ("put_onto", "can", "black tray")
+
+
+@pytest.mark.parametrize("command", [
+    "put can onto tray", "reach frog", "pick bottle up", "put wooden block onto wooden block",
+    "move marker to black tray", "take small red ball out of basket",
+])
+def test_free_noun_phrase_ground_truth_is_accepted_verbatim(tmp_path, command):
+    video(tmp_path / "a.mp4")
+    write_annotations(tmp_path, [{"file": "a.mp4", "command": command}], columns=("file", "command"))
+    accepted, rejected, labels = scan_batch(tmp_path)
+    assert rejected.empty and labels["command"].tolist() == [command]
+
+
+@pytest.mark.parametrize(("command", "reason", "message"), [
+    ("grab can", "unknown_action_word", "unknown action word 'grab'"),
+    ("put can tray", "bad_command", "expected put X into Y | put X onto Y"),
+    ("pick up can", "bad_command", "expected pick X up"),
+    ("move big red wooden block to tray", "bad_command", "has 4 words; at most 3"),
+])
+def test_grammar_errors_and_unknown_action_words_have_distinct_messages(tmp_path, command,
+                                                                          reason, message):
+    video(tmp_path / "a.mp4")
+    write_annotations(tmp_path, [{"file": "a.mp4", "command": command}], columns=("file", "command"))
+    accepted, rejected, _ = scan_batch(tmp_path)
+    assert accepted.empty and rejected["reason"].tolist() == [reason]
+    assert message in rejected["detail"][0] and "line 2" in rejected["detail"][0]
+
+
+def test_unknown_split_is_rejected_with_the_known_ones(tmp_path):
+    video(tmp_path / "a.mp4")
+    video(tmp_path / "b.mp4")
+    write_annotations(tmp_path, [{"file": "a.mp4", "split": "real"}, {"file": "b.mp4"}],
+                      columns=("file", "split"))
+    accepted, rejected, _ = scan_batch(tmp_path)
+    assert accepted["video_id"].tolist() == ["b"]
+    assert rejected["reason"].tolist() == ["unknown_split"]
+    assert "'real' is not one of train, test, novel" in rejected["detail"][0]
 
 
 def test_seed_column_is_carried_as_integers(tmp_path):
     video(tmp_path / "a.mp4")
     video(tmp_path / "b.mp4")
     write_annotations(tmp_path, [row("v1", "a.mp4", seed="7"), row("v2", "b.mp4", seed="")],
-                      columns=(*REQUIRED_COLUMNS, "seed"))
-    accepted, rejected = scan_batch(tmp_path)
+                      columns=(*COLUMNS, "seed"))
+    accepted, rejected, labels = scan_batch(tmp_path)
     assert rejected.empty and list(rejected.columns) == list(REJECTED_COLUMNS)
-    assert accepted["seed"].tolist()[0] == 7 and accepted["seed"].isna().tolist() == [False, True]
+    assert labels["seed"].tolist()[0] == 7 and labels["seed"].isna().tolist() == [False, True]
 
 
 def test_category_only_object_column_agrees_with_the_command(tmp_path):
     video(tmp_path / "a.mp4")
     write_annotations(tmp_path, [row("v1", "a.mp4", "put_into", "block", "bowl",
                                      command="put red block into yellow bowl")])
-    accepted, rejected = scan_batch(tmp_path)
+    accepted, rejected, _ = scan_batch(tmp_path)
     assert accepted["video_id"].tolist() == ["v1"] and rejected.empty
+
+
+def test_symlink_to_a_video_outside_the_batch_is_refused(tmp_path):
+    batch = tmp_path / "batch"
+    batch.mkdir()
+    outside = video(tmp_path / "elsewhere.mp4")
+    (batch / "linked.mp4").symlink_to(outside)
+    video(batch / "real.mp4")
+    (batch / "inside.mp4").symlink_to(batch / "real.mp4")
+    accepted, rejected, _ = scan_batch(batch)
+    assert accepted["video_id"].tolist() == ["inside", "real"]
+    assert rejected["reason"].tolist() == ["link_outside_batch"]
+    assert str(outside) in rejected["detail"][0]
+
+
+def test_nul_byte_and_over_long_field_refuse_their_row_only(tmp_path):
+    for name in ("a.mp4", "b.mp4", "c.mp4"):
+        video(tmp_path / name)
+    write_annotations(tmp_path, [
+        {"file": "a.mp4", "command": "reach c\x00an"},
+        {"file": "b.mp4", "command": "reach " + "x" * 200_000},
+        {"file": "c.mp4", "command": "reach can"},
+    ], columns=("file", "command"))
+    accepted, rejected, labels = scan_batch(tmp_path)
+    assert accepted["video_id"].tolist() == ["c"] and labels["command"].tolist() == ["reach can"]
+    assert rejected["reason"].tolist() == ["bad_annotation", "bad_annotation"]
+    assert "NUL byte" in rejected["detail"][0] and "200006 characters" in rejected["detail"][1]
+    for frame in (accepted, rejected, labels):  # a NUL is never stored
+        assert not frame.astype(str).apply(lambda c: c.str.contains("\x00")).any().any()
+
+
+def test_duplicated_column_name_refuses_the_file(tmp_path):
+    video(tmp_path / "a.mp4")
+    (tmp_path / "annotations.csv").write_text("file,command,command\na.mp4,reach can,reach cup\n")
+    accepted, rejected, _ = scan_batch(tmp_path)
+    assert accepted.empty and rejected["reason"].tolist() == ["duplicate_annotation_columns"]
+    assert "'command'" in rejected["detail"][0]
 
 
 def test_missing_batch_folder_raises_naming_it(tmp_path):
@@ -213,7 +312,7 @@ def test_filename_rule(name, ok):
 def test_unreadable_annotations_file_rejects_every_video(tmp_path):
     video(tmp_path / "a.mp4")
     (tmp_path / "annotations.csv").write_bytes(b"video_id,file\n\xff\xfe\x00bad,\x81\n")
-    accepted, rejected = scan_batch(tmp_path)
+    accepted, rejected, _ = scan_batch(tmp_path)
     assert accepted.empty and rejected["reason"].tolist() == ["unreadable_annotations_file"]
 
 
@@ -222,7 +321,7 @@ def test_unreadable_annotations_file_rejects_every_video(tmp_path):
     dict(video_id=".v1"),
     dict(target="green bowl"),                  # pick takes no target
     dict(obj="blue block"),                     # disagrees with "pick red block up"
-    dict(command="pick red dragon up"),         # unknown category
+    dict(obj="red block into"),                 # a template word in a phrase
     dict(action="put_into", target="yellow bowl", command="put red block onto yellow bowl"),
 ])
 def test_row_that_cannot_be_ground_truth_is_bad_annotation(tmp_path, bad):
@@ -230,6 +329,6 @@ def test_row_that_cannot_be_ground_truth_is_bad_annotation(tmp_path, bad):
     video(tmp_path / "b.mp4")
     args = {"video_id": "v1", "command": "pick red block up", **bad}
     write_annotations(tmp_path, [row(file="a.mp4", **args), row("v2", "b.mp4")])
-    accepted, rejected = scan_batch(tmp_path)
+    accepted, rejected, _ = scan_batch(tmp_path)
     assert accepted["video_id"].tolist() == ["v2"]
     assert rejected["reason"].tolist() == ["bad_annotation"]

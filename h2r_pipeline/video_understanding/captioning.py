@@ -17,9 +17,8 @@ import numpy as np
 from h2r_pipeline.vocabulary import (
     ACTION_NAMES,
     ACTIONS,
-    CATEGORIES,
-    COLOURS,
     NONE_COMMAND,
+    phrase_problem,
     render_command,
 )
 
@@ -75,11 +74,9 @@ def action_distribution(action_probs: Mapping[str, float] | Sequence[float] | np
 
 
 def is_phrase(phrase: str | None) -> bool:
-    """True for a ``<colour> <category>`` phrase of the vocabulary."""
-    if not phrase:
-        return False
-    parts = phrase.split()
-    return len(parts) == 2 and parts[0] in COLOURS and parts[1] in CATEGORIES
+    """True for an object phrase commands may carry: 1-3 plain words, colour optional
+    (``red block``, ``can``, ``wooden block``; open vocabulary, see ``vocabulary.parse_command``)."""
+    return bool(phrase) and phrase_problem(phrase) is None
 
 
 def _clean(cands: Candidates | None) -> list[tuple[str, float]]:

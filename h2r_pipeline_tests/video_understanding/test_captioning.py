@@ -50,7 +50,8 @@ def test_target_must_differ_from_the_object():
 
 def test_missing_object_or_unparseable_phrase_gives_none_with_reason():
     for objects in ({}, {"pickable": []}, {"pickable": [("", 0.0)]},
-                    {"pickable": [("shiny gadget", 0.9)]}):
+                    {"pickable": [("big shiny metal gadget", 0.9)]},
+                    {"pickable": [("red block into", 0.9)]}):
         res = fuse_command({"pick": 1.0}, objects)
         assert res.command == NONE_COMMAND
         assert "no pickable" in res.reason
