@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 
 from h2r_pipeline.video_understanding import interacted_objects as ioum
+from h2r_pipeline.video_understanding.algorithm1 import fuse_steps
 from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
 from h2r_pipeline.video_understanding.hoi import ClassicalHOIDetector
 from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
@@ -178,7 +179,7 @@ def run_chain(path: Path, info: VideoInfo, down: DownsampleConfig, keys: Keyfram
     if step == 3:
         return len(names)
     probs = tsm_probabilities(models, clip)
-    command = ioum.describe(probs, ioum.VideoObjects(dets, selected, names))
+    command = fuse_steps(probs, names, any(d.hands for d in dets))
     return len(command.command)
 
 

@@ -17,6 +17,7 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
+from h2r_pipeline.ground_truth import with_ground_truth
 from h2r_pipeline.model_store import committed_dir
 from h2r_pipeline.storage.artifacts import cache_key
 from h2r_pipeline.storage.atomic import sha256_file
@@ -25,6 +26,9 @@ from h2r_pipeline.vocabulary import ACTION_NAMES
 TSM_VERSION = code_version(
     "h2r_pipeline.video_understanding.tsm", "h2r_pipeline.video_understanding.action_understanding"
 )
+#: columns of aum.action_label_rows
+LABEL_COLUMNS = ["video_id", "action", "primitive", "confidence", "top_actions", "top_probs",
+                 "true_action", "split"]
 MODEL_CARD_COLUMNS = [
     "model", "source", "checkpoint", "checkpoint_sha256", "backbone", "n_segments", "size",
     "epochs", "steps", "val_top1", "train_clips", "val_clips", "train_seconds", "profile",
@@ -50,20 +54,22 @@ class TSMParams(dg.Config):
     roi: float = 0.0
 
 
-def _records(raw_videos: pd.DataFrame, clips: pd.DataFrame, batches: list[str]):
+def _records(annotations: pd.DataFrame, clips: pd.DataFrame, batches: list[str]):
+    """Clip records of the labelled videos (action and split from the ground truth)."""
     from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
 
     if batches:
-        raw_videos = raw_videos[raw_videos["partition"].isin(batches)]
+        annotations = annotations[annotations["partition"].isin(batches)]
         clips = clips[clips["partition"].isin(batches)]
-    return aum.records_from_index(clips, raw_videos, missing="skip")
+    return aum.records_from_index(clips, annotations[annotations["action"] != ""],
+                                  missing="skip")
 
 
 @dg.asset(
     group_name=GROUP_ACTION,
     code_version=TSM_VERSION,
     ins={
-        "raw_videos": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
+        "annotations": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
         "downsampled_clips": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
     },
 )
@@ -72,7 +78,7 @@ def tsm_model(
     config: TSMParams,
     paths: H2RPaths,
     profile: H2RProfile,
-    raw_videos: pd.DataFrame,
+    annotations: pd.DataFrame,
     downsampled_clips: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """One row: the TSM action classifier (Sec. 3.4.2), its checkpoint and validation accuracy."""
@@ -91,7 +97,7 @@ def tsm_model(
         context.log.info(f"reusing committed TSM checkpoint {committed}")
         del model
     else:
-        records = _records(raw_videos, downsampled_clips, list(config.train_batches))
+        records = _records(annotations, downsampled_clips, list(config.train_batches))
         train, val = aum.holdout_split(
             [r for r in records if r.split == "train" and r.label is not None], config.val_fraction)
         if not train:
@@ -153,10 +159,10 @@ def tsm_model(
 def action_labels(
     context: dg.AssetExecutionContext,
     tsm_model: pd.DataFrame,
-    raw_videos: pd.DataFrame,
     downsampled_clips: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
-    """Each row is one video: its top-5 action classes with probabilities and the robot primitive."""
+    """Each row is one video: its top-5 action classes with probabilities and the robot primitive
+    (predicted from the clip alone; the ground truth is compared in action_accuracy)."""
     if (hit := reuse_stored(context, files=[tsm_model.iloc[0]["checkpoint"]])) is not None:
         return hit
     from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
@@ -164,22 +170,19 @@ def action_labels(
     checkpoint = tsm_model.iloc[0]["checkpoint"]
     model, meta = aum.load_tsm(checkpoint)
     cfg = meta["config"]
-    records = aum.records_from_index(downsampled_clips, raw_videos, missing="skip")
+    records = aum.records_from_index(downsampled_clips, None)
     probs = aum.predict(model, records, cfg, batch_size=4)
     rows = aum.action_label_rows(records, probs, cfg.class_names)
-    df = pd.DataFrame(rows)
+    df = pd.DataFrame(rows, columns=LABEL_COLUMNS).drop(columns=["true_action", "split"])
     for i, name in enumerate(cfg.class_names):
         df[f"p_{name}"] = probs[:, i] if len(rows) else []
-    labelled = df.dropna(subset=["true_action"]) if len(df) else df
-    acc = float((labelled["action"] == labelled["true_action"]).mean()) if len(labelled) else None
-    context.log.info(f"{len(df)} clips labelled; top-1 vs annotations: {acc}")
+    context.log.info(f"{len(df)} clips labelled by the TSM")
     return dg.Output(
         df,
         metadata={
             "videos": len(df),
-            "top1_vs_annotations": acc if acc is not None else float("nan"),
-            "preview": markdown_preview(df[["video_id", "action", "confidence", "primitive",
-                                            "true_action"]] if len(df) else df),
+            "actions": dg.MetadataValue.json(df["action"].value_counts().to_dict()),
+            "preview": markdown_preview(df[["video_id", "action", "confidence", "primitive"]]),
         },
     )
 
@@ -187,17 +190,20 @@ def action_labels(
 @dg.asset(
     group_name=GROUP_EVAL,
     code_version=TSM_VERSION,
-    ins={"action_labels": dg.AssetIn(partition_mapping=dg.AllPartitionMapping())},
+    ins={name: dg.AssetIn(partition_mapping=dg.AllPartitionMapping())
+         for name in ("action_labels", "annotations")},
 )
 def action_accuracy(
     context: dg.AssetExecutionContext, paths: H2RPaths, tsm_model: pd.DataFrame,
-    action_labels: pd.DataFrame,
+    action_labels: pd.DataFrame, annotations: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
-    """Each row is one (backbone, test set): top-1 and top-5 accuracy, shaped like Table 3."""
+    """Each row is one (backbone, test set): top-1 and top-5 accuracy, shaped like Table 3,
+    over the videos whose ground truth has an action."""
     from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
 
     backbone = str(tsm_model.iloc[0]["backbone"])
-    labelled = action_labels.dropna(subset=["true_action"])
+    labelled = with_ground_truth(action_labels, annotations, "action").rename(
+        columns={"gt_action": "true_action"})
     rows, cms = [], []
     for test_set, name, mask in [
         ("test set 1", "standard test split", labelled["split"] == "test"),

@@ -14,7 +14,6 @@ from h2r_pipeline.defs.common import (
     video_batches,
 )
 from h2r_pipeline.storage.reuse import folder_fingerprint
-from h2r_pipeline.vocabulary import ACTIONS
 
 INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_understanding.video_io")
 
@@ -23,8 +22,8 @@ INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_underst
     outs={
         "raw_videos": dg.AssetOut(
             description="Each row is one accepted demonstration video of the batch: file, sha256, "
-            "codec, fps, frame count, size, duration and its annotation (action, object, target, "
-            "ground-truth command, split).",
+            "codec, fps, frame count, size, duration and split. No labels: inference reads this "
+            "table, ground truth is the separate annotations asset.",
             group_name=GROUP_INGEST,
             code_version=INGEST_VERSION,
         ),
@@ -34,63 +33,90 @@ INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_underst
             group_name=GROUP_INGEST,
             code_version=INGEST_VERSION,
         ),
+        "annotations": dg.AssetOut(
+            description="Ground truth of the batch: one row per accepted video that has any label "
+            "in annotations.csv (action, object, target, command; empty where unknown). Read only "
+            "by the evaluation assets and by model training, never by inference.",
+            group_name=GROUP_INGEST,
+            code_version=INGEST_VERSION,
+        ),
     },
     partitions_def=video_batches,
-    can_subset=False,
+    # tools that only need the videos may select raw_videos alone; a run always scans once
+    can_subset=True,
     check_specs=[
         dg.AssetCheckSpec(
             "unique_video_ids", asset="raw_videos", blocking=True,
             description="Video ids are unique within a batch.",
         ),
         dg.AssetCheckSpec(
-            "known_actions_and_readable_videos", asset="raw_videos", blocking=True,
-            description="Every accepted video has a known action, fps > 0 and >= 2 frames.",
+            "readable_videos_in_known_splits", asset="raw_videos", blocking=True,
+            description="Every accepted video has fps > 0, >= 2 frames and a known split.",
         ),
     ],
 )
 def ingest_batch(context: dg.AssetExecutionContext, paths: H2RPaths):
-    """Scan ``data/raw/<batch>/``: every good video proceeds, every bad one is a named rejection."""
+    """Scan ``data/raw/<batch>/``: every good video proceeds, every bad one is a named rejection.
+
+    A batch in which no video was accepted fails the run, naming the batch and the rejection
+    counts (the rejections are stored first, so the table shows them).
+    """
     batch = context.partition_key
     batch_dir = paths.data.batch_dir(batch)
     if not batch_dir.is_dir():
         raise dg.Failure(f"{batch_dir}: batch folder does not exist")
+    selected = [n for n in OUTPUTS if n in context.selected_output_names]
     # an unchanged folder (names, sizes, mtimes) is not probed or hashed again
     sources = {str(batch_dir.resolve()): folder_fingerprint(batch_dir)}
-    hits = [reuse_stored(context, sources=sources, output_name=name)
-            for name in ("raw_videos", "rejected_videos")]
-    if all(h is not None for h in hits):
-        yield from hits
-        yield from _checks(hits[0].value)
+    hits = {name: reuse_stored(context, sources=sources, output_name=name) for name in selected}
+    if all(h is not None for h in hits.values()):
+        yield from hits.values()
+        if "raw_videos" in hits:
+            yield from _checks(hits["raw_videos"].value)
         return
-    accepted, rejected = ingest.scan_batch(batch_dir)
+    accepted, rejected, labels = ingest.scan_batch(batch_dir)
     for row in rejected.itertuples():
         context.log.warning(f"rejected {row.file or row.video_id}: {row.reason} ({row.detail})")
-    context.log.info(f"batch {batch}: {len(accepted)} accepted, {len(rejected)} rejected")
+    context.log.info(f"batch {batch}: {len(accepted)} accepted ({len(labels)} with labels), "
+                     f"{ingest.rejection_summary(rejected)}")
     reasons = rejected["reason"].value_counts().to_dict() if len(rejected) else {}
-    yield dg.Output(
-        accepted,
-        output_name="raw_videos",
-        metadata={
-            "videos": len(accepted),
-            "total_video_seconds": float(accepted["duration_s"].sum()) if len(accepted) else 0.0,
-            "actions": dg.MetadataValue.json(
-                accepted["action"].value_counts().to_dict() if len(accepted) else {}
-            ),
-            "preview": markdown_preview(
-                accepted.drop(columns=["path", "sha256"], errors="ignore")
-            ),
-        },
-    )
-    yield dg.Output(
-        rejected,
-        output_name="rejected_videos",
-        metadata={
+    outputs = {
+        "rejected_videos": dg.Output(rejected, output_name="rejected_videos", metadata={
             "rejected": len(rejected),
             "reasons": dg.MetadataValue.json({str(k): int(v) for k, v in reasons.items()}),
             "preview": markdown_preview(rejected),
-        },
-    )
-    yield from _checks(accepted)
+        }),
+        "raw_videos": dg.Output(accepted, output_name="raw_videos", metadata={
+            "videos": len(accepted),
+            "total_video_seconds": float(accepted["duration_s"].sum()) if len(accepted) else 0.0,
+            "splits": dg.MetadataValue.json(accepted["split"].value_counts().to_dict()),
+            "preview": markdown_preview(accepted.drop(columns=["path", "sha256"])),
+        }),
+        "annotations": dg.Output(labels, output_name="annotations", metadata={
+            "labelled_videos": len(labels),
+            "unlabelled_videos": len(accepted) - len(labels),
+            "with_command": int((labels["command"] != "").sum()),
+            "actions": dg.MetadataValue.json(
+                labels.loc[labels["action"] != "", "action"].value_counts().to_dict()),
+            "preview": markdown_preview(labels),
+        }),
+    }
+    if "rejected_videos" in selected:
+        yield outputs["rejected_videos"]
+    if accepted.empty:
+        raise dg.Failure(
+            f"batch {batch!r}: no video was accepted from {batch_dir} "
+            f"({ingest.rejection_summary(rejected)}); see rejected_videos for each file's reason",
+            metadata={"reasons": dg.MetadataValue.json(
+                {str(k): int(v) for k, v in reasons.items()})})
+    for name in ("raw_videos", "annotations"):
+        if name in selected:
+            yield outputs[name]
+    if "raw_videos" in selected:
+        yield from _checks(accepted)
+
+
+OUTPUTS = ("raw_videos", "rejected_videos", "annotations")
 
 
 def _checks(accepted: pd.DataFrame):
@@ -101,17 +127,17 @@ def _checks(accepted: pd.DataFrame):
     )
     bad = malformed_rows(accepted)
     yield dg.AssetCheckResult(
-        check_name="known_actions_and_readable_videos", asset_key="raw_videos",
+        check_name="readable_videos_in_known_splits", asset_key="raw_videos",
         passed=not bad, metadata={"bad_videos": dg.MetadataValue.json(bad)},
     )
 
 
 def malformed_rows(accepted: pd.DataFrame) -> list[str]:
-    """Video ids of accepted rows with an unknown action, no frame rate or under two frames."""
+    """Video ids of accepted rows with an unknown split, no frame rate or under two frames."""
     if accepted.empty:
         return []
     bad = accepted[
-        ~accepted["action"].isin(list(ACTIONS))
+        ~accepted["split"].isin(list(ingest.SPLITS))
         | (accepted["fps"] <= 0)
         | (accepted["frame_count"] < 2)
     ]

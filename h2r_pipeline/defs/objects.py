@@ -21,6 +21,7 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
+from h2r_pipeline.ground_truth import with_ground_truth
 from h2r_pipeline.model_store import committed_dir
 from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
 from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
@@ -32,7 +33,8 @@ from h2r_pipeline.video_understanding import (
     video2command,
 )
 from h2r_pipeline.video_understanding import interacted_objects as ioum
-from h2r_pipeline.video_understanding.captioning import CommandResult, fuse_command
+from h2r_pipeline.video_understanding.algorithm1 import Algorithm1, fuse_steps
+from h2r_pipeline.video_understanding.captioning import CommandResult
 from h2r_pipeline.video_understanding.clips import read_frame
 from h2r_pipeline.video_understanding.object_selection import SelectionConfig
 from h2r_pipeline.vocabulary import ACTION_NAMES
@@ -42,12 +44,13 @@ HOI_VERSION = code_version("h2r_pipeline.video_understanding.hoi",
 SELECTION_VERSION = code_version("h2r_pipeline.video_understanding.object_selection")
 NAMING_VERSION = code_version("h2r_pipeline.video_understanding.object_naming")
 CAPTION_VERSION = code_version(
-    "h2r_pipeline.video_understanding.captioning",
+    "h2r_pipeline.video_understanding.captioning", "h2r_pipeline.video_understanding.algorithm1",
     "h2r_pipeline.video_understanding.interacted_objects",
 )
 BLEU_VERSION = code_version(
     "h2r_pipeline.video_understanding.metrics", "h2r_pipeline.video_understanding.video2command",
     "h2r_pipeline.video_understanding.interacted_objects",
+    "h2r_pipeline.video_understanding.algorithm1", "h2r_pipeline.ground_truth",
 )
 FRAME_TRUTH = "frame_truth.parquet"
 DETECTION_COLUMNS = ["video_id", "frame_index", "kind", "x1", "y1", "x2", "y2", "score",
@@ -453,55 +456,47 @@ def commands(
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one video's fused grammar-free command S = A + I (Eq. 3), e.g. ``put red
     block into yellow bowl``, with its score and top-3 alternatives (``none`` with a reason when
-    no hand or object was found)."""
+    no hand or object was found). Predicted from the video alone: command_bleu compares it with
+    the ground truth."""
     if (hit := reuse_stored(context)) is not None:
         return hit
     rows = []
     probs_by_video = action_labels.set_index("video_id")
     for vid in sorted(raw_videos["video_id"]):
+        names = object_names[object_names["video_id"] == vid]
         if vid not in probs_by_video.index:
-            res = CommandResult.none("no action label (clip missing)")
-            action = None
+            res, action = CommandResult.none("no action label (clip missing)"), None
         else:
             p = probs_by_video.loc[vid, [f"p_{a}" for a in ACTION_NAMES]].to_numpy(dtype=float)
             action = str(probs_by_video.loc[vid, "action"])
-            names = object_names[object_names["video_id"] == vid]
             cands = {r.role: [tuple(x) for x in json.loads(r.candidates)] for r in names.itertuples()}
-            hands = hand_object_crops[(hand_object_crops["video_id"] == vid)
-                                      & (hand_object_crops["kind"] == "hand")]
-            if hands.empty:
-                res = CommandResult.none("no hand detected in the keyframes")
-            else:
-                res = fuse_command(p, cands)
-        picks = object_names[(object_names["video_id"] == vid) & (object_names["role"] == "pickable")]
-        places = object_names[(object_names["video_id"] == vid) & (object_names["role"] == "placeable")]
+            hand = ((hand_object_crops["video_id"] == vid)
+                    & (hand_object_crops["kind"] == "hand")).any()
+            res = fuse_steps(p, cands, bool(hand))
+        picks = names[names["role"] == "pickable"]
+        places = names[names["role"] == "placeable"]
         rows.append({"video_id": vid, "command": res.command, "score": res.score,
                      "alternatives": json.dumps(res.alternatives), "reason": res.reason,
                      "action": action,
                      "pickable": picks["phrase"].iloc[0] if len(picks) else None,
                      "placeable": places["phrase"].iloc[0] if len(places) else None})
     df = pd.DataFrame(rows, columns=COMMAND_COLUMNS)
-    gt = raw_videos.set_index("video_id")["command"]
-    exact = float((df["command"] == df["video_id"].map(gt)).mean()) if len(df) else float("nan")
-    context.log.info(f"{len(df)} commands; exact match with ground truth {exact:.2f}")
-    shown = df[["video_id", "command", "score", "reason"]].assign(
-        ground_truth=df["video_id"].map(gt))
-    return dg.Output(df, metadata={"commands": len(df), "exact_match": exact,
+    context.log.info(f"{len(df)} commands, {int((df['command'] == 'none').sum())} none")
+    return dg.Output(df, metadata={"commands": len(df),
                                    "none": int((df["command"] == "none").sum()),
-                                   "preview": markdown_preview(shown, 20)})
+                                   "preview": markdown_preview(
+                                       df[["video_id", "command", "score", "reason"]], 20)})
 
 
 @dg.asset(
     group_name=GROUP_VIDEO,
     code_version=BLEU_VERSION,
-    ins={
-        "raw_videos": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
-        "downsampled_clips": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
-    },
+    ins={name: dg.AssetIn(partition_mapping=dg.AllPartitionMapping())
+         for name in ("annotations", "downsampled_clips")},
 )
 def video2command_model(
     context: dg.AssetExecutionContext, config: ModelParams, paths: H2RPaths,
-    profile: H2RProfile, raw_videos: pd.DataFrame, downsampled_clips: pd.DataFrame,
+    profile: H2RProfile, annotations: pd.DataFrame, downsampled_clips: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """One row: the Video2Command-style seq2seq baseline (CNN features + LSTM encoder-decoder)."""
     prof = profile.value
@@ -509,7 +504,9 @@ def video2command_model(
     if config.reuse_committed and committed.is_file():
         checkpoint, source, n = committed, "committed", 0
     else:
-        train = _train_videos(paths, raw_videos, list(config.train_batches))
+        train = _train_videos(paths, annotations, list(config.train_batches)) \
+            if len(annotations) else annotations
+        train = train[train["command"] != ""] if len(train) else train
         clips = [_clip_frames(downsampled_clips[downsampled_clips["partition"] == b], v)[0]
                  for b, v in zip(train["partition"], train["video_id"], strict=True)]
         if not clips:
@@ -532,15 +529,42 @@ def video2command_model(
 BLEU_SPLITS = {"test": "standard", "novel": "novel"}
 
 
+class BLEUParams(dg.Config):
+    """The backends of the ablations' Algorithm 1: set them as ``hand_object_crops`` and
+    ``object_names`` were run (the asset fails when a batch's recorded backend differs)."""
+
+    hoi: HOIParams = HOIParams()
+    namer: NamerParams = NamerParams()
+
+
+def _recorded_backends(context: dg.AssetExecutionContext, partitions: list[str]
+                       ) -> list[tuple[str, str, str, str]]:
+    """(batch, asset, metadata key, value) of the backends the batches' latest
+    hand_object_crops and object_names materialisations recorded."""
+    found = []
+    for asset, key in (("hand_object_crops", "backend"), ("object_names", "namer")):
+        for part in partitions:
+            records = context.instance.fetch_materializations(
+                dg.AssetRecordsFilter(asset_key=dg.AssetKey(asset), asset_partitions=[part]),
+                limit=1).records
+            meta = records[0].asset_materialization.metadata if records else {}
+            if key in meta:
+                found.append((part, asset, key, str(getattr(meta[key], "value", meta[key]))))
+    return found
+
+
 @dg.asset(
     group_name=GROUP_EVAL,
     code_version=BLEU_VERSION,
     ins={name: dg.AssetIn(partition_mapping=dg.AllPartitionMapping())
-         for name in ("raw_videos", "commands", "downsampled_clips", "keyframes", "action_labels")},
+         for name in ("annotations", "commands", "downsampled_clips", "keyframes",
+                      "action_labels")},
 )
 def command_bleu(
     context: dg.AssetExecutionContext,
-    raw_videos: pd.DataFrame,
+    config: BLEUParams,
+    paths: H2RPaths,
+    annotations: pd.DataFrame,
     commands: pd.DataFrame,
     downsampled_clips: pd.DataFrame,
     keyframes: pd.DataFrame,
@@ -549,46 +573,62 @@ def command_bleu(
     video2command_model: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """Each row is BLEU-1..4 of one method on one split in one style, shaped like Tables 5-6:
-    ours, ours w/o keyframes, ours w/o object selection, and the Video2Command baseline."""
-    namer = object_naming.AttributeNamer.load(object_namer_model.iloc[0]["checkpoint"])
-    v2c = video2command.Video2Command.load(video2command_model.iloc[0]["checkpoint"])
-    evaluated = raw_videos[raw_videos["split"].isin(list(BLEU_SPLITS))]
+    ours, ours w/o keyframes, ours w/o object selection (Algorithm 1 with the configured
+    backends, one switch off), and the Video2Command baseline, over the videos whose ground
+    truth has a command. Metadata adds each method's exact-match rate."""
+    evaluated = with_ground_truth(commands[["partition", "video_id", "command"]], annotations,
+                                  "command")
+    evaluated = evaluated[evaluated["split"].isin(list(BLEU_SPLITS))].reset_index(drop=True)
+    wanted = {"hand_object_crops": config.hoi.backend, "object_names": config.namer.namer}
+    for part, asset, key, value in _recorded_backends(context, sorted(set(evaluated["partition"]))):
+        if value != wanted[asset]:
+            raise dg.Failure(
+                f"command_bleu: batch {part!r} ran {asset} with {key} {value!r}, but the "
+                f"ablations are configured with {wanted[asset]!r}; set command_bleu's config "
+                f"({'hoi.backend' if asset == 'hand_object_crops' else 'namer.namer'}) to "
+                f"{value!r} so that ours and its ablations use the same backends")
+    ours = Algorithm1(make_detector(config.hoi, hoi_checkpoint(config.hoi, paths)),
+                      make_namer(config.namer, object_namer_model))
     ablations = {
-        "ours w/o key frame": ioum.IOUMConfig(use_keyframes=False),
-        "ours w/o object sel.": ioum.IOUMConfig(selection=SelectionConfig(enabled=False)),
+        "ours w/o key frame": ours.ablated(use_keyframes=False),
+        "ours w/o object sel.": ours.ablated(selection=SelectionConfig(enabled=False)),
     }
-    hyps: dict[str, dict[str, str]] = {m: {} for m in ["ours", *ablations, "video2command"]}
-    ours = commands.set_index(["partition", "video_id"])["command"]
+    v2c = video2command.Video2Command.load(video2command_model.iloc[0]["checkpoint"])
+    hyps: dict[str, dict[tuple, str]] = {m: {} for m in ["ours", *ablations, "video2command"]}
     labels = action_labels.set_index(["partition", "video_id"])
     for i, v in enumerate(evaluated.itertuples(), start=1):
         key = (v.partition, v.video_id)
-        hyps["ours"][key] = ours.get(key, "none")
+        hyps["ours"][key] = v.command
         clip = downsampled_clips[downsampled_clips["partition"] == v.partition]
         frames, indices = _clip_frames(clip, v.video_id)
-        if not frames:
+        if not frames or key not in labels.index:
             for m in [*ablations, "video2command"]:
                 hyps[m][key] = "none"
             continue
         kf = keyframes[(keyframes["partition"] == v.partition) & (keyframes["video_id"] == v.video_id)]
         positions = sorted(int(p) for p in kf["position"])
         probs = labels.loc[key, [f"p_{a}" for a in ACTION_NAMES]].to_numpy(dtype=float)
-        for name, cfg in ablations.items():
-            objs = ioum.understand_objects(frames, indices, positions, hoi.ClassicalHOIDetector(),
-                                           namer, cfg)
-            hyps[name][key] = ioum.describe(probs, objs).command
+        for name, method in ablations.items():
+            hyps[name][key] = method.command(frames, indices, positions, probs).command
         hyps["video2command"][key] = v2c.generate([frames])[0]
         if i % 10 == 0:
             context.log.info(f"BLEU ablations: {i}/{len(evaluated)} videos")
-    rows = []
+    rows, exact = [], {}
     for split, split_name in BLEU_SPLITS.items():
         sub = evaluated[evaluated["split"] == split]
         if sub.empty:
             continue
         keys = list(zip(sub["partition"], sub["video_id"], strict=True))
-        refs = list(sub["command"])
+        refs = list(sub["gt_command"])
         for method, h in hyps.items():
             rows.extend(metrics.bleu_rows(method, split_name, refs, [h[k] for k in keys]))
+            exact[f"{method} / {split_name}"] = float(np.mean(
+                [h[k] == r for k, r in zip(keys, refs, strict=True)]))
     df = pd.DataFrame(rows, columns=["method", "split", "style", "bleu1", "bleu2", "bleu3",
                                      "bleu4", "videos"])
     return dg.Output(df, metadata={"table": markdown_preview(df, 40),
-                                   "videos": len(evaluated)})
+                                   "videos": len(evaluated),
+                                   "videos_without_ground_truth": len(commands) - len(evaluated),
+                                   "exact_match": dg.MetadataValue.json(exact),
+                                   "backends": f"{config.hoi.backend} detector, "
+                                               f"{config.namer.namer} namer"})

@@ -19,7 +19,6 @@ from h2r_pipeline.defs.common import (
     video_batches,
 )
 from h2r_pipeline.storage.artifacts import cache_key
-from h2r_pipeline.vocabulary import PRIMITIVES
 
 RL_VERSION = code_version(
     "h2r_pipeline.robot_imitation.training", "h2r_pipeline.robot_imitation.env",
@@ -184,8 +183,9 @@ class ExecutionParams(dg.Config):
     seed: int = 0
 
 
-EXECUTION_COLUMNS = ["video_id", "command", "primitive", "used", "success", "final_error",
-                     "steps", "reason", "rollout_video"]
+EXECUTION_COLUMNS = ["video_id", "command", "outcome", "primitive", "grounded_command",
+                     "grounding", "used", "success", "final_error", "steps", "reason",
+                     "rollout_video", "ground_truth", "matches_ground_truth"]
 
 
 @dg.asset(
@@ -196,10 +196,13 @@ EXECUTION_COLUMNS = ["video_id", "command", "primitive", "used", "success", "fin
 )
 def command_execution(
     context: dg.AssetExecutionContext, config: ExecutionParams, paths: H2RPaths,
-    commands: pd.DataFrame, td3_policies: pd.DataFrame,
+    commands: pd.DataFrame, td3_policies: pd.DataFrame, annotations: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
-    """Each row is one fused command of the batch run in simulation: the primitive's TD3 policy
-    (the scripted planner when none is available), success, final error and steps."""
+    """Each row is one fused command of the batch and its outcome in simulation: grounded onto
+    the scene's catalogue and run by the primitive's TD3 policy (the scripted planner when none
+    is available), or why it was not run. The success rate counts every command of the batch.
+    The ground truth only scores: ``matches_ground_truth`` says whether the command executed is
+    the labelled one (empty for unlabelled videos)."""
     # no policy materialised yet is an empty table: the planner runs every command
     policy_dirs = list(td3_policies["policy_path"]) if "policy_path" in td3_policies else []
     if (hit := reuse_stored(context, files=policy_dirs)) is not None:
@@ -208,6 +211,8 @@ def command_execution(
 
     batch = context.partition_key
     policies = {r.action: training.load_policy(r.policy_path) for r in td3_policies.itertuples()}
+    truth = (annotations.set_index("video_id")["command"].to_dict()
+             if "command" in annotations else {})
     out_dir = paths.data.artifact_dir("command_execution", batch)
     rows, videos = [], []
     for i, c in enumerate(commands.sort_values("video_id").itertuples()):
@@ -217,17 +222,24 @@ def command_execution(
                                         strict=False)
         if res.get("video"):
             videos.append(Path(res["video"]))
-        rows.append({"video_id": c.video_id, "command": c.command, "primitive": res["primitive"],
-                     "used": res["used"], "success": bool(res["success"]),
-                     "final_error": res["final_error"], "steps": res["steps"],
-                     "reason": res["reason"], "rollout_video": res.get("video")})
-        context.log.info(f"{c.video_id}: {c.command!r} -> {res['used']} "
-                         f"{'success' if res['success'] else 'failure'} ({res['reason']})")
+        gt = truth.get(c.video_id) or None
+        rows.append({"video_id": c.video_id, "command": c.command, "outcome": res["outcome"],
+                     "primitive": res["primitive"], "grounded_command": res["grounded_command"],
+                     "grounding": res["grounding"], "used": res["used"],
+                     "success": bool(res["success"]), "final_error": res["final_error"],
+                     "steps": res["steps"], "reason": res["reason"],
+                     "rollout_video": res.get("video"), "ground_truth": gt,
+                     "matches_ground_truth": None if gt is None else c.command == gt})
+        context.log.info(f"{c.video_id}: {c.command!r} -> {res['outcome']} ({res['reason']})")
     df = pd.DataFrame(rows, columns=EXECUTION_COLUMNS)
-    robot = df[df["primitive"].isin(PRIMITIVES)]
+    counts = {k: int((df["outcome"] == k).sum()) for k in execution.OUTCOMES}
+    scored = df.dropna(subset=["matches_ground_truth"])
     return dg.Output(df, metadata={
-        "commands": len(df), "robot_commands": len(robot),
-        "success_rate": float(robot["success"].mean()) if len(robot) else float("nan"),
-        "preview": markdown_preview(df.drop(columns=["rollout_video"]), 20),
+        "commands": len(df),
+        "success_rate": float(df["success"].mean()) if len(df) else float("nan"),
+        "outcomes": dg.MetadataValue.json(counts),
+        "labelled_commands": len(scored),
+        "matching_ground_truth": int(scored["matches_ground_truth"].sum()) if len(scored) else 0,
+        "preview": markdown_preview(df.drop(columns=["rollout_video", "grounding"]), 20),
         **file_artifact_metadata(videos),
     })

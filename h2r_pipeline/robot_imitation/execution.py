@@ -1,10 +1,12 @@
 """Command execution in simulation: the end of Algorithm 1, a fused command run by the robot.
 
-A grammar-free command (Eq. 3, e.g. ``put red block into yellow bowl``) is parsed into its
-primitive and objects, a scene containing those objects is built (the env's ``command=``
-option), and the primitive's trained policy acts until the episode ends. When no policy is
-available for the primitive, the scripted planner (the paper's "simple motion planning
-interface") runs instead, and the result says so.
+A grammar-free command (Eq. 3, e.g. ``put can onto black tray``) is parsed into its primitive
+and objects, the objects are grounded onto the catalogue (``grounding``: ``put red can onto
+black tray``), a scene containing them is built (the env's ``command=`` option), and the
+primitive's trained policy acts until the episode ends. When no policy is available for the
+primitive, the scripted planner (the paper's "simple motion planning interface") runs
+instead, and the result says so. Every command gets one of ``OUTCOMES``; only
+``executed_success`` counts as a success.
 """
 
 from __future__ import annotations
@@ -20,8 +22,22 @@ from typing import Any
 import numpy as np
 
 from h2r_pipeline import vocabulary
+from h2r_pipeline.robot_imitation.grounding import GroundingError, ground_command
 
 NOT_A_PRIMITIVE = "not a robot primitive"
+#: what became of a command, with its meaning (shown in the user guide)
+OUTCOMES: dict[str, str] = {
+    "executed_success": "grounded and run in simulation; the primitive's success condition "
+    "was met",
+    "executed_failure": "grounded and run in simulation; the episode ended without success "
+    "(the reason is the env's termination)",
+    "not_a_robot_primitive": "a look-alike action (push, lift and put back, pretend, take out) "
+    "the robot does not imitate",
+    "no_command": "Stage 1 gave the command 'none' for this video (e.g. no hand detected)",
+    "cannot_ground": "a named object maps onto nothing the simulated scene can hold (the "
+    "reason says which and why)",
+    "unparseable": "the command does not fit the command grammar",
+}
 
 PolicyLookup = Callable[[str], Any]
 
@@ -58,35 +74,47 @@ def execute_command(command: str, policy_for_primitive: PolicyLookup, seed: int 
                     ) -> dict[str, Any]:
     """Run one command in a fresh seeded scene and report how it went.
 
-    Returns ``dict(success, final_error, steps, primitive, used, reason, ...)``: ``used`` is
-    "policy" or "planner" (the fallback when ``policy_for_primitive`` returns None) and
-    ``reason`` the env's termination reason. Commands whose action is no robot primitive
-    (pushing, pretending, ...) return success False with reason "not a robot primitive".
-    An unparseable command raises ValueError (with ``strict=False`` it is reported instead).
+    Returns ``dict(outcome, success, final_error, steps, primitive, used, reason,
+    grounded_command, ...)``: ``outcome`` is one of ``OUTCOMES``, ``used`` is "policy" or
+    "planner" (the fallback when ``policy_for_primitive`` returns None) and ``reason`` the
+    env's termination reason or why the command was not run. Commands whose action is no robot
+    primitive (pushing, pretending, ...) return success False with reason "not a robot
+    primitive". An unparseable or ungroundable command raises ValueError (with
+    ``strict=False`` it is reported instead).
     """
     base: dict[str, Any] = {"command": command, "success": False, "final_error": math.nan,
                             "steps": 0, "primitive": "none", "used": None, "reason": None,
                             "action": None, "object": None, "target": None, "video": None,
-                            "seed": seed}
+                            "seed": seed, "grounded_command": None, "grounding": None}
     if " ".join(command.lower().split()) == vocabulary.NONE_COMMAND:
-        return {**base, "reason": NOT_A_PRIMITIVE}
+        return {**base, "outcome": "no_command", "reason": "Stage 1 gave no command"}
     try:
         parsed = vocabulary.parse_command(command)
     except ValueError as e:
         if strict:
             raise ValueError(f"cannot execute: {e}") from e
-        return {**base, "reason": f"unparseable: {e}"}
+        return {**base, "outcome": "unparseable", "reason": f"unparseable: {e}"}
     base.update(action=parsed.action, primitive=parsed.primitive, object=parsed.object,
                 target=parsed.target)
     if parsed.primitive == "none":
-        return {**base, "reason": NOT_A_PRIMITIVE}
+        return {**base, "outcome": "not_a_robot_primitive", "reason": NOT_A_PRIMITIVE}
+    try:
+        grounded = ground_command(parsed)
+    except GroundingError as e:
+        if strict:
+            raise ValueError(f"cannot execute {command!r}: cannot ground {e}") from e
+        return {**base, "outcome": "cannot_ground", "reason": f"cannot ground {e}"}
+    base.update(grounded_command=grounded.command, grounding="; ".join(
+        f"{g.phrase} -> {g.catalogue_phrase} ({g.how})"
+        for g in (grounded.object, grounded.target) if g is not None))
 
     from h2r_pipeline.robot_imitation.env import EnvConfig
     from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
     from h2r_pipeline.robot_imitation.training import make_env
 
     record = record_video_path is not None
-    env_kwargs: dict[str, Any] = {"command": command, "tau_d": tau_d, "max_steps": max_steps}
+    env_kwargs: dict[str, Any] = {"command": grounded.command, "tau_d": tau_d,
+                                  "max_steps": max_steps}
     if record:
         env_kwargs.update(render_mode="rgb_array",
                           config=replace(EnvConfig(), render_width=video_size[0],
@@ -114,7 +142,9 @@ def execute_command(command: str, policy_for_primitive: PolicyLookup, seed: int 
         video = _write_video(frames, Path(record_video_path), video_fps) if record else None
     finally:
         env.close()
-    return {**base, "success": bool(info["is_success"]),
+    success = bool(info["is_success"])
+    return {**base, "outcome": "executed_success" if success else "executed_failure",
+            "success": success,
             "final_error": float(info["final_distance"]), "steps": steps, "used": used,
             "reason": info["termination_reason"], "video": None if video is None else str(video),
             "placed_target": info.get("target"), "placed_place": info.get("place")}

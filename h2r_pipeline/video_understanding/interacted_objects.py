@@ -3,7 +3,7 @@
 keyframes F^ -> hand-object detection -> object selection (tracker, roles, blur, overlap) ->
 object naming. The per-batch assets run the steps one by one so each is materialised; the BLEU
 ablations ("w/o keyframes", "w/o object selection") rerun the whole module with another
-``IOUMConfig`` through :func:`understand_objects`.
+``IOUMConfig`` through :func:`understand_objects`, composed with the fusion in ``algorithm1``.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ from typing import Generic, TypeVar, overload
 
 import numpy as np
 
-from h2r_pipeline.video_understanding.captioning import CommandResult, fuse_command
 from h2r_pipeline.video_understanding.hoi import FrameDetections, HandObjectDetector
 from h2r_pipeline.video_understanding.object_naming import ObjectNamer
 from h2r_pipeline.video_understanding.object_selection import (
@@ -139,9 +138,3 @@ def understand_objects(
     selected = select_objects(frames, detections, cfg.selection)
     return VideoObjects(detections, selected, name_selected(namer, selected, cfg.name_candidates))
 
-
-def describe(action_probs: Sequence[float] | np.ndarray, objects: VideoObjects) -> CommandResult:
-    """The grammar-free command S = A + I (Eq. 3) of one video."""
-    if not any(d.hands for d in objects.detections):
-        return CommandResult.none("no hand detected in the keyframes")
-    return fuse_command(np.asarray(action_probs, dtype=float), objects.names)

@@ -13,8 +13,15 @@ from h2r_pipeline.storage.io_manager import ParquetIOManager, partition_file, wr
 @dg.asset(partitions_def=video_batches, name="commands")
 def fake_commands(context) -> pd.DataFrame:
     """Stands in for the fused commands of a batch."""
-    return pd.DataFrame({"video_id": ["v0", "v1", "v2"],
-                         "command": ["reach red block", "push red block left", "none"]})
+    return pd.DataFrame({"video_id": ["v0", "v1", "v2", "v3", "v4"],
+                         "command": ["reach red block", "push red block left", "none",
+                                     "reach frog", "pick marker up"]})
+
+
+@dg.asset(partitions_def=video_batches, name="annotations")
+def fake_annotations(context) -> pd.DataFrame:
+    """Stands in for the batch's ground truth: two of the five videos are labelled."""
+    return pd.DataFrame({"video_id": ["v0", "v4"], "command": ["reach red block", "reach pen"]})
 
 
 @pytest.fixture(scope="module")
@@ -59,7 +66,9 @@ def test_command_execution_runs_robot_commands_and_skips_others(trained):
     root, resources, instance = trained
     instance.add_dynamic_partitions(video_batches.name, ["b"])
     write_table(fake_commands(None), partition_file(root / "warehouse", "commands", "b"), "b")
-    res = dg.materialize([fake_commands, robot.td3_policies, robot.command_execution],
+    write_table(fake_annotations(None), partition_file(root / "warehouse", "annotations", "b"), "b")
+    res = dg.materialize([fake_commands, fake_annotations, robot.td3_policies,
+                          robot.command_execution],
                          selection=[robot.command_execution], partition_key="b",
                          instance=instance, resources=resources,
                          run_config={"ops": {"command_execution": {"config": {
@@ -69,6 +78,22 @@ def test_command_execution_runs_robot_commands_and_skips_others(trained):
     by_id = df.set_index("video_id")
     assert by_id.loc["v0", "primitive"] == "reach" and by_id.loc["v0", "used"] == "policy"
     assert by_id.loc["v1", "reason"] == "not a robot primitive" and not by_id.loc["v1", "success"]
+    assert by_id["outcome"].tolist()[1:] == ["not_a_robot_primitive", "no_command",
+                                             "cannot_ground", by_id.loc["v4", "outcome"]]
+    assert by_id.loc["v3", "reason"].startswith("cannot ground 'frog'")
+    # an open-vocabulary object runs as its nearest shape class
+    assert by_id.loc["v4", "grounded_command"] == "pick red spoon up"
+    assert by_id.loc["v4", "outcome"] in ("executed_success", "executed_failure")
+    assert by_id.loc["v0", "outcome"] in ("executed_success", "executed_failure")
+    # ground truth only scores; unlabelled videos have none
+    assert by_id["matches_ground_truth"].tolist() == [True, None, None, None, False]
+    meta = instance.get_latest_materialization_event(
+        dg.AssetKey("command_execution")).asset_materialization.metadata
+    outcomes = meta["outcomes"].value
+    assert sum(outcomes.values()) == meta["commands"].value == 5
+    # every command counts: the success rate is successes over all five
+    assert meta["success_rate"].value == pytest.approx(
+        (by_id["outcome"] == "executed_success").sum() / 5)
 
 
 def test_nightly_schedules_request_reevaluation_and_every_batch():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from h2r_pipeline import vocabulary
-from h2r_pipeline.robot_imitation.execution import NOT_A_PRIMITIVE, execute_command
+from h2r_pipeline.robot_imitation.execution import NOT_A_PRIMITIVE, OUTCOMES, execute_command
 
 OBJECT, TARGET = "red block", "yellow bowl"
 
@@ -39,14 +39,30 @@ def test_every_template_is_parsed_and_run_or_refused(action):
             assert result["final_error"] <= 0.02
 
 
-def test_unparseable_command_raises_a_clear_error_or_is_reported():
-    with pytest.raises(ValueError, match="'fly red block to the moon' matches no command"):
+def test_unparseable_or_ungroundable_command_raises_a_clear_error_or_is_reported():
+    with pytest.raises(ValueError, match="unknown action word 'fly'"):
         execute_command("fly red block to the moon", lambda p: None)
-    with pytest.raises(ValueError, match="unknown object 'red dragon'"):
+    with pytest.raises(ValueError, match="cannot ground 'red dragon'"):
         execute_command("reach red dragon", lambda p: None)
     result = execute_command("fly red block to the moon", lambda p: None, strict=False)
     assert result["success"] is False and result["reason"].startswith("unparseable")
-    assert execute_command("none", lambda p: None)["reason"] == NOT_A_PRIMITIVE
+    assert result["outcome"] == "unparseable"
+    result = execute_command("put can onto red block", lambda p: None, strict=False)
+    assert result["outcome"] == "cannot_ground" and result["steps"] == 0
+    assert "'block', a pickable category, but the command needs a placeable one" in result["reason"]
+    none = execute_command("none", lambda p: None)
+    assert none["outcome"] == "no_command" and none["success"] is False
+    assert set(OUTCOMES) == {"executed_success", "executed_failure", "not_a_robot_primitive",
+                             "no_command", "cannot_ground", "unparseable"}
+
+
+def test_open_vocabulary_command_runs_on_its_grounded_objects():
+    result = execute_command("put can onto black tray", lambda p: None, seed=1, max_steps=100)
+    assert result["grounded_command"] == "put red can onto black tray"
+    assert result["grounding"] == ("can -> red can (exact category, default colour); "
+                                   "black tray -> black tray (exact category)")
+    assert result["placed_target"] == "red can" and result["placed_place"] == "black tray"
+    assert result["outcome"] == ("executed_success" if result["success"] else "executed_failure")
 
 
 class StillPolicy:
