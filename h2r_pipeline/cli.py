@@ -34,8 +34,8 @@ SUMMARY_QUERIES: list[tuple[str, str]] = [
     ),
     (
         "Fused commands of the sample batch (first 10)",
-        "SELECT c.video_id, c.command, round(c.score, 2) AS score, r.command AS ground_truth "
-        "FROM commands c JOIN raw_videos r USING (partition, video_id) "
+        "SELECT c.video_id, c.command, round(c.score, 2) AS score, a.command AS ground_truth "
+        "FROM commands c LEFT JOIN annotations a USING (partition, video_id) "
         "WHERE c.partition = 'sample' ORDER BY c.video_id LIMIT 10",
     ),
     (
@@ -51,9 +51,8 @@ SUMMARY_QUERIES: list[tuple[str, str]] = [
     ),
     (
         "Commands executed in simulation",
-        "SELECT partition AS batch, used, count(*) AS commands, "
-        "round(avg(CASE WHEN success THEN 1 ELSE 0 END), 2) AS success_rate "
-        "FROM command_execution WHERE primitive <> 'none' GROUP BY ALL ORDER BY batch, used",
+        "SELECT partition AS batch, outcome, coalesce(used, '') AS used, count(*) AS commands "
+        "FROM command_execution GROUP BY ALL ORDER BY batch, outcome",
     ),
     (
         "Lineage: latest materialisation of each asset",
@@ -182,6 +181,98 @@ def cmd_train_models(args: argparse.Namespace) -> int:
                                                 made_by=made_by))
 
 
+#: the models video_batch_job reads; `h2r batch run` materialises them first when missing
+BATCH_MODELS = ("tsm_model", "object_namer_model")
+
+
+def _batch_instance(args: argparse.Namespace, paths: DataPaths, need_home: bool):
+    """The Dagster instance batches are registered in (``$DAGSTER_HOME``), or None with the
+    reason printed when ``need_home`` and there is none."""
+    from h2r_pipeline import demo
+
+    if need_home and not os.environ.get("DAGSTER_HOME"):
+        print("h2r batch add: DAGSTER_HOME is not set; set it to the folder of the Dagster "
+              "instance the UI uses (a partition added elsewhere would be lost)", file=sys.stderr)
+        return None
+    os.environ["H2R_DATA_ROOT"] = str(paths.root)
+    return demo._instance()
+
+
+def _check_batch(paths: DataPaths, name: str) -> str | None:
+    """Why ``name`` cannot be a batch, or None."""
+    from h2r_pipeline.defs.sensors import BATCH_NAME
+
+    if not BATCH_NAME.match(name):
+        return (f"{name!r} is not a batch name: 1-64 characters of A-Z a-z 0-9 _ -, starting "
+                "with a letter or digit")
+    if not paths.batch_dir(name).is_dir():
+        return (f"{paths.batch_dir(name)} does not exist: copy the batch's videos into that "
+                "folder first")
+    return None
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    """Register a batch folder as a partition, and run the per-batch assets for it."""
+    from h2r_pipeline.defs.common import video_batches
+
+    paths = _paths(args)
+    why = _check_batch(paths, args.name)
+    if why:
+        print(f"h2r batch {args.action}: {why}", file=sys.stderr)
+        return 2
+    instance = _batch_instance(args, paths, need_home=args.action == "add")
+    if instance is None:
+        return 2
+    known = instance.has_dynamic_partition(video_batches.name, args.name)
+    if not known:
+        instance.add_dynamic_partitions(video_batches.name, [args.name])
+    if args.action == "add":
+        print(f"batch {args.name}: {'already registered' if known else 'registered'} as a "
+              f"partition of {video_batches.name}; run it with `h2r batch run {args.name}` or "
+              "from the UI (video_batch_job)")
+        return 0
+    return _run_batch(paths, instance, args.name)
+
+
+def _run_batch(paths: DataPaths, instance, batch: str) -> int:
+    import dagster as dg
+
+    from h2r_pipeline.definitions import defs
+    from h2r_pipeline.storage.io_manager import partition_file
+
+    missing = [m for m in BATCH_MODELS if not partition_file(paths.warehouse, m, None).is_file()]
+    if missing:
+        print(f"materialising {', '.join(missing)} first (committed models are reused when "
+              "data/models/ has them)")
+        res = defs.resolve_job_def("models_job").execute_in_process(
+            instance=instance, asset_selection=[dg.AssetKey(m) for m in missing],
+            raise_on_error=False)
+        if not res.success:
+            print(f"h2r batch run: models_job failed: {_failure_messages(res)}", file=sys.stderr)
+            return 1
+    res = defs.resolve_job_def("video_batch_job").execute_in_process(
+        instance=instance, partition_key=batch, raise_on_error=False)
+    if not res.success:
+        print(f"h2r batch run: video_batch_job failed for batch {batch}: "
+              f"{_failure_messages(res)}", file=sys.stderr)
+        return 1
+    import pandas as pd
+
+    done = pd.read_parquet(partition_file(paths.warehouse, "command_execution", batch))
+    _print_frame(done[["video_id", "command", "outcome", "reason"]])
+    counts = done["outcome"].value_counts().to_dict()
+    print(f"batch {batch}: {len(done)} commands, success rate {done['success'].mean():.2f} "
+          f"over all of them; outcomes {counts}")
+    return 0
+
+
+def _failure_messages(result) -> str:
+    """The messages of a run's failed steps (the user's reason, not a traceback)."""
+    msgs = [ev.step_failure_data.error.message.strip()
+            for ev in result.all_events if ev.is_step_failure and ev.step_failure_data.error]
+    return "; ".join(msgs) or "see the run's logs"
+
+
 def _print_frame(df, fmt: str = "table") -> None:
     import pandas as pd
 
@@ -244,6 +335,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--train-batch", nargs="+", required=True)
     t.add_argument("--profile", choices=["smoke", "quick", "paper"], default="quick")
     t.set_defaults(func=cmd_train_models)
+    b = sub.add_parser("batch", help="register a batch folder data/raw/NAME as a partition "
+                       "(add) or run the per-batch assets on it, to commands and executions (run)")
+    b.add_argument("action", choices=["add", "run"])
+    b.add_argument("name", help="the batch: the folder data/raw/<name>")
+    b.set_defaults(func=cmd_batch)
     return p
 
 

@@ -12,8 +12,8 @@ File-name rule (``check_filename``): a plain name in the batch folder, at most 2
 made of ASCII letters, digits, ``.``, ``_``, ``-`` and inner spaces, not starting with a dot,
 without ``..``, and ending in one of ``VIDEO_EXTENSIONS`` (any case). Names travel into artifact
 paths, shells and URLs, so anything else is refused rather than guessed at. Files in the folder
-whose suffix marks them as documentation or metadata (``SIDECAR_SUFFIXES``) and sub-folders
-are ignored; every other file is a video of the batch or reported. A symbolic link is followed
+whose suffix marks them as documentation or metadata (``SIDECAR_SUFFIXES``), the ``READY``
+marker and sub-folders are ignored; every other file is a video of the batch or reported. A symbolic link is followed
 only when it points at a file inside the batch folder.
 
 A video without an annotation row (or in a folder without ``annotations.csv``) is accepted
@@ -53,6 +53,8 @@ from h2r_pipeline.video_understanding.video_io import (
 )
 
 ANNOTATIONS_FILE = "annotations.csv"
+#: an empty file that says a batch folder is complete (see ``defs.sensors``); not a video
+READY_MARKER = "READY"
 REQUIRED_COLUMNS: tuple[str, ...] = ("file",)
 LABEL_COLUMNS: tuple[str, ...] = ("action", "object", "target", "command")
 OPTIONAL_COLUMNS: tuple[str, ...] = ("video_id", *LABEL_COLUMNS, "split", "seed")
@@ -256,7 +258,7 @@ def _folder_files(batch_dir: Path) -> list[str]:
     """Names of the files (or links to files) in the batch folder that may be videos."""
     names = []
     for entry in os.scandir(batch_dir):
-        if not entry.is_file() or entry.name == ANNOTATIONS_FILE:
+        if not entry.is_file() or entry.name in (ANNOTATIONS_FILE, READY_MARKER):
             continue
         if os.path.splitext(entry.name)[1].lower() in SIDECAR_SUFFIXES:
             continue

@@ -75,11 +75,17 @@ def test_batch_sensor_adds_partitions_for_new_folders(tmp_path):
 
     raw = tmp_path / "raw"
     (raw / "b_one").mkdir(parents=True)
-    (raw / "b_one" / "annotations.csv").write_text("video_id,file\n")
-    (raw / "no_annotations").mkdir()
+    (raw / "b_one" / "clip.mp4").write_bytes(b"video")
+    (raw / "b_one" / "READY").touch()
+    (raw / "copying").mkdir()  # no labels, no marker and just written: not ready yet
+    (raw / "copying" / "clip.mp4").write_bytes(b"video")
     sensor = defs.resolve_sensor_def("new_video_batch_sensor")
     instance = dg.DagsterInstance.ephemeral()
     ctx = dg.build_sensor_context(instance=instance, resources={"paths": H2RPaths(root=str(tmp_path))})
     result = sensor(ctx)
     assert [r.partition_key for r in result.run_requests] == ["b_one"]
     assert result.dynamic_partitions_requests[0].partition_keys == ["b_one"]
+    instance.add_dynamic_partitions("video_batches", ["b_one"])
+    skip = sensor(dg.build_sensor_context(instance=instance,
+                                          resources={"paths": H2RPaths(root=str(tmp_path))}))
+    assert "copying: changed" in skip.skip_message and "until 60 s without change" in skip.skip_message

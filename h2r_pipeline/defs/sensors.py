@@ -1,51 +1,101 @@
-"""The batch sensor: a new folder under data/raw/ with an annotations.csv becomes a partition."""
+"""The batch sensor: a complete new folder under data/raw/ becomes a partition and a run.
 
+When is a folder of videos complete? Labels are optional, so an ``annotations.csv`` cannot
+be the signal. A folder is **ready** when either
 
+* it holds a file named ``READY`` (any content): the way to say "done" at once, e.g. as the
+  last step of a copy script; or
+* nothing in it changed for ``SETTLE_SECONDS``: the newest modification or status-change
+  time (``st_mtime``/``st_ctime``) of the folder itself and of every entry in it, hidden
+  ones included, is at least that old, and it holds at least one file.
+
+Status-change times cannot be set back by ``cp -p`` or ``rsync -a``, and the folder's own
+times change whenever a file is created or renamed in it, so a copy in progress (also one
+writing hidden temporary files) keeps the folder not ready. Folders whose name is no valid
+batch name are skipped and named in the sensor's skip message.
+"""
+
+import os
 import re
+import time
+from pathlib import Path
 
 import dagster as dg
 
 from h2r_pipeline.defs.common import H2RPaths, video_batches
+from h2r_pipeline.ingest import READY_MARKER
 
 BATCH_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
-ANNOTATIONS = "annotations.csv"
+#: how long a folder without READY must stay unchanged before it is a batch
+SETTLE_SECONDS = 60.0
 
 
-def discover_batches(paths: H2RPaths) -> tuple[list[str], list[str]]:
-    """(ready batch names, skipped folder names) under the raw folder, sorted."""
+def last_change(folder: Path) -> float | None:
+    """The newest mtime/ctime of ``folder`` and its entries, or None when it holds no file."""
+    st = folder.stat()
+    newest, files = max(st.st_mtime, st.st_ctime), 0
+    for entry in os.scandir(folder):
+        est = entry.stat(follow_symlinks=False)
+        newest = max(newest, est.st_mtime, est.st_ctime)
+        files += entry.is_file(follow_symlinks=False) or entry.is_symlink()
+    return newest if files else None
+
+
+def folder_state(folder: Path, now: float, settle_s: float = SETTLE_SECONDS) -> str | None:
+    """None when ``folder`` is a ready batch (module rule), else why it is not (yet)."""
+    if not BATCH_NAME.match(folder.name):
+        return "not a batch name (A-Z a-z 0-9 _ -, at most 64, starting with a letter or digit)"
+    if (folder / READY_MARKER).is_file():
+        return None
+    changed = last_change(folder)
+    if changed is None:
+        return "empty"
+    quiet = now - changed
+    if quiet < settle_s:
+        return (f"changed {quiet:.0f} s ago; waiting until {settle_s:.0f} s without change "
+                f"(or a {READY_MARKER} file)")
+    return None
+
+
+def discover_batches(paths: H2RPaths, now: float | None = None,
+                     settle_s: float = SETTLE_SECONDS) -> tuple[list[str], dict[str, str]]:
+    """(ready batch names, {other folder: why not}) under the raw folder, sorted."""
     raw = paths.data.raw
-    ready, skipped = [], []
+    now = time.time() if now is None else now
+    ready, waiting = [], {}
     if not raw.is_dir():
-        return ready, skipped
+        return ready, waiting
     for folder in sorted(p for p in raw.iterdir() if p.is_dir()):
         if folder.name.startswith("."):
             continue
-        if BATCH_NAME.match(folder.name) and (folder / ANNOTATIONS).is_file():
+        why = folder_state(folder, now, settle_s)
+        if why is None:
             ready.append(folder.name)
         else:
-            skipped.append(folder.name)
-    return ready, skipped
+            waiting[folder.name] = why
+    return ready, waiting
 
 
 def make_batch_sensor(job) -> dg.SensorDefinition:
-    """A sensor that adds a partition per new batch folder and requests ``job`` for it."""
+    """A sensor that adds a partition per new ready batch folder and requests ``job`` for it."""
 
     @dg.sensor(
         name="new_video_batch_sensor",
         job=job,
         minimum_interval_seconds=30,
         default_status=dg.DefaultSensorStatus.RUNNING,
-        description="Adds a video_batches partition for each new folder in data/raw/ that has an "
-        "annotations.csv, and requests a run of the per-batch assets for it.",
+        description=f"Adds a video_batches partition for each new folder of videos in data/raw/ "
+        f"once it is complete (a {READY_MARKER} file in it, or nothing in it changed for "
+        f"{SETTLE_SECONDS:.0f} s) and requests a run of the per-batch assets for it.",
     )
     def new_video_batch_sensor(context: dg.SensorEvaluationContext, paths: H2RPaths):
-        ready, skipped = discover_batches(paths)
+        ready, waiting = discover_batches(paths)
         known = set(context.instance.get_dynamic_partitions(video_batches.name))
         new = [b for b in ready if b not in known]
         if not new:
-            return dg.SkipReason(
-                "no new batch folders" + (f" (skipped: {', '.join(skipped)})" if skipped else "")
-            )
+            return dg.SkipReason("no new batch folders" + (
+                f" (not ready: {'; '.join(f'{k}: {v}' for k, v in waiting.items())})"
+                if waiting else ""))
         return dg.SensorResult(
             run_requests=[dg.RunRequest(run_key=b, partition_key=b) for b in new],
             dynamic_partitions_requests=[video_batches.build_add_request(new)],

@@ -51,13 +51,29 @@ def chain(tmp_path_factory):
                 os.environ[k] = v
 
 
-def test_every_video_gets_a_command_or_none_with_a_reason(chain):
+def test_every_video_gets_a_command_of_its_own_action_and_objects_or_none_with_a_reason(chain):
+    import json
+
+    from h2r_pipeline.vocabulary import parse_command
+
     root, _ = chain
     cat = Catalog(root / "h2r.duckdb", root / "warehouse")
     cmds = cat.query("SELECT * FROM commands WHERE partition = 'ev'")
+    names = cat.query("SELECT * FROM object_names WHERE partition = 'ev'")
+    labels = cat.query("SELECT * FROM action_labels WHERE partition = 'ev'").set_index("video_id")
     assert len(cmds) == 4
     for r in cmds.itertuples():
-        assert r.command == "none" and r.reason or len(r.command.split()) <= 8
+        if r.command == "none":
+            assert r.reason
+            continue
+        parsed = parse_command(r.command)
+        # fusion picks among this video's TSM top-5 actions and its namer candidates
+        assert parsed.action in list(labels.loc[r.video_id, "top_actions"])
+        cands = {role: [p for p, _ in json.loads(c)] for role, c in
+                 names[names["video_id"] == r.video_id][["role", "candidates"]].values}
+        assert parsed.object in cands.get("pickable", [])
+        if parsed.target:
+            assert parsed.target in cands.get("placeable", [])
 
 
 def test_action_labels_have_top5_and_a_primitive(chain):
