@@ -18,7 +18,7 @@ def with_ground_truth(predictions: pd.DataFrame, annotations: pd.DataFrame,
     """The prediction rows whose video has a non-empty ground-truth ``label`` (``action`` or
     ``command``), with columns ``gt_<label>`` and ``split`` from the annotations added."""
     gt = f"gt_{label}"
-    columns = [*predictions.columns, gt, "split"]
+    columns = list(dict.fromkeys([*KEY, *predictions.columns, gt, "split"]))
     if predictions.empty or annotations.empty or label not in annotations:
         return pd.DataFrame(columns=columns)
     key = [k for k in KEY if k in predictions and k in annotations]

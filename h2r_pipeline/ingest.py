@@ -419,8 +419,9 @@ def _rejected_frame(rejections: list[Rejection]) -> pd.DataFrame:
 
 
 def rejection_summary(rejected: pd.DataFrame) -> str:
-    """``'3 rejected: 2 unknown_split, 1 not_a_video'`` (or ``'nothing rejected'``)."""
+    """``'3 rejected: 2 unknown_split, 1 not_a_video'`` (most frequent first, or
+    ``'nothing rejected'``)."""
     if rejected.empty:
         return "nothing rejected"
-    counts = rejected["reason"].value_counts()
-    return f"{len(rejected)} rejected: " + ", ".join(f"{n} {r}" for r, n in counts.items())
+    counts = sorted(rejected["reason"].value_counts().items(), key=lambda rn: (-rn[1], rn[0]))
+    return f"{len(rejected)} rejected: " + ", ".join(f"{n} {r}" for r, n in counts)

@@ -58,6 +58,8 @@ def _records(annotations: pd.DataFrame, clips: pd.DataFrame, batches: list[str])
     """Clip records of the labelled videos (action and split from the ground truth)."""
     from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
 
+    if annotations.empty:  # no batch has labels yet
+        return []
     if batches:
         annotations = annotations[annotations["partition"].isin(batches)]
         clips = clips[clips["partition"].isin(batches)]
@@ -223,7 +225,9 @@ def action_accuracy(
         aum.plot_confusion_matrix(cm, list(ACTION_NAMES), png)
         cms.append(png)
     df = pd.DataFrame(rows, columns=["backbone", "test_set", "description", "top1", "top5", "clips"])
-    meta = {"table": markdown_preview(df), **file_artifact_metadata(cms)}
+    meta = {"table": markdown_preview(df), "videos_with_action_label": len(labelled),
+            "videos_without_action_label": len(action_labels) - len(labelled),
+            **file_artifact_metadata(cms)}
     for png in cms:
         meta[png.stem] = image_metadata(png)
     return dg.Output(df, metadata=meta)

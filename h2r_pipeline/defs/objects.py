@@ -136,7 +136,7 @@ def hand_object_crops(
     detector = make_detector(config, checkpoint)
     detector_id = sha256_file(checkpoint) if checkpoint else config.backend
     root = paths.data.artifact_dir("hand_object_crops", batch)
-    rows, folders, per_video = [], [], {}
+    rows, folders = [], []
     for video_id, kf in keyframes.groupby("video_id", sort=True):
         frames, indices = _lazy_clip(downsampled_clips, str(video_id))
         positions = [int(p) for p in kf.sort_values("position")["position"]]
@@ -158,11 +158,6 @@ def hand_object_crops(
                                            "crop_path": str(out_dir / name)})
                 pd.DataFrame(video_rows, columns=DETECTION_COLUMNS).to_json(
                     tmp / "detections.json", orient="records")
-        found = {d.frame_index: d for d in hoi.detections_from_records(
-            pd.DataFrame(video_rows, columns=DETECTION_COLUMNS))}
-        # keyframes without any detection count too (their boxes are misses)
-        per_video[str(video_id)] = [found.get(indices[p], hoi.FrameDetections(indices[p]))
-                                    for p in positions]
         rows.extend(video_rows)
         folders.append(out_dir)
     df = pd.DataFrame(rows, columns=DETECTION_COLUMNS)
@@ -170,13 +165,40 @@ def hand_object_crops(
             "objects": int((df["kind"] == "object").sum()), "backend": config.backend,
             "preview": markdown_preview(df.drop(columns=["crop_path"])),
             **artifact_metadata(folders)}
-    truth = _frame_truth(paths, batch)
-    if truth is not None and per_video:
-        for kind in ("hand", "object"):
-            ap = hoi.average_precision(per_video, truth[truth["video_id"].isin(per_video)], kind)
-            meta[f"ap50_{kind}"] = float(ap)
-            context.log.info(f"AP@0.5 {kind} against the synthetic ground truth: {ap:.3f}")
     return dg.Output(df, metadata=meta)
+
+
+DETECTION_AP_COLUMNS = ["kind", "ap50", "videos", "keyframes"]
+
+
+@dg.asset(partitions_def=video_batches, group_name=GROUP_EVAL, code_version=HOI_VERSION)
+def detection_ap(
+    context: dg.AssetExecutionContext, paths: H2RPaths, hand_object_crops: pd.DataFrame,
+    keyframes: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """Each row is AP@0.5 of the batch's hand or object boxes on its keyframes, against the
+    per-frame ground truth (frame_truth.parquet, which synthetic batches carry); no rows for a
+    batch without it. Keyframes without a detection count as misses."""
+    truth = _frame_truth(paths, context.partition_key)
+    rows = []
+    if truth is not None and len(keyframes):
+        per_video = {}
+        for video_id, kf in keyframes.groupby("video_id", sort=True):
+            dets = hand_object_crops[hand_object_crops["video_id"] == video_id]
+            found = {d.frame_index: d for d in hoi.detections_from_records(dets)}
+            per_video[str(video_id)] = [found.get(int(i), hoi.FrameDetections(int(i)))
+                                        for i in kf.sort_values("position")["frame_index"]]
+        truth = truth[truth["video_id"].isin(per_video)]
+        for kind in ("hand", "object"):
+            ap = float(hoi.average_precision(per_video, truth, kind))
+            rows.append({"kind": kind, "ap50": ap, "videos": len(per_video),
+                         "keyframes": len(keyframes)})
+            context.log.info(f"AP@0.5 {kind} against the per-frame ground truth: {ap:.3f}")
+    df = pd.DataFrame(rows, columns=DETECTION_AP_COLUMNS)
+    return dg.Output(df, metadata={
+        "table": markdown_preview(df),
+        **{f"ap50_{r.kind}": r.ap50 for r in df.itertuples()},
+        "ground_truth": FRAME_TRUTH if truth is not None else f"none (no {FRAME_TRUTH})"})
 
 
 SELECTED_COLUMNS = ["video_id", "role", "track_id", "frame_index", "x1", "y1", "x2", "y2", "blur",
@@ -576,8 +598,8 @@ def command_bleu(
     ours, ours w/o keyframes, ours w/o object selection (Algorithm 1 with the configured
     backends, one switch off), and the Video2Command baseline, over the videos whose ground
     truth has a command. Metadata adds each method's exact-match rate."""
-    evaluated = with_ground_truth(commands[["partition", "video_id", "command"]], annotations,
-                                  "command")
+    evaluated = with_ground_truth(commands[["partition", "video_id", "command"]]
+                                  if len(commands) else commands, annotations, "command")
     evaluated = evaluated[evaluated["split"].isin(list(BLEU_SPLITS))].reset_index(drop=True)
     wanted = {"hand_object_crops": config.hoi.backend, "object_names": config.namer.namer}
     for part, asset, key, value in _recorded_backends(context, sorted(set(evaluated["partition"]))):

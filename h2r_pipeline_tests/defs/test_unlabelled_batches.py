@@ -127,8 +127,33 @@ def test_partly_labelled_batch_runs_every_video_and_keeps_labels_apart(ran):
 def test_labels_fill_the_evaluation_tables_for_the_labelled_videos_only(ran):
     root, truth, rows, cat = ran
     acc = cat.query("SELECT * FROM action_accuracy")
-    assert acc["clips"].tolist() == [1]  # the one video with an action label
+    # video 0's action label, and video 2's implied by its command
+    assert acc["clips"].tolist() == [2]
     bleu = cat.query("SELECT * FROM command_bleu WHERE style = 'corpus'")
     assert set(bleu["videos"]) == {2}  # the two videos with a command label
     assert set(bleu["method"]) == {"ours", "ours w/o key frame", "ours w/o object sel.",
                                    "video2command"}
+
+
+def _token_f1(hypothesis: str, reference: str) -> float:
+    """F1 of the words two commands share (as bags of words)."""
+    from collections import Counter
+
+    h, r = Counter(hypothesis.split()), Counter(reference.split())
+    common = sum((h & r).values())
+    return 0.0 if not common else 2 * common / (sum(h.values()) + sum(r.values()))
+
+
+def test_unlabelled_commands_agree_with_the_ground_truth_the_pipeline_never_saw(ran):
+    """The phone batch's videos are the rendered ones whose commands the test keeps to itself:
+    each command must share more words with its own video's ground truth than with the other
+    videos' (a command unrelated to its video fails), and reach a token-F1 floor."""
+    root, truth, _, cat = ran
+    cmds = cat.query("SELECT video_id, command FROM commands WHERE partition = 'phone' "
+                     "ORDER BY video_id")["command"].tolist()
+    refs = truth["command"].tolist()
+    own = [_token_f1(c, r) for c, r in zip(cmds, refs, strict=True)]
+    others = [_token_f1(c, r) for i, c in enumerate(cmds) for j, r in enumerate(refs) if i != j]
+    shown = list(zip(cmds, refs, strict=True))
+    assert sum(own) / len(own) >= 0.6, shown
+    assert sum(own) / len(own) > sum(others) / len(others) + 0.15, shown
