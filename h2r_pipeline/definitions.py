@@ -28,8 +28,10 @@ video_batch_job = dg.define_asset_job(
     "video_batch_job",
     selection=per_batch,
     partitions_def=video_batches,
-    description="All per-batch assets of one video batch: ingest, clips, keyframes, hand-object "
-    "crops, selected objects, names, action labels, commands. Needs the models (models_job).",
+    description="All per-batch assets of one video batch: ingest (videos, rejections, ground "
+    "truth), clips, keyframes, hand-object crops, selected objects, names, action labels, "
+    "commands, their execution, and detection AP where the batch has per-frame truth. Needs "
+    "the models (models_job).",
 )
 video_prep_job = dg.define_asset_job(
     "video_prep_job",

@@ -17,9 +17,9 @@ from h2r_pipeline.ingest import (
     check_filename,
     scan_batch,
 )
+from h2r_pipeline.video_understanding.video_io import write_video
 
 COLUMNS = ("video_id", "file", "action", "object", "target", "command", "split")
-from h2r_pipeline.video_understanding.video_io import write_video
 
 
 def video(path: Path, n: int = 8, w: int = 64, h: int = 48, fps: float = 30) -> Path:

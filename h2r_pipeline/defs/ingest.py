@@ -1,4 +1,4 @@
-"""Ingest: a batch folder of demonstration videos -> the accepted manifest and the rejections."""
+"""Ingest: a batch folder of videos -> the accepted videos, the rejections and the ground truth."""
 
 
 import dagster as dg
@@ -26,12 +26,14 @@ INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_underst
             "table, ground truth is the separate annotations asset.",
             group_name=GROUP_INGEST,
             code_version=INGEST_VERSION,
+            is_required=False,
         ),
         "rejected_videos": dg.AssetOut(
             description="Each row is one file or annotation of the batch that was rejected, with a "
             "named reason (see h2r_pipeline.ingest.REJECTION_REASONS).",
             group_name=GROUP_INGEST,
             code_version=INGEST_VERSION,
+            is_required=False,
         ),
         "annotations": dg.AssetOut(
             description="Ground truth of the batch: one row per accepted video that has any label "
@@ -39,6 +41,7 @@ INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_underst
             "by the evaluation assets and by model training, never by inference.",
             group_name=GROUP_INGEST,
             code_version=INGEST_VERSION,
+            is_required=False,
         ),
     },
     partitions_def=video_batches,

@@ -575,6 +575,20 @@ def _recorded_backends(context: dg.AssetExecutionContext, partitions: list[str]
     return found
 
 
+def backend_mismatch(recorded: list[tuple[str, str, str, str]], config: BLEUParams) -> str | None:
+    """Why the ablations' backends differ from those a batch's "ours" ran with, or None."""
+    wanted = {"hand_object_crops": ("hoi.backend", config.hoi.backend),
+              "object_names": ("namer.namer", config.namer.namer)}
+    for part, asset, key, value in recorded:
+        field_name, want = wanted[asset]
+        if value != want:
+            return (f"command_bleu: batch {part!r} ran {asset} with {key} {value!r}, but the "
+                    f"ablations are configured with {want!r}; set command_bleu's config "
+                    f"{field_name} to {value!r} so that ours and its ablations use the same "
+                    "backends")
+    return None
+
+
 @dg.asset(
     group_name=GROUP_EVAL,
     code_version=BLEU_VERSION,
@@ -601,14 +615,10 @@ def command_bleu(
     evaluated = with_ground_truth(commands[["partition", "video_id", "command"]]
                                   if len(commands) else commands, annotations, "command")
     evaluated = evaluated[evaluated["split"].isin(list(BLEU_SPLITS))].reset_index(drop=True)
-    wanted = {"hand_object_crops": config.hoi.backend, "object_names": config.namer.namer}
-    for part, asset, key, value in _recorded_backends(context, sorted(set(evaluated["partition"]))):
-        if value != wanted[asset]:
-            raise dg.Failure(
-                f"command_bleu: batch {part!r} ran {asset} with {key} {value!r}, but the "
-                f"ablations are configured with {wanted[asset]!r}; set command_bleu's config "
-                f"({'hoi.backend' if asset == 'hand_object_crops' else 'namer.namer'}) to "
-                f"{value!r} so that ours and its ablations use the same backends")
+    why = backend_mismatch(_recorded_backends(context, sorted(set(evaluated["partition"]))),
+                           config)
+    if why:
+        raise dg.Failure(why)
     ours = Algorithm1(make_detector(config.hoi, hoi_checkpoint(config.hoi, paths)),
                       make_namer(config.namer, object_namer_model))
     ablations = {

@@ -41,4 +41,4 @@ def test_two_processes_materialising_two_batches_at_once_both_complete(tiny_batc
     assert counts.to_dict("list") == {"partition": ["tiny", "tiny2"], "n": [3, 3]}
     lineage = cat.query("SELECT partition, count(DISTINCT asset) AS n FROM lineage "
                         "WHERE kind = 'table' GROUP BY 1 ORDER BY 1")
-    assert lineage["n"].tolist() == [4, 4]
+    assert lineage["n"].tolist() == [5, 5]  # raw, rejected, annotations, clips, keyframes

@@ -47,7 +47,7 @@ def prep(tiny_batch):
 
     first = run()
     assert not any(first.values()) and set(first) == {
-        "raw_videos", "rejected_videos", "downsampled_clips", "keyframes"}
+        "raw_videos", "rejected_videos", "annotations", "downsampled_clips", "keyframes"}
     return root, batch, run
 
 
@@ -168,13 +168,20 @@ def execution(tmp_path):
                              "command": ["reach red block", "push red block left"]})
     write_table(commands, partition_file(root / "warehouse", "commands", "b"), "b")
 
+    write_table(pd.DataFrame({"video_id": ["v0"], "command": ["reach red block"]}),
+                partition_file(root / "warehouse", "annotations", "b"), "b")
+
     @dg.asset(partitions_def=video_batches, name="commands")
     def stored_commands() -> pd.DataFrame:
         raise AssertionError("read from the warehouse, never run")
 
+    @dg.asset(partitions_def=video_batches, name="annotations")
+    def stored_annotations() -> pd.DataFrame:
+        raise AssertionError("read from the warehouse, never run")
+
     def run() -> bool:
         res = dg.materialize(
-            [stored_commands, robot.td3_policies, robot.command_execution],
+            [stored_commands, stored_annotations, robot.td3_policies, robot.command_execution],
             selection=[robot.command_execution], partition_key="b", instance=instance,
             resources=resources,
             run_config={"ops": {"command_execution": {"config": {"n_objects": 4, "videos": 1}}}})

@@ -7,7 +7,6 @@ and its labels fill the evaluation tables. The committed quick models (data/mode
 chain, as they would for a user; the synthetic videos stand in for phone recordings.
 """
 
-import os
 import shutil
 from pathlib import Path
 
@@ -55,16 +54,11 @@ def user_batches(tmp_path_factory):
     rows.loc[2, "command"] = _drop_colours(truth.loc[2, "command"])
     rows.to_csv(mixed / "annotations.csv", index=False)
 
-    old = {k: os.environ.get(k) for k in ("H2R_DATA_ROOT", "H2R_PROFILE", "DAGSTER_HOME")}
-    os.environ.update(H2R_DATA_ROOT=str(root), H2R_PROFILE="quick", DAGSTER_HOME=str(home))
-    try:
+    with pytest.MonkeyPatch.context() as env:
+        for name, value in (("H2R_DATA_ROOT", root), ("H2R_PROFILE", "quick"),
+                            ("DAGSTER_HOME", home)):
+            env.setenv(name, str(value))
         yield root, truth, rows
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 @pytest.fixture(scope="module")
