@@ -529,10 +529,11 @@ def video2command_model(
         train = _train_videos(paths, annotations, list(config.train_batches)) \
             if len(annotations) else annotations
         train = train[train["command"] != ""] if len(train) else train
+        if not len(train):
+            raise dg.Failure("video2command_model: no video of split 'train' has a ground-truth "
+                             "command")
         clips = [_clip_frames(downsampled_clips[downsampled_clips["partition"] == b], v)[0]
                  for b, v in zip(train["partition"], train["video_id"], strict=True)]
-        if not clips:
-            raise dg.Failure("video2command_model: no clips with split 'train'")
         out = paths.data.artifact_dir("video2command_model") / "video2command.pt"
         out.parent.mkdir(parents=True, exist_ok=True)
         steps = V2C_STEPS[prof]
