@@ -103,9 +103,9 @@ def downsampled_clips(
     root = paths.data.artifact_dir("downsampled_clips", batch)
     rows, folders, failed, reused = [], [], {}, 0
     for i, video in enumerate(raw_videos.itertuples(), start=1):
-        out_dir = root / video.video_id
         key = cache_key(sha256=video.sha256, config=dataclasses.asdict(ds), code=CLIPS_VERSION)
         try:
+            out_dir = paths.data.video_dir("downsampled_clips", batch, video.video_id)
             frames, hit = clips.write_clip(video.video_id, video.path, video.fps, out_dir, ds, key)
         except Exception as exc:  # one bad video never loses the rest of the batch
             failed[video.video_id] = str(exc)
