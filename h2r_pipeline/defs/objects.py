@@ -34,11 +34,15 @@ from h2r_pipeline.video_understanding import (
 from h2r_pipeline.video_understanding import interacted_objects as ioum
 from h2r_pipeline.video_understanding.captioning import CommandResult, fuse_command
 from h2r_pipeline.video_understanding.clips import read_frame
+from h2r_pipeline.video_understanding.landmark_hoi import LandmarkHOIDetector
 from h2r_pipeline.video_understanding.object_selection import SelectionConfig
 from h2r_pipeline.vocabulary import ACTION_NAMES
 
 HOI_VERSION = code_version("h2r_pipeline.video_understanding.hoi",
-                           "h2r_pipeline.video_understanding.interacted_objects")
+                           "h2r_pipeline.video_understanding.interacted_objects",
+                           "h2r_pipeline.video_understanding.hands",
+                           "h2r_pipeline.video_understanding.objectness",
+                           "h2r_pipeline.video_understanding.landmark_hoi")
 SELECTION_VERSION = code_version("h2r_pipeline.video_understanding.object_selection")
 NAMING_VERSION = code_version("h2r_pipeline.video_understanding.object_naming")
 CAPTION_VERSION = code_version(
@@ -58,11 +62,13 @@ V2C_STEPS = {"smoke": 5, "quick": 600, "paper": 5000}
 
 
 class HOIParams(dg.Config):
-    """The hand-object detector: ``classical`` (embedded, no weights, the default) or
-    ``torchvision`` (a Faster R-CNN checkpoint: ``checkpoint``, or when empty the one the
-    ``hoi_detector_model`` asset trained or registered)."""
+    """The hand-object detector: ``landmarks`` (the default: MediaPipe's pretrained palm and
+    hand-landmark models, class-free object proposals, fingertip contact), ``classical`` (the
+    weight-free detector tuned to the synthetic renders' colours) or ``torchvision`` (a Faster
+    R-CNN checkpoint: ``checkpoint``, or when empty the one the ``hoi_detector_model`` asset
+    trained or registered)."""
 
-    backend: str = "classical"
+    backend: str = "landmarks"
     checkpoint: str = ""
 
 
@@ -91,6 +97,8 @@ def hoi_checkpoint(params: HOIParams, paths: H2RPaths) -> str:
 
 
 def make_detector(params: HOIParams, checkpoint: str = "") -> hoi.HandObjectDetector:
+    if params.backend == "landmarks":
+        return LandmarkHOIDetector()
     if params.backend == "classical":
         return hoi.ClassicalHOIDetector()
     if params.backend == "torchvision":
@@ -98,7 +106,8 @@ def make_detector(params: HOIParams, checkpoint: str = "") -> hoi.HandObjectDete
         if not checkpoint:
             raise dg.Failure("HOI backend 'torchvision' needs a checkpoint path")
         return hoi.TorchvisionHOIDetector.load(checkpoint)
-    raise dg.Failure(f"unknown HOI backend {params.backend!r}: expected classical or torchvision")
+    raise dg.Failure(f"unknown HOI backend {params.backend!r}: expected landmarks, classical or "
+                     f"torchvision")
 
 
 def _clip_frames(clips: pd.DataFrame, video_id: str) -> tuple[list[np.ndarray], list[int]]:

@@ -1,0 +1,347 @@
+"""Hands in a frame: MediaPipe's pretrained palm detector and hand-landmark model.
+
+The hand-object detector of the paper (100DOH) cannot be had here, but MediaPipe's two hand
+models ship inside the ``mediapipe==0.10.21`` wheel (Apache-2.0) as ``.tflite`` files. They are
+run with ``ai-edge-litert``; mediapipe itself is never imported (it pins numpy<2). What MediaPipe
+does around the two networks is written here from its published graph settings:
+
+1. Palm detection (192x192 letterboxed RGB in [0, 1]): 2016 SSD anchors on a 24x24 grid (stride
+   8, 2 anchors a cell) and a 12x12 grid (stride 16, 6 anchors a cell), fixed anchor size;
+   each anchor regresses a box and 7 palm keypoints; sigmoid scores; weighted NMS at IoU 0.3.
+2. Hand region: the palm box turned so the wrist -> middle-finger-base keypoints point up, grown
+   2.6x, shifted half a box towards the fingers and made square.
+3. Hand landmarks (224x224 RGB in [0, 1] cut from that rotated region): 21 keypoints (wrist,
+   4 per finger, tips at 4, 8, 12, 16, 20), a hand-presence score, handedness.
+
+Coordinates are float pixels of the frame, x right, y down.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+#: the wheel the model files come from (installed with ``pip install --no-deps``: ``make venv``)
+MEDIAPIPE_DIST = "mediapipe"
+MEDIAPIPE_VERSION = "0.10.21"
+PALM_MODELS = {"full": "mediapipe/modules/palm_detection/palm_detection_full.tflite",
+               "lite": "mediapipe/modules/palm_detection/palm_detection_lite.tflite"}
+LANDMARK_MODELS = {"full": "mediapipe/modules/hand_landmark/hand_landmark_full.tflite",
+                   "lite": "mediapipe/modules/hand_landmark/hand_landmark_lite.tflite"}
+
+#: landmark indices of the wrist and the five fingertips (thumb, index, middle, ring, pinky)
+WRIST = 0
+FINGERTIPS = (4, 8, 12, 16, 20)
+#: the bones of the hand skeleton (pairs of landmark indices), for drawing and hand masks
+BONES = ((0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (5, 9), (9, 10),
+         (10, 11), (11, 12), (9, 13), (13, 14), (14, 15), (15, 16), (13, 17), (0, 17),
+         (17, 18), (18, 19), (19, 20))
+
+PALM_INPUT = 192
+LANDMARK_INPUT = 224
+
+
+def model_file(relative: str) -> Path:
+    """Path of a model file inside the installed mediapipe wheel (never imported)."""
+    try:
+        dist = importlib.metadata.distribution(MEDIAPIPE_DIST)
+    except importlib.metadata.PackageNotFoundError as e:
+        raise FileNotFoundError(
+            f"the MediaPipe hand models come from the {MEDIAPIPE_DIST}=={MEDIAPIPE_VERSION} wheel, "
+            f"which is not installed: run `make venv` (it runs `pip install --no-deps "
+            f"{MEDIAPIPE_DIST}=={MEDIAPIPE_VERSION}`)") from e
+    path = Path(str(dist.locate_file(relative)))
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing from the installed {MEDIAPIPE_DIST} "
+                                f"{dist.version} (the models ship in {MEDIAPIPE_VERSION})")
+    return path
+
+
+@lru_cache(maxsize=1)
+def palm_anchors() -> np.ndarray:
+    """The 2016 SSD anchor centres (x, y) in [0, 1] of the 192x192 palm detector.
+
+    Layer strides 8, 16, 16, 16 with one aspect ratio and an extra interpolated scale give two
+    anchors per layer and cell; layers of equal stride share a grid, so the 16-stride grid has
+    six anchors a cell. With a fixed anchor size only the centres matter (width = height = 1).
+    """
+    strides = (8, 16, 16, 16)
+    out = []
+    i = 0
+    while i < len(strides):
+        j = i
+        while j < len(strides) and strides[j] == strides[i]:
+            j += 1
+        per_cell = 2 * (j - i)
+        n = int(np.ceil(PALM_INPUT / strides[i]))
+        ys, xs = np.meshgrid((np.arange(n) + 0.5) / n, (np.arange(n) + 0.5) / n, indexing="ij")
+        centres = np.stack([xs.ravel(), ys.ravel()], axis=1)
+        out.append(np.repeat(centres, per_cell, axis=0))
+        i = j
+    return np.concatenate(out).astype(np.float32)
+
+
+@dataclass
+class PalmDetection:
+    """A palm: box (x1, y1, x2, y2) and 7 keypoints (7, 2), both in frame pixels; score."""
+
+    box: np.ndarray
+    keypoints: np.ndarray
+    score: float
+
+
+@dataclass
+class Hand:
+    """One hand: 21 landmarks (21, 3) in frame pixels (z relative, in pixels of x), presence
+    score, handedness score (>0.5: the model's "right"), and the palm detection it came from."""
+
+    landmarks: np.ndarray
+    score: float
+    handedness: float
+    palm: PalmDetection
+
+    @property
+    def fingertips(self) -> np.ndarray:
+        """(5, 2) pixel positions of the thumb, index, middle, ring and pinky tips."""
+        return self.landmarks[list(FINGERTIPS), :2]
+
+    def box(self, pad: float = 0.1) -> tuple[float, float, float, float]:
+        """The landmarks' bounding box grown by ``pad`` x its size on each side."""
+        xy = self.landmarks[:, :2]
+        x1, y1 = xy.min(axis=0)
+        x2, y2 = xy.max(axis=0)
+        px, py = pad * (x2 - x1), pad * (y2 - y1)
+        return float(x1 - px), float(y1 - py), float(x2 + px), float(y2 + py)
+
+    def mask(self, shape: tuple[int, int], thickness: float = 0.12) -> np.ndarray:
+        """Boolean (H, W) mask of the hand: the palm polygon and the finger bones drawn with
+        a width of ``thickness`` x the hand's size."""
+        h, w = shape
+        xy = self.landmarks[:, :2]
+        size = float(np.linalg.norm(xy.max(axis=0) - xy.min(axis=0)))
+        t = max(2, round(thickness * size))
+        m = np.zeros((h, w), np.uint8)
+        palm = np.round(xy[[0, 1, 5, 9, 13, 17]]).astype(np.int32)
+        cv2.fillConvexPoly(m, cv2.convexHull(palm), 1)
+        for a, b in BONES:
+            pa, pb = (round(float(v)) for v in xy[a]), (round(float(v)) for v in xy[b])
+            cv2.line(m, tuple(pa), tuple(pb), 1, t)
+        for p in xy:
+            cv2.circle(m, (round(float(p[0])), round(float(p[1]))), max(1, t // 2), 1, -1)
+        return m.astype(bool)
+
+
+def _weighted_nms(boxes: np.ndarray, keypoints: np.ndarray, scores: np.ndarray,
+                  iou: float) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """MediaPipe's weighted NMS: each cluster of boxes overlapping the best remaining one by
+    more than ``iou`` becomes one detection whose box and keypoints are the score-weighted
+    mean of the cluster's, with the best score."""
+    order = np.argsort(-scores)
+    remaining = list(order)
+    out = []
+    area = np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(boxes[:, 3] - boxes[:, 1], 0, None)
+    while remaining:
+        best = remaining[0]
+        rest = np.array(remaining)
+        ix = np.clip(np.minimum(boxes[rest, 2], boxes[best, 2])
+                     - np.maximum(boxes[rest, 0], boxes[best, 0]), 0, None)
+        iy = np.clip(np.minimum(boxes[rest, 3], boxes[best, 3])
+                     - np.maximum(boxes[rest, 1], boxes[best, 1]), 0, None)
+        inter = ix * iy
+        union = area[rest] + area[best] - inter
+        overlap = np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
+        cluster = rest[overlap > iou]
+        if len(cluster) == 0:  # degenerate best box: keep it alone
+            cluster = np.array([best])
+        wts = scores[cluster][:, None]
+        box = (boxes[cluster] * wts).sum(axis=0) / wts.sum()
+        kps = (keypoints[cluster] * wts[:, :, None]).sum(axis=0) / wts.sum()
+        out.append((box, kps, float(scores[best])))
+        keep = set(cluster.tolist())
+        remaining = [r for r in remaining if r not in keep]
+    return out
+
+
+def _letterbox(rgb: np.ndarray, size: int) -> tuple[np.ndarray, float, float, float]:
+    """``rgb`` scaled to fit ``size`` x ``size`` and centred on black; returns the image and the
+    (scale, x offset, y offset) that map letterbox pixels back: frame = (lb - offset) / scale."""
+    h, w = rgb.shape[:2]
+    s = size / max(h, w)
+    nw, nh = max(1, round(w * s)), max(1, round(h * s))
+    small = cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    out = np.zeros((size, size, 3), np.uint8)
+    ox, oy = (size - nw) // 2, (size - nh) // 2
+    out[oy:oy + nh, ox:ox + nw] = small
+    return out, s, float(ox), float(oy)
+
+
+@dataclass(frozen=True)
+class HandLandmarkerConfig:
+    """Settings of :class:`HandLandmarker`; the defaults are MediaPipe's hand-tracking graph's."""
+
+    #: which model files: ``full`` or ``lite``
+    palm_model: str = "full"
+    landmark_model: str = "full"
+    #: lowest palm score kept (below MediaPipe's 0.5: the landmark model's presence score
+    #: verifies each palm, and small hands in 240-pixel clips score 0.2-0.5), NMS overlap,
+    #: most hands per frame
+    min_palm_score: float = 0.25
+    nms_iou: float = 0.3
+    max_hands: int = 2
+    #: lowest hand-presence score of the landmark model for a hand to count
+    min_presence: float = 0.5
+    #: hand region from the palm box: scale, shift towards the fingers (in box heights)
+    roi_scale: float = 2.6
+    roi_shift: float = -0.5
+    #: also detect palms in the square tiles of a wide (or tall) frame, where hands are
+    #: larger after the resize to 192 pixels than in the letterboxed whole frame
+    tiles: bool = False
+    #: interpreter threads (the machine is shared; one is fastest under load)
+    num_threads: int = 1
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.clip(x, -100.0, 100.0)))
+
+
+class HandLandmarker:
+    """Palm detection + hand landmarks on single BGR frames (no tracking between frames:
+    keyframes are far apart)."""
+
+    def __init__(self, config: HandLandmarkerConfig | None = None) -> None:
+        from ai_edge_litert.interpreter import Interpreter
+
+        self.config = cfg = config or HandLandmarkerConfig()
+        for name, table in (("palm_model", PALM_MODELS), ("landmark_model", LANDMARK_MODELS)):
+            if getattr(cfg, name) not in table:
+                raise ValueError(f"{name} must be one of {sorted(table)}, got {getattr(cfg, name)!r}")
+        self._palm = Interpreter(model_path=str(model_file(PALM_MODELS[cfg.palm_model])),
+                                 num_threads=cfg.num_threads)
+        self._landmark = Interpreter(
+            model_path=str(model_file(LANDMARK_MODELS[cfg.landmark_model])),
+            num_threads=cfg.num_threads)
+        for it in (self._palm, self._landmark):
+            it.allocate_tensors()
+        self._palm_in = self._palm.get_input_details()[0]["index"]
+        outs = {tuple(d["shape"][1:]): d["index"] for d in self._palm.get_output_details()}
+        self._palm_boxes, self._palm_scores = outs[(2016, 18)], outs[(2016, 1)]
+        self._lm_in = self._landmark.get_input_details()[0]["index"]
+        # outputs by name order: landmarks (63), presence (1), handedness (1), world landmarks
+        lm_outs = sorted(self._landmark.get_output_details(), key=lambda d: d["name"])
+        self._lm_points, self._lm_presence, self._lm_handed = (d["index"] for d in lm_outs[:3])
+
+    # ----------------------------------------------------------------------------------------
+    def palms(self, frame_bgr: np.ndarray) -> list[PalmDetection]:
+        """Palm detections of one frame (and of its square tiles), best first, after weighted
+        NMS."""
+        _check_frame(frame_bgr)
+        cfg = self.config
+        rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
+        views = [(rgb, 0, 0)]
+        h, w = rgb.shape[:2]
+        if cfg.tiles and max(h, w) > 1.2 * min(h, w):
+            side = min(h, w)
+            n = int(np.ceil(max(h, w) / side))
+            for start in np.linspace(0, max(h, w) - side, n + 1).round().astype(int):
+                views.append((rgb[:, start:start + side], int(start), 0) if w > h
+                             else (rgb[start:start + side], 0, int(start)))
+        boxes, kps, scores = [], [], []
+        for view, x0, y0 in views:
+            b, k, sc = self._raw_palms(view)
+            boxes.append(b + (x0, y0, x0, y0))
+            kps.append(k + (x0, y0))
+            scores.append(sc)
+        scores = np.concatenate(scores)
+        if not len(scores):
+            return []
+        found = _weighted_nms(np.concatenate(boxes), np.concatenate(kps), scores, cfg.nms_iou)
+        return [PalmDetection(b, k, s) for b, k, s in found[:cfg.max_hands]]
+
+    def _raw_palms(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Boxes (N, 4), keypoints (N, 7, 2) in pixels of ``rgb`` and scores of the anchors
+        above the score threshold (before NMS)."""
+        cfg = self.config
+        lb, s, ox, oy = _letterbox(rgb, PALM_INPUT)
+        self._palm.set_tensor(self._palm_in, (lb.astype(np.float32) / 255.0)[None])
+        self._palm.invoke()
+        raw = self._palm.get_tensor(self._palm_boxes)[0]
+        scores = _sigmoid(self._palm.get_tensor(self._palm_scores)[0, :, 0])
+        keep = scores >= cfg.min_palm_score
+        raw, scores = raw[keep], scores[keep]
+        anchors = palm_anchors()[keep] * PALM_INPUT  # anchor centres in letterbox pixels
+        cx, cy = raw[:, 0] + anchors[:, 0], raw[:, 1] + anchors[:, 1]
+        bw, bh = raw[:, 2], raw[:, 3]
+        boxes = np.stack([cx - bw / 2, cy - bh / 2, cx + bw / 2, cy + bh / 2], axis=1)
+        kps = raw[:, 4:18].reshape(-1, 7, 2) + anchors[:, None, :]
+        boxes = (boxes - (ox, oy, ox, oy)) / s
+        return boxes, (kps - (ox, oy)) / s, scores
+
+    def hand_region(self, palm: PalmDetection) -> tuple[np.ndarray, float, float]:
+        """(centre (2,), side, angle in radians) of the square, rotated hand region of a palm."""
+        cfg = self.config
+        wrist, middle = palm.keypoints[0], palm.keypoints[2]
+        # rotation that turns the wrist -> middle-finger direction to "up" (90 degrees)
+        angle = np.pi / 2 - np.arctan2(-(middle[1] - wrist[1]), middle[0] - wrist[0])
+        angle = (angle + np.pi) % (2 * np.pi) - np.pi
+        x1, y1, x2, y2 = palm.box
+        w, h = x2 - x1, y2 - y1
+        centre = np.array([(x1 + x2) / 2, (y1 + y2) / 2])
+        # shift along the rotated y axis (towards the fingers for a negative shift)
+        shift = np.array([-np.sin(angle), np.cos(angle)]) * cfg.roi_shift * h
+        centre = centre + shift
+        side = max(w, h) * cfg.roi_scale
+        return centre, float(side), float(angle)
+
+    def landmarks(self, frame_bgr: np.ndarray, palm: PalmDetection) -> Hand | None:
+        """The hand of one palm detection, or None when the landmark model sees no hand there."""
+        centre, side, angle = self.hand_region(palm)
+        n = LANDMARK_INPUT
+        # affine map from the hand region (rotated by ``angle``) to the n x n model input
+        c, s = np.cos(angle), np.sin(angle)
+        k = n / side
+        m = np.array([[c * k, s * k, 0.0], [-s * k, c * k, 0.0]])
+        m[:, 2] = np.array([n / 2, n / 2]) - m[:, :2] @ centre
+        rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
+        patch = cv2.warpAffine(rgb, m, (n, n), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_CONSTANT)
+        self._landmark.set_tensor(self._lm_in, (patch.astype(np.float32) / 255.0)[None])
+        self._landmark.invoke()
+        presence = float(self._landmark.get_tensor(self._lm_presence).reshape(-1)[0])
+        if presence < self.config.min_presence:
+            return None
+        pts = self._landmark.get_tensor(self._lm_points).reshape(21, 3).astype(np.float64)
+        inv = cv2.invertAffineTransform(m)
+        xy = pts[:, :2] @ inv[:, :2].T + inv[:, 2]
+        z = pts[:, 2] / k
+        handed = float(self._landmark.get_tensor(self._lm_handed).reshape(-1)[0])
+        return Hand(np.concatenate([xy, z[:, None]], axis=1), presence, handed, palm)
+
+    def __call__(self, frame_bgr: np.ndarray) -> list[Hand]:
+        """All hands found in one BGR frame (at most ``max_hands``), best first."""
+        hands = [self.landmarks(frame_bgr, p) for p in self.palms(frame_bgr)]
+        return [h for h in hands if h is not None]
+
+
+def _check_frame(frame: np.ndarray) -> None:
+    if not isinstance(frame, np.ndarray) or frame.ndim != 3 or frame.shape[2] != 3 \
+            or frame.dtype != np.uint8:
+        raise ValueError(f"expected a BGR uint8 HxWx3 frame, got "
+                         f"{getattr(frame, 'dtype', type(frame))} {getattr(frame, 'shape', '')}")
+
+
+def draw_hands(frame_bgr: np.ndarray, hands: Sequence[Hand]) -> np.ndarray:
+    """A copy of the frame with each hand's skeleton and fingertips drawn (for contact sheets)."""
+    out = frame_bgr.copy()
+    for hand in hands:
+        xy = np.round(hand.landmarks[:, :2]).astype(int)
+        for a, b in BONES:
+            cv2.line(out, tuple(xy[a]), tuple(xy[b]), (0, 255, 0), 1, cv2.LINE_AA)
+        for i in FINGERTIPS:
+            cv2.circle(out, tuple(xy[i]), 3, (0, 0, 255), -1, cv2.LINE_AA)
+    return out
