@@ -1,0 +1,228 @@
+"""The understanding chain on a folder of real clips: action type, hands, selected object, command.
+
+For each clip: F -> F~ (8 fps) -> keyframes -> hand-object detection (``--detector``) ->
+object selection -> naming (``--namer``) -> TSM (the committed quick model) -> command (Eq. 3).
+Printed per clip and overall: the action class and its robot action type (reach / pick / move /
+put, ``none`` for the look-alikes) against the truth, keyframes with a hand, the selected
+objects' names, the command and sentence BLEU-1..4 (a clip without a command has the reference
+``none``). A contact sheet per clip (keyframes with hand skeletons, object boxes - red where a
+fingertip touches -, the selected pickable in green and placeable in yellow) goes to ``--out``,
+to judge by eye whether the right object was selected.
+
+The folder holds videos, and optionally ``annotations.csv`` with columns ``file`` (relative
+path), ``action`` (an action class, empty for none) and ``command``; without it only the
+predictions are printed. The clips are read where they are and never copied.
+
+    python benchmarks/real_clips.py ../shared/real-dev --out /tmp/real_clips
+    python benchmarks/real_clips.py ../shared/real-dev --detector classical --namer embedded
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from h2r_pipeline.defs.objects import HOIParams, make_detector
+from h2r_pipeline.video_understanding import interacted_objects as ioum
+from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
+from h2r_pipeline.video_understanding.hands import draw_hands
+from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
+from h2r_pipeline.video_understanding.metrics import sentence_bleu_scores
+from h2r_pipeline.video_understanding.object_selection import select_objects
+from h2r_pipeline.video_understanding.video_io import VIDEO_EXTENSIONS, iter_frames, probe_video
+from h2r_pipeline.vocabulary import ACTION_NAMES, ACTIONS, NONE_COMMAND
+
+REPO = Path(__file__).resolve().parents[1]
+TSM = REPO / "data" / "models" / "tsm_quick" / "model.pt"
+NAMER = REPO / "data" / "models" / "namer_quick" / "model.pt"
+TILE = (240, 180)
+
+
+def action_type(action: str | None) -> str:
+    """The robot primitive of an action class; ``none`` for look-alikes and no action."""
+    if not action or (isinstance(action, float) and np.isnan(action)):
+        return "none"
+    return ACTIONS[action].primitive if action in ACTIONS else "none"
+
+
+_TEMPLATES = [(a, re.compile("^" + re.escape(ACTIONS[a].template).replace(r"\{object\}", ".+")
+                               .replace(r"\{target\}", ".+") + "$")) for a in ACTION_NAMES]
+
+
+def command_action(command: str) -> str:
+    """The action class a command was rendered from ("" for ``none``)."""
+    return next((a for a, rx in _TEMPLATES if rx.match(command)), "")
+
+
+def clip_list(folder: Path) -> pd.DataFrame:
+    """Rows ``file, action, command`` (truth columns empty when there is no annotations.csv)."""
+    ann = folder / "annotations.csv"
+    if ann.is_file():
+        df = pd.read_csv(ann, dtype=str, keep_default_na=False)
+        missing = {"file", "action", "command"} - set(df.columns)
+        if missing:
+            raise SystemExit(f"{ann}: lacks columns {sorted(missing)}")
+        df["truth"] = True
+        return df
+    files = sorted(str(p.relative_to(folder)) for p in folder.rglob("*")
+                   if p.suffix.lower() in VIDEO_EXTENSIONS)
+    return pd.DataFrame({"file": files, "action": "", "command": "", "truth": False})
+
+
+def load_models(namer: str):
+    """(TSM model, its TrainConfig, namer) for the chain."""
+    import torch
+
+    from h2r_pipeline.video_understanding.action_understanding import load_tsm
+    from h2r_pipeline.video_understanding.object_naming import AttributeNamer
+
+    torch.set_num_threads(1)
+    model, meta = load_tsm(TSM, device="cpu")
+    if namer == "embedded":
+        return model, meta["config"], AttributeNamer.load(NAMER)
+    if namer == "pretrained":
+        from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
+
+        return model, meta["config"], PretrainedNamer.load_default()
+    raise SystemExit(f"unknown namer {namer!r}: expected embedded or pretrained")
+
+
+def action_probabilities(model, config, frames: list[np.ndarray]) -> np.ndarray:
+    import torch
+
+    from h2r_pipeline.video_understanding.action_understanding import clip_input
+
+    rgb = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames]
+    with torch.no_grad():
+        logits = model(clip_input(rgb, config)).float()
+    return torch.softmax(logits, dim=1)[0].numpy()
+
+
+def contact_sheet(frames, dets, hands, selected, title: str) -> np.ndarray:
+    """Keyframes (at most 8) with hands, object boxes and the selected objects, and a caption."""
+    chosen = {s.frame_index: s for s in selected}
+    picks = [(s.role, s.frame_index, s.box) for s in selected]
+    tiles = []
+    keep = np.unique(np.linspace(0, len(frames) - 1, min(8, len(frames))).round().astype(int))
+    for i in keep:
+        f, d = frames[i], dets[i]
+        im = draw_hands(f, hands[i]) if hands is not None else f.copy()
+        for h in d.hands:
+            cv2.rectangle(im, _pt(h.box[:2]), _pt(h.box[2:]), (0, 200, 0), 1)
+        for o, c in zip(d.objects, d.contact, strict=True):
+            cv2.rectangle(im, _pt(o.box[:2]), _pt(o.box[2:]), (0, 0, 255) if c else (200, 120, 0), 1)
+        for role, fi, box in picks:
+            if fi == d.frame_index:
+                colour = (0, 255, 0) if role == "pickable" else (0, 255, 255)
+                cv2.rectangle(im, _pt(box[:2]), _pt(box[2:]), colour, 3)
+        tag = "*" if d.frame_index in chosen else ""
+        im = cv2.resize(im, TILE)
+        cv2.putText(im, f"{d.frame_index}{tag}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(im)
+    while len(tiles) % 4:
+        tiles.append(np.zeros_like(tiles[0]))
+    grid = np.vstack([np.hstack(tiles[r:r + 4]) for r in range(0, len(tiles), 4)])
+    band = np.zeros((40, grid.shape[1], 3), np.uint8)
+    for k, line in enumerate(title.split("\n")[:2]):
+        cv2.putText(band, line, (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+    return np.vstack([band, grid])
+
+
+def _pt(xy) -> tuple[int, int]:
+    return int(round(float(xy[0]))), int(round(float(xy[1])))
+
+
+def run_clip(path: Path, detector, namer, tsm, tsm_config) -> dict:
+    info = probe_video(path)
+    frames, indices = [], []
+
+    def kept():
+        for index, ts, frame in downsample(iter_frames(path), info.fps, DownsampleConfig()):
+            frames.append(frame)
+            indices.append(int(index))
+            yield index, ts, frame
+
+    keyframes = extract_keyframes(kept(), KeyframeConfig())
+    positions = [k.position for k in keyframes] or [len(frames) // 2]
+    dets = ioum.detect_interactions(detector, frames, indices, positions)
+    hands = getattr(detector, "last_hands", None)
+    key_frames = [frames[p] for p in positions]
+    selected = select_objects(key_frames, dets)
+    names = ioum.name_selected(namer, selected, 3)
+    probs = action_probabilities(tsm, tsm_config, frames)
+    result = ioum.describe(probs, ioum.VideoObjects(dets, selected, names))
+    return {"probs": probs, "dets": dets, "hands": hands, "frames": key_frames,
+            "selected": selected, "names": names, "command": result.command,
+            "keyframes": len(positions)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("folder", type=Path)
+    ap.add_argument("--detector", default=HOIParams().backend,
+                    help="HOI backend: landmarks (default), classical")
+    ap.add_argument("--namer", default="embedded", help="embedded or pretrained")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/real_clips"),
+                    help="folder for the contact sheets")
+    args = ap.parse_args(argv)
+    clips = clip_list(args.folder)
+    if clips.empty:
+        raise SystemExit(f"{args.folder}: no videos")
+    args.out.mkdir(parents=True, exist_ok=True)
+    tsm, tsm_config, namer = load_models(args.namer)
+    detector = make_detector(HOIParams(backend=args.detector))
+    rows = []
+    t0 = time.perf_counter()
+    for c in clips.itertuples():
+        path = args.folder / c.file
+        r = run_clip(path, detector, namer, tsm, tsm_config)
+        # the action of the command (what the robot is told); "" when the command is none
+        pred = command_action(r["command"])
+        tsm_top1 = ACTION_NAMES[int(np.argmax(r["probs"]))]
+        ref = c.command or NONE_COMMAND
+        bleu = sentence_bleu_scores([ref], [r["command"]]) if c.truth else {}
+        with_hand = sum(bool(d.hands) for d in r["dets"])
+        sel = "; ".join(f"{s.role}={names[0][0] if names else '?'}"
+                        for s in r["selected"]
+                        for names in [r["names"].get(s.role, [])])
+        title = f"{Path(c.file).stem}  truth: {ref}\npred: {r['command']}  (TSM {tsm_top1})  {sel}"
+        sheet = contact_sheet(r["frames"], r["dets"], r["hands"], r["selected"], title)
+        cv2.imwrite(str(args.out / f"{Path(c.file).stem}.png"), sheet)
+        rows.append({"clip": Path(c.file).stem[:34], "truth_action": c.action or "none",
+                     "pred_action": pred or "none", "tsm_top1": tsm_top1, "type_ok": action_type(c.action) == action_type(pred),
+                     "hands": f"{with_hand}/{r['keyframes']}", "with_hand": with_hand > 0, "selected": sel or "-",
+                     "command": r["command"], "reference": ref, **bleu})
+        print(f"{rows[-1]['clip']}: {pred or 'none'} (TSM {tsm_top1}) | hands {rows[-1]['hands']} | {sel or '-'} | "
+              f"{r['command']!r} vs {ref!r}", flush=True)
+    df = pd.DataFrame(rows)
+    pd.set_option("display.width", 250)
+    pd.set_option("display.max_colwidth", 40)
+    print()
+    print(df.drop(columns=["reference", "with_hand"]).to_string(index=False, float_format="%.3f"))
+    if clips["truth"].all():
+        print(f"\noverall ({len(df)} clips, detector {args.detector}, namer {args.namer}, "
+              f"{time.perf_counter() - t0:.0f} s): action-type top-1 {df['type_ok'].mean():.3f}, "
+              f"action-class top-1 {(df['truth_action'] == df['pred_action']).mean():.3f}, "
+              f"clips with a hand in a keyframe {df['with_hand'].mean():.3f}, "
+              + ", ".join(f"BLEU-{n} {df[f'bleu{n}'].mean():.3f}" for n in range(1, 5)))
+        # a bare "none" matches a "none" reference; the clips with a real command show the rest
+        real = df[df["reference"] != NONE_COMMAND]
+        if len(real):
+            print(f"clips with a command ({len(real)}): action-type top-1 "
+                  f"{real['type_ok'].mean():.3f}, "
+                  + ", ".join(f"BLEU-{n} {real[f'bleu{n}'].mean():.3f}" for n in range(1, 5)))
+    print(f"contact sheets: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
