@@ -35,6 +35,10 @@ class ObjectnessConfig:
     #: proposals smaller / larger than these fractions of the image are dropped
     min_area: float = 0.002
     max_area: float = 0.35
+    #: thinner regions (working pixels) or a lower share of their box filled are edges,
+    #: stripes or drawn lines, not objects
+    min_side: int = 4
+    min_fill: float = 0.25
     #: at most this many proposals per frame (largest cue mass first)
     max_objects: int = 6
     #: frames sampled for the clip median
@@ -117,6 +121,8 @@ class ObjectProposer:
         for k in range(1, n):
             x, y, w, h, a = stats[k]
             if not cfg.min_area * area <= a <= cfg.max_area * area:
+                continue
+            if min(w, h) < cfg.min_side or a < cfg.min_fill * w * h:
                 continue
             found.append((a, k, (x, y, w, h)))
         found.sort(reverse=True)
