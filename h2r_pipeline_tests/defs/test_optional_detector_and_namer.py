@@ -3,6 +3,7 @@ learned hand-object detector (``hoi_detector_model``, used by ``hand_object_crop
 ``torchvision``) and the LLaVA namer in ``object_names``."""
 
 import json
+import math
 from pathlib import Path
 
 import dagster as dg
@@ -14,7 +15,10 @@ from h2r_pipeline.defs.common import H2RPaths, H2RProfile, video_batches
 from h2r_pipeline.storage.catalog import Catalog
 from h2r_pipeline.storage.io_manager import ParquetIOManager
 from h2r_pipeline.synthetic import SynthConfig, generate_batch
-from h2r_pipeline.video_understanding.object_naming import parse_answer
+from h2r_pipeline.video_understanding import hoi
+from h2r_pipeline.video_understanding.clips import read_frame
+from h2r_pipeline.video_understanding.object_naming import LlavaNamer, parse_answer
+from h2r_pipeline.vocabulary import categories
 
 BATCH = "mini"
 ASSETS = dg.load_assets_from_modules([ingest, video, actions, objects])
@@ -67,10 +71,25 @@ def test_torchvision_crops_need_then_use_the_trained_hoi_detector(prepared):
     meta = res.asset_materializations_for_node("hoi_detector_model")[0].metadata
     assert meta["source"].value == "trained" and meta["train_frames"].value > 0
     assert meta["test_frames"].value > 0
-    for kind in ("hand", "object"):
-        assert 0.0 <= meta[f"ap50_{kind}"].value <= 1.0
     card = Catalog(root / "h2r.duckdb", root / "warehouse").query("SELECT * FROM hoi_detector_model")
     checkpoint = Path(card["checkpoint"][0])
+    # the recorded AP is that of the saved checkpoint on the test split's keyframes, recomputed
+    # here from the checkpoint (2 smoke steps leave it near 0: the number, not its size, is
+    # what this checks); the test keyframes have hands and objects, so it is defined
+    paths = H2RPaths(root=str(root))
+    kf = Catalog(root / "h2r.duckdb", root / "warehouse").query("SELECT * FROM keyframes")
+    rv = Catalog(root / "h2r.duckdb", root / "warehouse").query("SELECT * FROM raw_videos")
+    test, truth = objects._labelled_keyframes(paths, rv, kf, "test", 240)
+    assert len(test) == meta["test_frames"].value
+    clips = {}
+    for key, fi, p in test:
+        clips.setdefault(key, []).append((fi, read_frame(p)))
+    det = hoi.TorchvisionHOIDetector.load(checkpoint, hand_threshold=objects.AP_SCORE_THRESHOLD,
+                                          object_threshold=objects.AP_SCORE_THRESHOLD)
+    ap = hoi.evaluate_frames(det, clips, truth)
+    for kind in ("hand", "object"):
+        assert not math.isnan(ap[f"ap50_{kind}"])
+        assert meta[f"ap50_{kind}"].value == pytest.approx(ap[f"ap50_{kind}"], abs=1e-9)
     assert checkpoint.is_file() and "artifacts" in checkpoint.parts
     pointer = json.loads(objects.hoi_detector_pointer(H2RPaths(root=str(root))).read_text())
     assert pointer["checkpoint"] == str(checkpoint)
@@ -116,11 +135,19 @@ def test_object_names_with_a_local_llava(prepared, tmp_path):
     names = cat.query("SELECT * FROM object_names")
     selected = cat.query("SELECT * FROM selected_objects")
     assert len(names) == len(selected) > 0
-    for r in names.itertuples():
+    # each stored phrase is what the model answered for that crop, parsed back: asked again
+    # here, crop by crop, with the role's categories first and then all
+    namer = LlavaNamer.load(llava)
+    crops = [read_frame(p) for p in selected["crop_path"]]
+    answers = namer.answer(crops, list(selected["role"]))
+    by_crop = {(r.video_id, r.role): r for r in names.itertuples()}
+    for s, (text, _) in zip(selected.itertuples(), answers, strict=True):
+        r = by_crop[(s.video_id, s.role)]
+        cats = [c.name for c in categories(role=s.role)]
+        expected = parse_answer(text, cats) or parse_answer(text) or ""
         cands = json.loads(r.candidates)
-        assert len(cands) <= 1  # LLaVA gives one answer, or none when it does not parse
-        assert (r.phrase == "" and not cands) or (parse_answer(r.phrase) == r.phrase
-                                                  and cands[0][0] == r.phrase)
+        assert r.phrase == expected, f"{s.video_id} {s.role}: stored {r.phrase!r}, model said {text!r}"
+        assert cands == ([[expected, pytest.approx(cands[0][1])]] if expected else [])
 
     res = _materialise(root, instance, ["object_names"], BATCH,
                        {"object_names": {"config": {"namer": "gpt"}}})
