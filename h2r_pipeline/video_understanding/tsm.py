@@ -232,6 +232,70 @@ def load_imagenet_state_dict(base: resnet.ResNet, path: str | Path) -> None:
     base.load_state_dict(state, strict=False)
 
 
+#: the EfficientNet-Lite0 backbone (ImageNet weights from its wheel with
+#: ``pretrained_path=PACKAGED_IMAGENET``), beside the ResNets
+LITE_BACKBONE = "efficientnet_lite0"
+PACKAGED_IMAGENET = "imagenet"
+
+
+class LiteBackbone(nn.Module):
+    """EfficientNet-Lite0 as a TSM base: ``fc`` (replaced by the TSM's own classifier) over the
+    pooled features, like a torchvision ResNet."""
+
+    def __init__(self, pretrained: bool) -> None:
+        super().__init__()
+        from h2r_pipeline.video_understanding.efficientnet_lite import (
+            EfficientNetLite0,
+            pretrained_lite0,
+        )
+
+        self.net = pretrained_lite0() if pretrained else EfficientNetLite0()
+        self.fc: nn.Module = self.net._fc
+        self.net._fc = nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.net.features(x))
+
+
+def insert_lite_temporal_shift(base: LiteBackbone, n_segments: int, fold_div: int = 8) -> int:
+    """Temporal shift at the input of the residual branch of every inverted-residual block
+    that has a skip connection (as the TSM paper does for MobileNetV2). Returns the count."""
+    count = 0
+    for block in base.net._blocks:
+        if block.residual:
+            block.pre = TemporalShift(nn.Identity(), n_segments, fold_div, fused=False)
+            count += 1
+    return count
+
+
+def _widen_lite_stem(base: LiteBackbone, in_channels: int) -> None:
+    """``widen_stem`` for the Lite0 stem (RGB filters kept, extra channels their mean)."""
+    if in_channels < 3:
+        raise ValueError(f"in_channels must be at least 3, got {in_channels}")
+    from h2r_pipeline.video_understanding.efficientnet_lite import SameConv2d
+
+    old = base.net._conv_stem
+    new = SameConv2d(in_channels, old.out_channels, old.kernel_size, old.stride, bias=False)
+    with torch.no_grad():
+        new.weight[:, :3] = old.weight
+        new.weight[:, 3:] = old.weight.mean(dim=1, keepdim=True)
+    base.net._conv_stem = new
+
+
+def _make_lite_tsm(num_classes: int, n_segments: int, shift: bool, dropout: float,
+                   pretrained_path: str | Path | None, fold_div: int, in_channels: int) -> TSM:
+    if pretrained_path not in (None, PACKAGED_IMAGENET):
+        raise ValueError(f"{LITE_BACKBONE} takes its ImageNet weights from its package: "
+                         f"pretrained_path must be {PACKAGED_IMAGENET!r} or None, got "
+                         f"{pretrained_path!r}")
+    base = LiteBackbone(pretrained=pretrained_path == PACKAGED_IMAGENET)
+    if in_channels != 3:
+        _widen_lite_stem(base, in_channels)
+    if shift:
+        insert_lite_temporal_shift(base, n_segments, fold_div)
+    return TSM(base, num_classes, n_segments, dropout, LITE_BACKBONE, shift)
+
+
 def make_tsm(
     backbone: str,
     num_classes: int,
@@ -246,7 +310,9 @@ def make_tsm(
 ) -> TSM:
     """Build a TSM (``shift=True``) or its TSN baseline (``shift=False``) on a torchvision ResNet.
 
-    ``backbone`` is one of ``resnet18``, ``resnet34``, ``resnet50``, ``resnet101``;
+    ``backbone`` is one of ``resnet18``, ``resnet34``, ``resnet50``, ``resnet101`` or
+    ``efficientnet_lite0`` (shifts in its inverted-residual blocks; ``pretrained_path`` then
+    ``"imagenet"`` for the packaged weights);
     ``n_segments`` is the frames per clip (8 in the paper, 16 in the authors' SSv2 model);
     ``pretrained_path`` is an optional local torchvision ImageNet state dict (the fc is skipped);
     ``zero_init_residual`` starts each residual branch's last BN at zero (every block begins as
@@ -254,10 +320,14 @@ def make_tsm(
     other than 3 widens the stem for inputs such as RGB plus frame differences; ImageNet weights
     then fill the RGB channels and the extra ones get their mean (TSN's cross-modality init).
     """
-    if backbone not in BACKBONES:
-        raise ValueError(f"unknown backbone {backbone!r}; expected one of {', '.join(BACKBONES)}")
     if num_classes < 1 or n_segments < 1:
         raise ValueError(f"num_classes and n_segments must be positive, got {num_classes}, {n_segments}")
+    if backbone == LITE_BACKBONE:
+        return _make_lite_tsm(num_classes, n_segments, shift, dropout, pretrained_path, fold_div,
+                              in_channels)
+    if backbone not in BACKBONES:
+        raise ValueError(f"unknown backbone {backbone!r}; expected one of "
+                         f"{', '.join([*BACKBONES, LITE_BACKBONE])}")
     base = BACKBONES[backbone](weights=None, zero_init_residual=zero_init_residual)
     if pretrained_path is not None:
         load_imagenet_state_dict(base, pretrained_path)
