@@ -76,7 +76,7 @@ def clip_list(folder: Path) -> pd.DataFrame:
     return pd.DataFrame({"file": files, "action": "", "command": "", "truth": False})
 
 
-def load_models(namer: str):
+def load_models(namer: str, head: Path | None = None):
     """(TSM model, its TrainConfig, namer) for the chain."""
     import torch
 
@@ -90,7 +90,8 @@ def load_models(namer: str):
     if namer == "pretrained":
         from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
 
-        return model, meta["config"], PretrainedNamer.load_default()
+        return model, meta["config"], (PretrainedNamer.load(head) if head
+                                       else PretrainedNamer.load_default())
     raise SystemExit(f"unknown namer {namer!r}: expected embedded or pretrained")
 
 
@@ -171,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detector", default=HOIParams().backend,
                     help="HOI backend: landmarks (default), classical")
     ap.add_argument("--namer", default="embedded", help="embedded or pretrained")
+    ap.add_argument("--head", type=Path, default=None,
+                    help="catalogue head of the pretrained namer (default: the committed one)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/real_clips"),
                     help="folder for the contact sheets")
     args = ap.parse_args(argv)
@@ -178,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     if clips.empty:
         raise SystemExit(f"{args.folder}: no videos")
     args.out.mkdir(parents=True, exist_ok=True)
-    tsm, tsm_config, namer = load_models(args.namer)
+    tsm, tsm_config, namer = load_models(args.namer, args.head)
     detector = make_detector(HOIParams(backend=args.detector))
     rows = []
     t0 = time.perf_counter()

@@ -8,7 +8,7 @@ against real time (video seconds per processing second) and the added cost of th
 The chain after keyframes (issue 5's speed goal: <= 3x decode, >= 10x real time, peak RSS
 <= 1 GiB on a 10-minute video) is the per-batch asset chain in one process: the reduced clip
 F~ is kept as JPEG (as ``downsampled_clips`` stores it) while keyframes are scored in the same
-pass, then embedded hand-object detection on the keyframes (``ClassicalHOIDetector``), object
+pass, then hand-object detection on the keyframes (the default backend of ``HOIParams``), object
 selection, naming with the committed namer (``data/models/namer_quick``), TSM (ResNet-18,
 112 px, 8 segments: the quick profile) on 8 frames of F~, and the fused command (Eq. 3). TSM
 runs with random weights: its speed does not depend on them.
@@ -43,9 +43,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from h2r_pipeline.defs.objects import HOIParams, make_detector
 from h2r_pipeline.video_understanding import interacted_objects as ioum
 from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
-from h2r_pipeline.video_understanding.hoi import ClassicalHOIDetector
 from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
 from h2r_pipeline.video_understanding.object_selection import SelectionConfig, select_objects
 from h2r_pipeline.video_understanding.video_io import (
@@ -77,10 +77,12 @@ class ChainModels:
     tsm: object
     tsm_config: object
     selection: SelectionConfig = field(default_factory=SelectionConfig)
+    #: the hand-object detector: the batches' default backend (HOIParams)
+    detector: object = field(default_factory=lambda: make_detector(HOIParams()))
 
     @classmethod
     def load(cls, namer_path: Path = NAMER, seed: int = 0,
-             torch_threads: int | None = 1) -> ChainModels:
+             torch_threads: int | None = 1, detector: str = "") -> ChainModels:
         """``torch_threads`` None keeps the quick profile's; 1 by default, since on a 2-core
         machine shared with other jobs a second OpenMP thread spins and runs ~10x slower."""
         import torch
@@ -96,7 +98,8 @@ class ChainModels:
         model = aum.build_model(cfg).eval()  # random weights: the timing does not depend on them
         if cfg.channels_last:
             model = model.to(memory_format=torch.channels_last)
-        return cls(AttributeNamer.load(namer_path), model, cfg)
+        return cls(AttributeNamer.load(namer_path), model, cfg,
+                   detector=make_detector(HOIParams(backend=detector or HOIParams().backend)))
 
 
 #: how far ``run_chain`` goes, in pipeline order
@@ -168,7 +171,7 @@ def run_chain(path: Path, info: VideoInfo, down: DownsampleConfig, keys: Keyfram
         return len(keyframes)
     clip = ioum.LazyFrames(jpegs, _decode)
     positions = [k.position for k in keyframes]
-    dets = ioum.detect_interactions(ClassicalHOIDetector(), clip, indices, positions)
+    dets = ioum.detect_interactions(models.detector, clip, indices, positions)
     if step == 1:
         return sum(len(d.hands) + len(d.objects) for d in dets)
     selected = select_objects([clip[p] for p in positions], dets, models.selection)
@@ -343,6 +346,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target-fps", type=float, default=DownsampleConfig().target_fps)
     ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: as is)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--detector", default="", help="HOI backend (default: HOIParams')")
     ap.add_argument("--torch-threads", type=int, default=1,
                     help="torch threads for the namer and TSM (0: the quick profile's)")
     ap.add_argument("--no-models", action="store_true",
@@ -380,7 +384,8 @@ def short_video_report(paths: list[Path], args: argparse.Namespace) -> None:
     """The per-stage table on the given videos, stages alternating."""
     videos = [(p, probe_video(p)) for p in paths]
     models = None if args.no_models else ChainModels.load(seed=args.seed,
-                                                          torch_threads=args.torch_threads)
+                                                          torch_threads=args.torch_threads,
+                                                          detector=args.detector)
     stages = build_stages(DownsampleConfig(target_fps=args.target_fps), KeyframeConfig(), models)
     measure(stages, videos[:1], 1)  # warm-up: codec, torch and cache start-up off the clock
     times = measure(stages, videos, args.repeat)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from h2r_pipeline.video_understanding.open_vocabulary import OPEN_NOUNS
 from h2r_pipeline.vocabulary import (
     ACTION_NAMES,
     ACTIONS,
@@ -75,11 +76,13 @@ def action_distribution(action_probs: Mapping[str, float] | Sequence[float] | np
 
 
 def is_phrase(phrase: str | None) -> bool:
-    """True for a ``<colour> <category>`` phrase of the vocabulary."""
+    """True for a ``<colour> <category>`` phrase of the vocabulary, or ``<colour> <noun>``
+    with a plain noun of the open vocabulary (objects outside the catalogue)."""
     if not phrase:
         return False
     parts = phrase.split()
-    return len(parts) == 2 and parts[0] in COLOURS and parts[1] in CATEGORIES
+    return len(parts) == 2 and parts[0] in COLOURS and (parts[1] in CATEGORIES
+                                                        or parts[1] in OPEN_NOUNS)
 
 
 def _clean(cands: Candidates | None) -> list[tuple[str, float]]:
