@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from h2r_pipeline.defs.objects import HOIParams, make_detector
+from h2r_pipeline.defs.objects import HOIParams, NamerParams, make_detector
 from h2r_pipeline.video_understanding import interacted_objects as ioum
 from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
 from h2r_pipeline.video_understanding.hands import draw_hands
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("folder", type=Path)
     ap.add_argument("--detector", default=HOIParams().backend,
                     help="HOI backend: landmarks (default), classical")
-    ap.add_argument("--namer", default="embedded", help="embedded or pretrained")
+    ap.add_argument("--namer", default=NamerParams().namer, help="pretrained (default) or embedded")
     ap.add_argument("--head", type=Path, default=None,
                     help="catalogue head of the pretrained namer (default: the committed one)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/real_clips"),
