@@ -230,10 +230,10 @@ def cmd_batch(args: argparse.Namespace) -> int:
               f"partition of {video_batches.name}; run it with `h2r batch run {args.name}` or "
               "from the UI (video_batch_job)")
         return 0
-    return _run_batch(paths, instance, args.name)
+    return _run_batch(paths, instance, args.name, args.detector)
 
 
-def _run_batch(paths: DataPaths, instance, batch: str) -> int:
+def _run_batch(paths: DataPaths, instance, batch: str, detector: str = "") -> int:
     import dagster as dg
 
     from h2r_pipeline.definitions import defs
@@ -249,8 +249,10 @@ def _run_batch(paths: DataPaths, instance, batch: str) -> int:
         if not res.success:
             print(f"h2r batch run: models_job failed: {_failure_messages(res)}", file=sys.stderr)
             return 1
+    run_config = ({"ops": {"hand_object_crops": {"config": {"backend": detector}}}}
+                  if detector else {})
     res = defs.resolve_job_def("video_batch_job").execute_in_process(
-        instance=instance, partition_key=batch, raise_on_error=False)
+        instance=instance, partition_key=batch, run_config=run_config, raise_on_error=False)
     if not res.success:
         print(f"h2r batch run: video_batch_job failed for batch {batch}: "
               f"{_failure_messages(res)}", file=sys.stderr)
@@ -338,6 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "(add) or run the per-batch assets on it, to commands and executions (run)")
     b.add_argument("action", choices=["add", "run"])
     b.add_argument("name", help="the batch: the folder data/raw/<name>")
+    b.add_argument("--detector", default="", help="run: the hand-object detector (auto, "
+                   "landmarks, classical, torchvision; default: hand_object_crops' default, auto)")
     b.set_defaults(func=cmd_batch)
     return p
 

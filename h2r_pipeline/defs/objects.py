@@ -76,14 +76,33 @@ V2C_STEPS = {"smoke": 5, "quick": 600, "paper": 5000}
 
 
 class HOIParams(dg.Config):
-    """The hand-object detector: ``landmarks`` (the default: MediaPipe's pretrained palm and
-    hand-landmark models, class-free object proposals, fingertip contact), ``classical`` (the
-    weight-free detector tuned to the synthetic renders' colours) or ``torchvision`` (a Faster
-    R-CNN checkpoint: ``checkpoint``, or when empty the one the ``hoi_detector_model`` asset
-    trained or registered)."""
+    """The hand-object detector: ``auto`` (the default: ``landmarks`` for recorded footage,
+    ``classical`` for a batch rendered by ``h2r synth``), ``landmarks`` (MediaPipe's
+    pretrained palm and hand-landmark models, class-free object proposals, fingertip contact),
+    ``classical`` (the weight-free detector tuned to the synthetic renders' colours) or
+    ``torchvision`` (a Faster R-CNN checkpoint: ``checkpoint``, or when empty the one the
+    ``hoi_detector_model`` asset trained or registered)."""
 
-    backend: str = "landmarks"
+    backend: str = "auto"
     checkpoint: str = ""
+
+
+#: the file ``h2r synth`` writes into every batch it renders (synthetic/generate.py)
+RENDERED_BATCH_MARKER = "batch.json"
+
+
+def resolve_backend(backend: str, batch_dir: Path | None = None) -> str:
+    """The detector ``backend`` names for the batch in ``batch_dir``.
+
+    ``auto`` is ``landmarks`` (pretrained on real hands) unless the batch was rendered by this
+    project's generator: MediaPipe's palm model finds the renderer's flat cartoon hand in about
+    a fifth of its frames, so rendered batches (the benchmark with ground truth) use the
+    detector made for them, and every table records which one ran.
+    """
+    if backend != "auto":
+        return backend
+    rendered = batch_dir is not None and (batch_dir / RENDERED_BATCH_MARKER).is_file()
+    return "classical" if rendered else "landmarks"
 
 
 #: where ``hoi_detector_model`` records the checkpoint it trained or registered
@@ -110,18 +129,21 @@ def hoi_checkpoint(params: HOIParams, paths: H2RPaths) -> str:
     return str(json.loads(pointer.read_text())["checkpoint"])
 
 
-def make_detector(params: HOIParams, checkpoint: str = "") -> hoi.HandObjectDetector:
-    if params.backend == "landmarks":
+def make_detector(params: HOIParams, checkpoint: str = "",
+                  batch_dir: Path | None = None) -> hoi.HandObjectDetector:
+    """The detector ``params`` select for the batch in ``batch_dir`` (see resolve_backend)."""
+    backend = resolve_backend(params.backend, batch_dir)
+    if backend == "landmarks":
         return LandmarkHOIDetector()
-    if params.backend == "classical":
+    if backend == "classical":
         return hoi.ClassicalHOIDetector()
-    if params.backend == "torchvision":
+    if backend == "torchvision":
         checkpoint = checkpoint or params.checkpoint
         if not checkpoint:
             raise dg.Failure("HOI backend 'torchvision' needs a checkpoint path")
         return hoi.TorchvisionHOIDetector.load(checkpoint)
-    raise dg.Failure(f"unknown HOI backend {params.backend!r}: expected landmarks, classical or "
-                     f"torchvision")
+    raise dg.Failure(f"unknown HOI backend {params.backend!r}: expected auto, landmarks, "
+                     "classical or torchvision")
 
 
 def _clip_frames(clips: pd.DataFrame, video_id: str) -> tuple[list[np.ndarray], list[int]]:
@@ -157,8 +179,9 @@ def hand_object_crops(
             "downsampled_clips frames": cache_key(**contents)})) is not None:
         return hit
     batch = context.partition_key
-    detector = make_detector(config, checkpoint)
-    detector_id = sha256_file(checkpoint) if checkpoint else config.backend
+    backend = resolve_backend(config.backend, paths.data.batch_dir(batch))
+    detector = make_detector(config, checkpoint, paths.data.batch_dir(batch))
+    detector_id = sha256_file(checkpoint) if checkpoint else backend
     rows, folders = [], []
     for video_id, kf in keyframes.groupby("video_id", sort=True):
         frames, indices = _lazy_clip(downsampled_clips, str(video_id))
@@ -184,7 +207,8 @@ def hand_object_crops(
         folders.append(out_dir)
     df = pd.DataFrame(rows, columns=DETECTION_COLUMNS)
     meta = {"detections": len(df), "hands": int((df["kind"] == "hand").sum()),
-            "objects": int((df["kind"] == "object").sum()), "backend": config.backend,
+            "objects": int((df["kind"] == "object").sum()), "backend": backend,
+            "backend_config": config.backend,
             "preview": markdown_preview(df.drop(columns=["crop_path"])),
             **artifact_metadata(folders)}
     return dg.Output(df, metadata=meta)
@@ -607,12 +631,14 @@ def _recorded_backends(context: dg.AssetExecutionContext, partitions: list[str]
     return found
 
 
-def backend_mismatch(recorded: list[tuple[str, str, str, str]], config: BLEUParams) -> str | None:
+def backend_mismatch(recorded: list[tuple[str, str, str, str]], config: BLEUParams,
+                     batch_dirs: dict[str, Path] | None = None) -> str | None:
     """Why the ablations' backends differ from those a batch's "ours" ran with, or None."""
-    wanted = {"hand_object_crops": ("hoi.backend", config.hoi.backend),
-              "object_names": ("namer.namer", config.namer.namer)}
+    batch_dirs = batch_dirs or {}
     for part, asset, key, value in recorded:
-        field_name, want = wanted[asset]
+        field_name, want = (
+            ("hoi.backend", resolve_backend(config.hoi.backend, batch_dirs.get(part)))
+            if asset == "hand_object_crops" else ("namer.namer", config.namer.namer))
         if value != want:
             return (f"command_bleu: batch {part!r} ran {asset} with {key} {value!r}, but the "
                     f"ablations are configured with {want!r}; set command_bleu's config "
@@ -647,18 +673,24 @@ def command_bleu(
     evaluated = with_ground_truth(commands[["partition", "video_id", "command"]]
                                   if len(commands) else commands, annotations, "command")
     evaluated = evaluated[evaluated["split"].isin(list(BLEU_SPLITS))].reset_index(drop=True)
-    why = backend_mismatch(_recorded_backends(context, sorted(set(evaluated["partition"]))),
-                           config)
+    batch_dirs = {b: paths.data.batch_dir(b) for b in sorted(set(evaluated["partition"]))}
+    why = backend_mismatch(_recorded_backends(context, sorted(batch_dirs)), config, batch_dirs)
     if why:
         raise dg.Failure(why)
-    ours = Algorithm1(make_detector(config.hoi, hoi_checkpoint(config.hoi, paths)),
-                      make_namer(config.namer, object_namer_model))
-    ablations = {
-        "ours w/o key frame": ours.ablated(use_keyframes=False),
-        "ours w/o object sel.": ours.ablated(selection=SelectionConfig(enabled=False)),
-    }
+    namer, checkpoint = make_namer(config.namer, object_namer_model), hoi_checkpoint(config.hoi, paths)
+    per_backend = {}  # the ablations of Algorithm 1 for each detector the batches resolve to
+    for folder in batch_dirs.values():
+        name = resolve_backend(config.hoi.backend, folder)
+        if name not in per_backend:
+            ours = Algorithm1(make_detector(config.hoi, checkpoint, folder), namer)
+            per_backend[name] = {
+                "ours w/o key frame": ours.ablated(use_keyframes=False),
+                "ours w/o object sel.": ours.ablated(selection=SelectionConfig(enabled=False)),
+            }
+    backend_of = {b: resolve_backend(config.hoi.backend, f) for b, f in batch_dirs.items()}
+    ablation_names = ["ours w/o key frame", "ours w/o object sel."]
     v2c = video2command.Video2Command.load(video2command_model.iloc[0]["checkpoint"])
-    hyps: dict[str, dict[tuple, str]] = {m: {} for m in ["ours", *ablations, "video2command"]}
+    hyps: dict[str, dict[tuple, str]] = {m: {} for m in ["ours", *ablation_names, "video2command"]}
     labels = action_labels.set_index(["partition", "video_id"])
     for i, v in enumerate(evaluated.itertuples(), start=1):
         key = (v.partition, v.video_id)
@@ -666,13 +698,13 @@ def command_bleu(
         clip = downsampled_clips[downsampled_clips["partition"] == v.partition]
         frames, indices = _clip_frames(clip, v.video_id)
         if not frames or key not in labels.index:
-            for m in [*ablations, "video2command"]:
+            for m in [*ablation_names, "video2command"]:
                 hyps[m][key] = "none"
             continue
         kf = keyframes[(keyframes["partition"] == v.partition) & (keyframes["video_id"] == v.video_id)]
         positions = sorted(int(p) for p in kf["position"])
         probs = labels.loc[key, [f"p_{a}" for a in ACTION_NAMES]].to_numpy(dtype=float)
-        for name, method in ablations.items():
+        for name, method in per_backend[backend_of[v.partition]].items():
             hyps[name][key] = method.command(frames, indices, positions, probs).command
         hyps["video2command"][key] = v2c.generate([frames])[0]
         if i % 10 == 0:
@@ -694,5 +726,6 @@ def command_bleu(
                                    "videos": len(evaluated),
                                    "videos_without_ground_truth": len(commands) - len(evaluated),
                                    "exact_match": dg.MetadataValue.json(exact),
-                                   "backends": f"{config.hoi.backend} detector, "
+                                   "backends": f"{config.hoi.backend} detector "
+                                               f"({', '.join(f'{b}: {n}' for b, n in backend_of.items())}), "
                                                f"{config.namer.namer} namer"})

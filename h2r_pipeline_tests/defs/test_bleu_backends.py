@@ -24,7 +24,7 @@ def test_recorded_backend_that_differs_from_the_ablations_config_is_named():
     assert recorded == [("b", "hand_object_crops", "backend", "torchvision")]
     why = objects.backend_mismatch(recorded, objects.BLEUParams())
     assert why == ("command_bleu: batch 'b' ran hand_object_crops with backend 'torchvision', "
-                   "but the ablations are configured with 'classical'; set command_bleu's config "
+                   "but the ablations are configured with 'landmarks'; set command_bleu's config "
                    "hoi.backend to 'torchvision' so that ours and its ablations use the same "
                    "backends")
     same = objects.BLEUParams(hoi=objects.HOIParams(backend="torchvision"))

@@ -11,9 +11,24 @@ from h2r_pipeline.video_understanding.hoi import ClassicalHOIDetector
 from h2r_pipeline.video_understanding.landmark_hoi import LandmarkHOIDetector
 
 
-def test_default_backend_is_the_pretrained_landmarks_detector():
-    assert HOIParams().backend == "landmarks"
+def test_default_backend_is_the_pretrained_landmarks_detector_for_recorded_footage(tmp_path):
+    assert HOIParams().backend == "auto"
     assert isinstance(make_detector(HOIParams()), LandmarkHOIDetector)
+    (tmp_path / "IMG_0001.mp4").write_bytes(b"")  # a folder of recordings: no generator file
+    assert isinstance(make_detector(HOIParams(), batch_dir=tmp_path), LandmarkHOIDetector)
+
+
+def test_auto_backend_gives_a_rendered_batch_the_detector_made_for_its_renders(tmp_path):
+    from h2r_pipeline.defs.objects import RENDERED_BATCH_MARKER, resolve_backend
+    from h2r_pipeline.synthetic import SynthConfig, generate_batch
+
+    generate_batch(tmp_path / "synth", SynthConfig(n_videos=1, seed=3, size=(64, 48), fps=5))
+    assert (tmp_path / "synth" / RENDERED_BATCH_MARKER).is_file()
+    assert resolve_backend("auto", tmp_path / "synth") == "classical"
+    assert isinstance(make_detector(HOIParams(), batch_dir=tmp_path / "synth"),
+                      ClassicalHOIDetector)
+    # a backend named in the config is used as named, rendered batch or not
+    assert resolve_backend("landmarks", tmp_path / "synth") == "landmarks"
 
 
 def test_classical_detector_stays_available_by_name():
@@ -21,7 +36,7 @@ def test_classical_detector_stays_available_by_name():
 
 
 def test_unknown_backend_is_refused_with_the_choices():
-    with pytest.raises(dg.Failure, match="landmarks, classical or torchvision"):
+    with pytest.raises(dg.Failure, match="auto, landmarks, classical or torchvision"):
         make_detector(HOIParams(backend="yolo"))
 
 

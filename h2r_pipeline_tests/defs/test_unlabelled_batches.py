@@ -66,7 +66,10 @@ def ran(user_batches):
     root, truth, rows = user_batches
     args = ["--data-root", str(root), "batch"]
     assert cli.main([*args, "add", "phone"]) == 0
-    assert cli.main([*args, "run", "phone"]) == 0
+    # the rendered videos stand in for phone recordings, but the pretrained palm model that
+    # `auto` gives recorded footage misses the renderer's cartoon hand (benchmarks/real_clips.py
+    # measures it on real clips), so this batch names the detector made for the renders
+    assert cli.main([*args, "run", "phone", "--detector", "classical"]) == 0
     assert cli.main([*args, "run", "mixed"]) == 0
     from h2r_pipeline.definitions import defs
 
