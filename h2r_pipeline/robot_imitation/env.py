@@ -139,8 +139,8 @@ class UR5eSuctionEnv(gym.Env):
     and place lie 0.30-0.72 m from the base axis, at bearings -130 to -50 degrees, the place
     within 60 degrees of base rotation from the target, so that every task fits T_max at the
     joint speed cap (``SceneConfig``). ``reset(seed=...)`` reproduces the scene; ``options``
-    may give ``joint_positions`` to start elsewhere. The world is built once per env: a reset
-    re-poses, recolours and puts to sleep a pool of bodies instead of reloading anything.
+    may give ``joint_positions`` to start elsewhere. Each reset starts from a freshly built
+    physics world (``_build_world``), so the same seed and actions replay the same episode.
 
     ## Episode End
     Termination: success (the task error ``distance`` <= tau_d with the target touched (reach)
@@ -217,16 +217,7 @@ class UR5eSuctionEnv(gym.Env):
 
         c = self.config
         self.client = p.connect(p.DIRECT)
-        p.setTimeStep(c.sim_dt, physicsClientId=self.client)
-        p.setPhysicsEngineParameter(numSolverIterations=c.solver_iterations,
-                                    physicsClientId=self.client)
-        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
-        self.scene = Scene(self.client, self.scene_config)
-        self.robot = UR5eSuction(self.client, position_gain=c.position_gain,
-                                 velocity_gain=c.velocity_gain)
-        for link in (-1, self.robot.link_ids["shoulder_link"]):
-            p.setCollisionFilterPair(self.robot.body, self.scene.plane, link, -1, 0,
-                                     physicsClientId=self.client)
+        self._build_world()
         self.home = np.array(c.home_joints if c.home_joints is not None else HOME_JOINTS)
         lo, hi = self.scene.table_bounds
         th = self.scene_config.table_height
@@ -241,6 +232,28 @@ class UR5eSuctionEnv(gym.Env):
         self.layout = Layout()
         self.joint_targets = self.home.copy()
         self._reset_episode_state()
+
+    def _build_world(self) -> None:
+        """Empty the physics world and build table, object pool and robot afresh.
+
+        Every used world is rebuilt before a reset: re-posing bodies in a world that has run
+        left Bullet's contact manifolds, pair caches and solver warm starts of earlier episodes
+        behind, so two resets with one seed differed by ~1e-5 m and outcomes depended on the
+        order of episodes. A rebuilt world makes an episode a function of its seed and actions.
+        """
+        c, cl = self.config, self.client
+        p.resetSimulation(physicsClientId=cl)
+        p.setTimeStep(c.sim_dt, physicsClientId=cl)
+        p.setPhysicsEngineParameter(numSolverIterations=c.solver_iterations,
+                                    deterministicOverlappingPairs=1, physicsClientId=cl)
+        p.setGravity(0, 0, -9.81, physicsClientId=cl)
+        self.scene = Scene(cl, self.scene_config)
+        self.robot = UR5eSuction(cl, position_gain=c.position_gain,
+                                 velocity_gain=c.velocity_gain)
+        for link in (-1, self.robot.link_ids["shoulder_link"]):
+            p.setCollisionFilterPair(self.robot.body, self.scene.plane, link, -1, 0,
+                                     physicsClientId=cl)
+        self._world_used = False
 
     # -- episode state -----------------------------------------------------------------------
     def _reset_episode_state(self) -> None:
@@ -276,6 +289,9 @@ class UR5eSuctionEnv(gym.Env):
         options = options or {}
         c = self.config
         self._reset_episode_state()
+        if self._world_used:
+            self._build_world()
+        self._world_used = True
         self.robot.reset_suction()
         # draw the start noise even when the start is given, so a seed gives one layout
         q = self.home + self.np_random.uniform(-c.init_joint_noise, c.init_joint_noise, 6)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import multiprocessing
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -36,10 +38,60 @@ def _ik(env: UR5eSuctionEnv, position, yaw: float = 0.0) -> np.ndarray:
 
 
 @pytest.mark.parametrize("task", ["reach", "pick", "move", "put"])
-def test_env_passes_gymnasium_check_env(task):
-    env = _make(task=task, n_objects=5)
-    check_env(env.unwrapped, skip_render_check=True)
+def test_env_passes_gymnasium_check_env_at_19_objects_warning_only_of_unbounded_boxes(task):
+    env = _make(task=task, n_objects=19)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
     env.close()
+    others = [str(w.message) for w in caught if "infinity" not in str(w.message)]
+    assert others == []
+
+
+def _episode(task: str, seed: int, steps: int = 30, env: gym.Env | None = None) -> dict:
+    """Observations, rewards and success flags of ``steps`` seeded random actions."""
+    own = env is None
+    env = env or _make(task=task, n_objects=19)
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    trace, rewards, success = [obs], [], []
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(rng.uniform(-1, 1, 7).astype(np.float32))
+        trace.append(obs)
+        rewards.append(r)
+        success.append(info["is_success"])
+        if term or trunc:
+            break
+    if own:
+        env.close()
+    return {"obs": np.array(trace), "rewards": np.array(rewards), "success": success}
+
+
+def _episode_in_child(args: tuple[str, int]) -> dict:
+    return _episode(*args)
+
+
+def test_an_episode_does_not_depend_on_the_episodes_run_before_it():
+    env = _make(task="pick", n_objects=19)
+    first = _episode("pick", 5, env=env)
+    _episode("pick", 9, env=env)
+    _episode("move", 3)  # another env in the same process
+    again = _episode("pick", 5, env=env)
+    env.close()
+    fresh = _episode("pick", 5)
+    for other in (again, fresh):
+        assert np.array_equal(first["obs"], other["obs"])
+        assert np.array_equal(first["rewards"], other["rewards"])
+        assert first["success"] == other["success"]
+
+
+def test_same_seed_and_actions_replay_the_same_episode_in_another_process():
+    here = _episode("put", 21)
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        there = pool.map(_episode_in_child, [("put", 21)])[0]
+    assert np.array_equal(here["obs"], there["obs"])
+    assert np.array_equal(here["rewards"], there["rewards"])
+    assert here["success"] == there["success"]
 
 
 def test_observation_blocks_follow_the_documented_state_table(quiet_env):
