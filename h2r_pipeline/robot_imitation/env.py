@@ -262,6 +262,7 @@ class UR5eSuctionEnv(gym.Env):
         self.prev_actions = [np.zeros(7), np.zeros(7)]  # a_{t-1}, a_{t-2}
         self.prev_r_interaction = 0.0
         self.best_distance = math.inf
+        self.ready_distance = math.inf
         self._contacts: list[tuple] = []
         self.goal = np.zeros(3)
         self.pick_goal: np.ndarray | None = None
@@ -445,6 +446,8 @@ class UR5eSuctionEnv(gym.Env):
             ready = state["held"]
         if ready:
             self.best_distance = min(self.best_distance, state["distance"])
+        #: the task error while the sub-goals are complete (inf otherwise): what success tests
+        self.ready_distance = state["distance"] if ready else math.inf
         ok = ready and state["distance"] <= c.tau_d
         self.success_count = self.success_count + 1 if ok else 0
         return self.success_count >= c.success_hold_steps
@@ -505,6 +508,7 @@ class UR5eSuctionEnv(gym.Env):
             "distance": state["distance"],
             "final_distance": state["distance"],
             "best_distance": self.best_distance,
+            "ready_distance": getattr(self, "ready_distance", math.inf),
             "contact": bool(state["contact"]),
             "suction": bool(self.robot.suction.on),
             "held": bool(state["held"]),

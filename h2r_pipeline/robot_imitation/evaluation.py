@@ -2,16 +2,23 @@
 
 Definitions (the paper's "Evaluation Metrics"):
 
-* **Success at tau** - the episode completes every sub-goal (reach: the cup touches the target;
-  pick, move, put: the target is held by suction) and, while they are complete, the task error
-  (reach: tip to grasp point; otherwise object to goal) falls to tau or below. The env ends an
-  episode at the first such step, so success is decided from the error at the episode's last
-  step. One rollout set serves every threshold: the episodes run in an env whose own tau_d is
-  the strictest threshold, and for a looser tau the episode is cut where the env at tau would
-  have ended it (the first step whose best sub-goal-complete error, ``info["best_distance"]``,
-  is <= tau). Up to that step both envs see identical states, so this equals running one env
-  per threshold (exact while ``success_hold_steps`` is 1, the paper's setting).
+* **Success at tau** (the authors' definition) - the sub-goals are complete (reach: the cup
+  touches the target; pick, move, put: the target is held by suction) and the task error
+  (reach: tip to grasp point; otherwise object to goal) is <= tau for ``SUCCESS_HOLD_STEPS``
+  (10) consecutive steps. Pick's goal is 15 cm above the table with the object held, so a
+  held pick success is above the table. One rollout set serves every threshold: the episodes
+  run in an env whose own tau_d is the strictest threshold and whose hold is the same 10, and
+  for a looser tau the episode is cut where the env at tau would have ended it (the first step
+  that completes 10 consecutive steps within tau, from ``info["ready_distance"]``). A 10-step
+  run within the strictest tau is one within every looser tau, so up to that cut both envs see
+  identical states: this equals running one env per threshold.
+* **Single-step success at tau** - the error was <= tau with the sub-goals complete for at
+  least one step (the paper's text; what this table reported before). Reported beside the
+  held rate as ``single_step_success_rate``; never the headline.
 * **Average reward** - the discounted return R = sum_t gamma^t r_t of the episode as cut at tau.
+  The rewards are the strictest env's: Table 2's goal terms read the env's own tau_d, so at a
+  looser tau a step between the two thresholds is rewarded as the strict env rewards it (a
+  few per cent off the return an env at that tau would give; success and length are exact).
 * A 95% Wilson score interval accompanies each success rate.
 
 Rows look like Table 7 (success per threshold) and carry what Figs. 13-14 plot.
@@ -30,7 +37,11 @@ import pandas as pd
 
 TABLE_COLUMNS: tuple[str, ...] = (
     "algorithm", "action", "threshold_cm", "success_rate", "wilson_low", "wilson_high",
-    "avg_discounted_return", "mean_episode_length", "episodes", "checkpoint_sha256")
+    "single_step_success_rate", "avg_discounted_return", "mean_episode_length", "episodes",
+    "checkpoint_sha256")
+#: consecutive steps within tau that make a success (the authors' code; the env's own default
+#: stays 1 for training, evaluation envs get this)
+SUCCESS_HOLD_STEPS = 10
 
 
 class ActsOnObservations(Protocol):
@@ -58,32 +69,44 @@ def discounted_return(rewards: Sequence[float], gamma: float = 0.99) -> float:
     return float(np.sum(r * gamma ** np.arange(len(r))))
 
 
-def episode_threshold_outcomes(rewards: Sequence[float], best_distances: Sequence[float],
-                               thresholds_m: Sequence[float], gamma: float = 0.99
+def episode_threshold_outcomes(rewards: Sequence[float], ready_distances: Sequence[float],
+                               thresholds_m: Sequence[float], gamma: float = 0.99,
+                               hold_steps: int = SUCCESS_HOLD_STEPS
                                ) -> dict[float, dict[str, Any]]:
-    """Success, return and length of one episode at each threshold (see the module docstring).
+    """Success, single-step success, return and length of one episode at each threshold.
 
-    ``best_distances[t]`` is the smallest sub-goal-complete error up to step t (inf while the
-    sub-goals are not complete). The episode counts as ended at the first step where it is
-    <= tau; otherwise it keeps its full length and fails.
+    ``ready_distances[t]`` is the task error at step t while the sub-goals are complete (inf
+    otherwise). The episode counts as ended at the first step that completes ``hold_steps``
+    consecutive steps with it <= tau; otherwise it keeps its full length and fails.
     """
     r = np.asarray(rewards, dtype=float)
-    best = np.asarray(best_distances, dtype=float)
-    if r.shape != best.shape:
-        raise ValueError(f"rewards and best_distances differ in length: {r.shape} vs {best.shape}")
+    d = np.asarray(ready_distances, dtype=float)
+    if r.shape != d.shape:
+        raise ValueError(f"rewards and ready_distances differ in length: {r.shape} vs {d.shape}")
+    if hold_steps < 1:
+        raise ValueError(f"hold_steps must be >= 1, got {hold_steps}")
     out = {}
     for tau in thresholds_m:
-        hits = np.flatnonzero(best <= tau + 1e-12)
-        if hits.size:
-            end = int(hits[0]) + 1
-            out[tau] = {"success": True, "length": end,
+        ok = d <= tau + 1e-12
+        run = 0
+        end = None
+        for t, hit in enumerate(ok):
+            run = run + 1 if hit else 0
+            if run >= hold_steps:
+                end = t + 1
+                break
+        single = bool(ok.any())
+        if end is not None:
+            out[tau] = {"success": True, "single_step": single, "length": end,
                         "return": discounted_return(r[:end], gamma)}
         else:
-            out[tau] = {"success": False, "length": len(r), "return": discounted_return(r, gamma)}
+            out[tau] = {"success": False, "single_step": single, "length": len(r),
+                        "return": discounted_return(r, gamma)}
     return out
 
 
-def _check_env_threshold(env: gym.Env, thresholds_m: Sequence[float]) -> None:
+def _check_env_threshold(env: gym.Env, thresholds_m: Sequence[float],
+                         hold_steps: int = SUCCESS_HOLD_STEPS) -> None:
     cfg = getattr(env.unwrapped, "config", None)
     if cfg is None:
         return
@@ -93,15 +116,15 @@ def _check_env_threshold(env: gym.Env, thresholds_m: Sequence[float]) -> None:
                          f"threshold {min(thresholds_m)} m: its episodes end too early; make "
                          "the env with tau_d <= the smallest threshold")
     hold = getattr(cfg, "success_hold_steps", 1)
-    if hold != 1:
-        raise ValueError(f"thresholds applied after the fact need success_hold_steps=1, "
-                         f"got {hold}")
+    if hold != hold_steps:
+        raise ValueError(f"the evaluation env must end episodes after the evaluated hold of "
+                         f"{hold_steps} steps, got success_hold_steps={hold}")
 
 
 def rollout_episodes(policy: ActsOnObservations | Callable[[np.ndarray], np.ndarray],
                      make_env: Callable[[], gym.Env], n_episodes: int = 100, seed: int = 0,
-                     thresholds_cm: Sequence[float] = (1, 2, 3, 4), gamma: float = 0.99
-                     ) -> pd.DataFrame:
+                     thresholds_cm: Sequence[float] = (1, 2, 3, 4), gamma: float = 0.99,
+                     hold_steps: int = SUCCESS_HOLD_STEPS) -> pd.DataFrame:
     """Run ``n_episodes`` seeded episodes (seed + i) and score each at every threshold.
 
     One row per episode: seed, steps, return, discounted_return, env success and termination
@@ -110,19 +133,19 @@ def rollout_episodes(policy: ActsOnObservations | Callable[[np.ndarray], np.ndar
     act = policy.act if hasattr(policy, "act") else policy
     taus = [t / 100.0 for t in thresholds_cm]
     env = make_env()
-    _check_env_threshold(env, taus)
+    _check_env_threshold(env, taus, hold_steps)
     rows = []
     try:
         for i in range(n_episodes):
             obs, info = env.reset(seed=seed + i)
-            rewards, best = [], []
+            rewards, ready = [], []
             while True:
                 obs, reward, terminated, truncated, info = env.step(act(obs))
                 rewards.append(float(reward))
-                best.append(float(info.get("best_distance", math.inf)))
+                ready.append(float(info.get("ready_distance", math.inf)))
                 if terminated or truncated:
                     break
-            outcome = episode_threshold_outcomes(rewards, best, taus, gamma)
+            outcome = episode_threshold_outcomes(rewards, ready, taus, gamma, hold_steps)
             row: dict[str, Any] = {
                 "episode": i, "seed": seed + i, "steps": len(rewards),
                 "return": float(np.sum(rewards)),
@@ -135,6 +158,7 @@ def rollout_episodes(policy: ActsOnObservations | Callable[[np.ndarray], np.ndar
                 o = outcome[tau]
                 key = _cm_key(t_cm)
                 row[f"success_{key}"] = o["success"]
+                row[f"single_step_{key}"] = o["single_step"]
                 row[f"return_{key}"] = o["return"]
                 row[f"length_{key}"] = o["length"]
             rows.append(row)
@@ -160,6 +184,8 @@ def threshold_table(episodes: pd.DataFrame, thresholds_cm: Sequence[float] = (1,
         rows.append({
             "algorithm": algorithm, "action": action, "threshold_cm": float(t_cm),
             "success_rate": k / n if n else math.nan, "wilson_low": lo, "wilson_high": hi,
+            "single_step_success_rate": float(episodes[f"single_step_{key}"].mean())
+            if n and f"single_step_{key}" in episodes else math.nan,
             "avg_discounted_return": float(episodes[f"return_{key}"].mean()) if n else math.nan,
             "mean_episode_length": float(episodes[f"length_{key}"].mean()) if n else math.nan,
             "episodes": n, "checkpoint_sha256": checkpoint_sha256})
@@ -169,7 +195,8 @@ def threshold_table(episodes: pd.DataFrame, thresholds_cm: Sequence[float] = (1,
 def evaluate_policy_thresholds(policy: ActsOnObservations, make_env: Callable[[], gym.Env],
                                n_episodes: int = 100, seed: int = 0,
                                thresholds_cm: Sequence[float] = (1, 2, 3, 4),
-                               gamma: float = 0.99, *, algorithm: str | None = None,
+                               gamma: float = 0.99, *, hold_steps: int = SUCCESS_HOLD_STEPS,
+                               algorithm: str | None = None,
                                action: str | None = None, checkpoint_sha256: str | None = None,
                                return_episodes: bool = False
                                ) -> pd.DataFrame | tuple[pd.DataFrame, pd.DataFrame]:
@@ -179,7 +206,8 @@ def evaluate_policy_thresholds(policy: ActsOnObservations, make_env: Callable[[]
     ``make_env`` must build the env with ``tau_d`` at most the smallest threshold (see
     ``evaluation_env_factory``). Algorithm, action and hash default to the policy's own.
     """
-    episodes = rollout_episodes(policy, make_env, n_episodes, seed, thresholds_cm, gamma)
+    episodes = rollout_episodes(policy, make_env, n_episodes, seed, thresholds_cm, gamma,
+                                hold_steps)
     table = threshold_table(
         episodes, thresholds_cm,
         algorithm=algorithm or str(getattr(policy, "algorithm", "unknown")),
@@ -189,12 +217,19 @@ def evaluate_policy_thresholds(policy: ActsOnObservations, make_env: Callable[[]
 
 
 def evaluation_env_factory(action: str, n_objects: int = 19, tau_d: float = 0.01,
+                           hold_steps: int = SUCCESS_HOLD_STEPS,
                            **env_kwargs: Any) -> Callable[[], gym.Env]:
-    """A ``make_env`` for ``evaluate_policy_thresholds``: the paper's env at the strictest tau."""
+    """A ``make_env`` for ``evaluate_policy_thresholds``: the paper's env at the strictest tau,
+    ending an episode after ``hold_steps`` consecutive steps within it."""
+    from dataclasses import replace
+
+    from h2r_pipeline.robot_imitation.env import EnvConfig
     from h2r_pipeline.robot_imitation.training import make_env
 
+    config = replace(env_kwargs.pop("config", None) or EnvConfig(), success_hold_steps=hold_steps)
+
     def _make() -> gym.Env:
-        return make_env(action, n_objects=n_objects, tau_d=tau_d, **env_kwargs)
+        return make_env(action, n_objects=n_objects, tau_d=tau_d, config=config, **env_kwargs)
 
     return _make
 

@@ -43,6 +43,7 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
+from h2r_pipeline.splits import policy_trained_on
 from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy, PrivilegedObservation
 from h2r_pipeline.robot_imitation.normalization import WelfordNormalize
 from h2r_pipeline.storage.atomic import (  # noqa: F401  (atomic_write_bytes re-exported)
@@ -1116,7 +1117,10 @@ class _Runner:
                 "steps": self.state.steps, "episodes": self.state.episodes,
                 "seconds": round(self.seconds(), 2), "cpu_seconds": round(self.cpu_seconds(), 2),
                 "env_kwargs": self.env_kwargs,
-                "demo_transitions": self.state.demo_transitions}
+                "demo_transitions": self.state.demo_transitions,
+                "rl_updates": int(getattr(self.model, "_n_updates", 0)),
+                "trained_on": policy_trained_on(config_to_dict(self.config), self.seed)}
+        meta["trained_with"] = trained_with({**meta, "algorithm": self.algorithm})
         policy = export_policy(self.model, self.algorithm, norm, meta)
         policy.save(self.out_dir / "policy")
         curve_path = self.out_dir / "curve.csv"
@@ -1322,3 +1326,44 @@ def write_manifest(policy_dir: str | Path, *, command: str, evaluation: Any,
     out = d / "manifest.json"
     atomic_write_text(out, json.dumps(doc, indent=2, default=_json_default))
     return out
+
+
+def _k(n: int) -> str:
+    return f"{n // 1000}k" if n >= 1000 and n % 1000 == 0 else str(n)
+
+
+def rl_updates(meta: dict[str, Any]) -> int:
+    """Gradient updates the RL algorithm itself ran: recorded as ``rl_updates``; for older
+    off-policy policies derived from SB3's rule (one ``train`` call every ``train_freq`` steps
+    once past ``learning_starts``, ``gradient_steps`` updates each)."""
+    if "rl_updates" in meta:
+        return int(meta["rl_updates"])
+    cfg, steps = meta.get("config", {}), int(meta.get("steps", 0))
+    if "learning_starts" not in cfg:
+        raise ValueError("policy meta records neither rl_updates nor learning_starts")
+    after = max(0, steps - int(cfg["learning_starts"]))
+    return after // int(cfg.get("train_freq", 1)) * int(cfg.get("gradient_steps", 1))
+
+
+def trained_with(meta: dict[str, Any]) -> str:
+    """What ran, phase by phase, e.g. ``bc (20k updates) + td3 (0 updates)``: behaviour
+    cloning, DAgger refits and the RL algorithm's own gradient updates (for TD3/DDPG the
+    actor moves on every ``policy_delay``-th update after the critic warm-up)."""
+    cfg, algorithm = meta.get("config", {}), str(meta.get("algorithm", "unknown"))
+    parts = []
+    if int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0):
+        parts.append(f"bc ({_k(int(cfg['bc_updates']))} updates)")
+    rounds = int(cfg.get("dagger_rounds", 0) or 0)
+    if parts and rounds:
+        parts.append(f"dagger ({rounds} rounds, {_k(rounds * int(cfg['bc_refit_updates']))} "
+                     "updates)")
+    n = rl_updates(meta)
+    if algorithm in ("td3", "ddpg") and n:
+        frozen = int(cfg.get("critic_warmup_updates", 0) or 0) if parts else 0
+        delay = int(cfg.get("policy_delay", 1)) if algorithm == "td3" else 1
+        actor = sum(1 for u in range(frozen + 1, n + 1) if u % delay == 0)
+        bc = f", +bc weight {cfg['bc_weight']:g}" if parts and cfg.get("bc_weight") else ""
+        parts.append(f"{algorithm} ({_k(n)} updates, {_k(actor)} actor{bc})")
+    else:
+        parts.append(f"{algorithm} ({_k(n)} updates)")
+    return " + ".join(parts)

@@ -30,15 +30,28 @@ def test_discounted_return_sums_gamma_powers():
     assert E.discounted_return([], gamma=0.9) == 0.0
 
 
-def test_threshold_outcomes_cut_the_episode_where_each_threshold_is_first_met():
+def test_threshold_outcomes_need_the_hold_steps_in_a_row_within_each_threshold():
     inf = math.inf
-    rewards = [0.1, 0.2, 0.3, 0.4, 0.5]
-    # sub-goals complete from step 2; best error 3.5 cm, then 1.5 cm at step 3
-    best = [inf, inf, 0.035, 0.015, 0.015]
-    out = E.episode_threshold_outcomes(rewards, best, [0.01, 0.02, 0.04], gamma=1.0)
-    assert out[0.01] == {"success": False, "length": 5, "return": pytest.approx(1.5)}
-    assert out[0.02] == {"success": True, "length": 4, "return": pytest.approx(1.0)}
-    assert out[0.04] == {"success": True, "length": 3, "return": pytest.approx(0.6)}
+    rewards = [0.1] * 9
+    # sub-goals complete from step 1; within 1.5 cm for steps 1-2, broken at 3, 4-8 within 1.5
+    ready = [inf, 0.015, 0.015, 0.03, 0.015, 0.015, 0.015, 0.035, 0.015]
+    out = E.episode_threshold_outcomes(rewards, ready, [0.01, 0.02, 0.04], gamma=1.0,
+                                       hold_steps=3)
+    assert out[0.01] == {"success": False, "single_step": False, "length": 9,
+                         "return": pytest.approx(0.9)}
+    # 2 cm: the run 4-6 is the first of 3 in a row (steps 1-2 are only two)
+    assert out[0.02] == {"success": True, "single_step": True, "length": 7,
+                         "return": pytest.approx(0.7)}
+    # 4 cm: steps 1-3 are within it
+    assert out[0.04] == {"success": True, "single_step": True, "length": 4,
+                         "return": pytest.approx(0.4)}
+    # one step is the single-step definition: the first hit ends the episode
+    assert E.episode_threshold_outcomes(rewards, ready, [0.02], 1.0, hold_steps=1)[0.02][
+        "length"] == 2
+    # a hold of 10 (the authors') fails an object that crosses the goal for 5 steps
+    crossing = [inf] * 3 + [0.01] * 5 + [0.05] * 12
+    held = E.episode_threshold_outcomes([0.0] * 20, crossing, [0.02])[0.02]
+    assert held["success"] is False and held["single_step"] is True
     with pytest.raises(ValueError, match="differ in length"):
         E.episode_threshold_outcomes([0.1], [0.1, 0.2], [0.02])
 
@@ -52,6 +65,7 @@ def _constructed_episodes() -> pd.DataFrame:
         for t in (1, 2, 3, 4):
             ok = err_cm <= t
             row[f"success_{t}cm"] = ok
+            row[f"single_step_{t}cm"] = err_cm <= t + 1
             row[f"return_{t}cm"] = -err_cm
             row[f"length_{t}cm"] = 10 if ok else 100
         rows.append(row)
@@ -64,6 +78,7 @@ def test_threshold_table_rows_are_table7_success_rates_with_wilson_bounds():
     assert list(table.columns) == list(E.TABLE_COLUMNS)
     assert table["threshold_cm"].tolist() == [1.0, 2.0, 3.0, 4.0]
     assert table["success_rate"].tolist() == [0.1, 0.2, 0.3, 0.4]
+    assert table["single_step_success_rate"].tolist() == [0.2, 0.3, 0.4, 0.5]
     lo, hi = E.wilson_interval(2, 10)
     row = table.iloc[1]
     assert (row.wilson_low, row.wilson_high) == (pytest.approx(lo), pytest.approx(hi))
@@ -87,8 +102,19 @@ class PlannerPolicy:
         return self.planner.act()
 
 
+def test_threshold_table_wilson_bounds_over_100_episodes_are_the_known_values():
+    episodes = pd.DataFrame({f"{k}_{t}cm": [i < 93 for i in range(100)] if k == "success" else
+                             [10] * 100 for t in (1, 2, 3, 4) for k in ("success", "return",
+                                                                          "length")})
+    row = E.threshold_table(episodes).iloc[0]
+    # Wilson 95% interval of 93/100 (z = 1.96)
+    assert row.success_rate == 0.93
+    assert (round(row.wilson_low, 4), round(row.wilson_high, 4)) == (0.8625, 0.9657)
+    assert row.wilson_low < row.success_rate < row.wilson_high
+
+
 def _planner_eval(tau_d: float, thresholds_cm, n: int):
-    env = make_env("reach", n_objects=19, tau_d=tau_d)
+    env = E.evaluation_env_factory("reach", n_objects=19, tau_d=tau_d)()
     return E.rollout_episodes(PlannerPolicy(env), lambda: env, n_episodes=n, seed=7,
                               thresholds_cm=thresholds_cm)
 
@@ -98,7 +124,12 @@ def test_after_the_fact_success_at_2cm_equals_the_env_run_at_2cm():
     at_2cm = _planner_eval(0.02, (2,), 4)
     assert strict["success_2cm"].tolist() == at_2cm["env_success"].tolist()
     assert strict["length_2cm"].tolist() == at_2cm["steps"].tolist()
-    np.testing.assert_allclose(strict["return_2cm"], at_2cm["discounted_return"], atol=1e-6)
+    # returns come from the strictest env's rewards (Table 2's goal terms read its tau_d), so
+    # at a looser tau they match the env run at it only up to those terms
+    np.testing.assert_allclose(strict["return_2cm"], at_2cm["discounted_return"], rtol=0.05)
+    np.testing.assert_allclose(strict["return_1cm"].where(strict["success_1cm"]),
+                               strict["discounted_return"].where(strict["success_1cm"]),
+                               atol=1e-6)
     # looser thresholds never succeed less often than stricter ones
     rates = [strict[f"success_{t}cm"].mean() for t in (1, 2, 3, 4)]
     assert rates == sorted(rates)
@@ -116,6 +147,9 @@ def test_evaluate_policy_thresholds_on_the_env_and_guard_against_a_loose_env():
     assert (episodes["steps"] == 15).all() and (episodes["termination_reason"] == "timeout").all()
     with pytest.raises(ValueError, match="looser than the strictest"):
         E.evaluate_policy_thresholds(still, lambda: make_env("reach", tau_d=0.02),
+                                     n_episodes=1)
+    with pytest.raises(ValueError, match="hold of 10 steps, got success_hold_steps=1"):
+        E.evaluate_policy_thresholds(still, lambda: make_env("reach", tau_d=0.01),
                                      n_episodes=1)
 
 
