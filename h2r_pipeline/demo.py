@@ -15,6 +15,7 @@ from pathlib import Path
 import dagster as dg
 
 from h2r_pipeline.settings import DataPaths
+from h2r_pipeline.splits import video_batch
 from h2r_pipeline.vocabulary import PRIMITIVES
 
 
@@ -34,10 +35,16 @@ class DemoBatch:
 #: The embedded default data: small enough to render and process in minutes on 2 cores.
 #: ``<batch>`` is held out (all test) on standard objects, ``<batch>_novel`` uses only the novel
 #: object set (zero-shot naming), ``<batch>_train`` trains the object namer and the baseline.
+#: Generator seeds come from ``splits.VIDEO_BATCHES``: the held-out batches share no seed
+#: (so no scene) with any batch a committed model trained on (std400 used seed 7, which the
+#: held-out batch used before).
 DEMO_BATCHES = (
-    DemoBatch("", 20, 7, "standard", (640, 480), 1.0, "evaluation, standard objects"),
-    DemoBatch("_novel", 10, 8, "novel", (640, 480), 1.0, "evaluation, novel objects"),
-    DemoBatch("_train", 80, 9, "standard", (320, 240), 0.0, "training the namer and baseline"),
+    DemoBatch("", 20, video_batch("sample").seed, "standard", (640, 480), 1.0,
+              "evaluation, standard objects"),
+    DemoBatch("_novel", 10, video_batch("sample_novel").seed, "novel", (640, 480), 1.0,
+              "evaluation, novel objects"),
+    DemoBatch("_train", 80, video_batch("sample_train").seed, "standard", (320, 240), 0.0,
+              "training the namer and baseline"),
 )
 
 
@@ -63,6 +70,14 @@ def ensure_batch(paths: DataPaths, name: str, spec: DemoBatch) -> None:
     """
     folder = paths.batch_dir(name)
     if (folder / "annotations.csv").is_file():
+        import pandas as pd
+
+        seeds = set(pd.read_csv(folder / "annotations.csv", usecols=["seed"])["seed"])
+        if seeds != {spec.seed}:
+            raise RuntimeError(
+                f"batch {name}: {folder} was rendered with generator seed(s) {sorted(seeds)}, "
+                f"the demo now uses {spec.seed} (an older seed re-rendered the scenes that "
+                f"trained the committed models); remove the folder to render it afresh")
         print(f"batch {name}: {folder} (exists)")
         return
     from h2r_pipeline.synthetic import SynthConfig

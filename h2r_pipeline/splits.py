@@ -186,24 +186,45 @@ def _check_trained_on(rec: Any, where: Path) -> None:
                          f"'splits': [...]}}}}}}, got {rec!r}")
 
 
+def video_overlap_reason(batch: str, split: str, seed: Any, trained_on: Mapping[str, Any],
+                         model: str = "model") -> str | None:
+    """Why one evaluated video ``(batch, split, generator seed)`` is not held out from what
+    trained ``model`` (a split of a batch it trained on, or a generator seed of another batch
+    it trained on: the same scenes rendered again), or None when it is held out."""
+    batches: Mapping[str, Any] = trained_on["batches"]
+    if batch in batches and split in batches[batch]["splits"]:
+        return f"{model} trained on split {split!r} of batch {batch!r}, which is evaluated"
+    if _is_int(seed):
+        for name, v in batches.items():
+            if name != batch and int(float(seed)) in v["seeds"]:
+                return (f"batch {batch!r} is rendered with generator seed {int(float(seed))}, "
+                        f"like {name!r} that trained {model} (the same scenes)")
+    return None
+
+
 def video_overlaps(evaluated: Iterable[tuple[str, str, Any]], trained_on: Mapping[str, Any],
                    model: str = "model") -> list[str]:
-    """Named overlaps between evaluated videos ``(batch, split, generator seed)`` and what
-    trained ``model``: a split of a batch it trained on, or a generator seed of another
-    batch it trained on (the same scenes, rendered again)."""
-    batches: Mapping[str, Any] = trained_on["batches"]
-    seed_of: dict[int, str] = {int(s): name for name, v in batches.items() for s in v["seeds"]}
+    """Named overlaps (with their video counts) between evaluated videos
+    ``(batch, split, generator seed)`` and what trained ``model``."""
     found: dict[str, int] = {}
     for batch, split, seed in evaluated:
-        msg = None
-        if batch in batches and split in batches[batch]["splits"]:
-            msg = f"{model} trained on split {split!r} of batch {batch!r}, which is evaluated"
-        elif _is_int(seed) and int(seed) in seed_of and seed_of[int(seed)] != batch:
-            msg = (f"batch {batch!r} is rendered with generator seed {int(seed)}, like "
-                   f"{seed_of[int(seed)]!r} that trained {model} (the same scenes)")
+        msg = video_overlap_reason(batch, split, seed, trained_on, model)
         if msg:
             found[msg] = found.get(msg, 0) + 1
     return [f"{m} ({n} videos)" for m, n in found.items()]
+
+
+def videos_trained_on(videos: Any, batches: Iterable[str] | None = None,
+                      splits: Iterable[str] = ("train",)) -> dict[str, Any]:
+    """``trained_on`` of a model trained on ``splits`` of ``batches`` (all when None) of a
+    ``raw_videos`` table (``partition``, ``split`` and, for synthetic batches, ``seed``)."""
+    chosen = videos if batches is None else videos[videos["partition"].isin(list(batches))]
+    chosen = chosen[chosen["split"].isin(list(splits))]
+    per: dict[str, list[int]] = {}
+    for batch, group in chosen.groupby("partition"):
+        seeds = group["seed"] if "seed" in group else []
+        per[str(batch)] = [int(float(x)) for x in seeds if _is_int(x)]
+    return video_trained_on(per, splits)
 
 
 def _is_int(x: Any) -> bool:

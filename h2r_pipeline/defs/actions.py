@@ -17,7 +17,9 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
+from h2r_pipeline.defs.held_out import HELD_OUT_CHECK, held_out_rows, write_trained_on
 from h2r_pipeline.model_store import committed_dir
+from h2r_pipeline.splits import videos_trained_on
 from h2r_pipeline.storage.artifacts import cache_key
 from h2r_pipeline.storage.atomic import sha256_file
 from h2r_pipeline.vocabulary import ACTION_NAMES
@@ -116,6 +118,7 @@ def tsm_model(
 
         result = aum.train_tsm(train, val, cfg, run_dir, progress=log_epoch)
         checkpoint, source, history = result.best_checkpoint, "trained", result.history
+        write_trained_on(checkpoint, videos_trained_on(raw_videos, config.train_batches or None))
         steps, seconds, n_train, n_val = result.steps, result.seconds, len(train), len(val)
     val_top1 = max((h.get("val_top1", 0.0) for h in history), default=float("nan"))
     curve = aum.plot_training_curve(history, out_dir / "training_curve.png") if history else None
@@ -187,17 +190,28 @@ def action_labels(
 @dg.asset(
     group_name=GROUP_EVAL,
     code_version=TSM_VERSION,
-    ins={"action_labels": dg.AssetIn(partition_mapping=dg.AllPartitionMapping())},
+    ins={"action_labels": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
+         "raw_videos": dg.AssetIn(partition_mapping=dg.AllPartitionMapping())},
+    check_specs=[dg.AssetCheckSpec(
+        HELD_OUT_CHECK, asset="action_accuracy", blocking=True,
+        description="No evaluated video comes from a split or a generator seed that trained "
+                    "the TSM (its manifest's or run's trained_on); such videos are left out "
+                    "of the table and named here.")],
 )
 def action_accuracy(
     context: dg.AssetExecutionContext, paths: H2RPaths, tsm_model: pd.DataFrame,
-    action_labels: pd.DataFrame,
-) -> dg.Output[pd.DataFrame]:
-    """Each row is one (backbone, test set): top-1 and top-5 accuracy, shaped like Table 3."""
+    action_labels: pd.DataFrame, raw_videos: pd.DataFrame,
+):
+    """Each row is one (backbone, test set): top-1 and top-5 accuracy, shaped like Table 3,
+    on videos held out from everything that trained the TSM."""
     from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
 
     backbone = str(tsm_model.iloc[0]["backbone"])
     labelled = action_labels.dropna(subset=["true_action"])
+    labelled, overlaps = held_out_rows(labelled, raw_videos, tsm_model.iloc[0]["checkpoint"],
+                                       "the TSM")
+    for msg in overlaps:
+        context.log.error(f"action_accuracy leaves out: {msg}")
     rows, cms = [], []
     for test_set, name, mask in [
         ("test set 1", "standard test split", labelled["split"] == "test"),
@@ -220,4 +234,6 @@ def action_accuracy(
     meta = {"table": markdown_preview(df), **file_artifact_metadata(cms)}
     for png in cms:
         meta[png.stem] = image_metadata(png)
-    return dg.Output(df, metadata=meta)
+    yield dg.Output(df, metadata=meta)
+    yield dg.AssetCheckResult(check_name=HELD_OUT_CHECK, passed=not overlaps,
+                              metadata={"overlaps": dg.MetadataValue.json(overlaps)})

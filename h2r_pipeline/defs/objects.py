@@ -21,7 +21,9 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
+from h2r_pipeline.defs.held_out import HELD_OUT_CHECK, held_out_rows, write_trained_on
 from h2r_pipeline.model_store import committed_dir
+from h2r_pipeline.splits import videos_trained_on
 from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
 from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
 from h2r_pipeline.video_understanding import (
@@ -282,6 +284,7 @@ def object_namer_model(
             data.crops, data.colours, data.categories, epochs, out, seed=0,
             progress=lambda e, loss: context.log.info(f"namer epoch {e}/{epochs}: loss {loss:.3f}"))
         checkpoint, source, n = out, "trained", len(data)
+        write_trained_on(out, videos_trained_on(train))
     card = pd.DataFrame([{"model": "attribute_namer", "source": source,
                           "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                           "train_crops": n, "profile": prof}])
@@ -522,6 +525,7 @@ def video2command_model(
             progress=lambda s, loss: (s % 100 == 0) and context.log.info(
                 f"video2command step {s}/{steps}: loss {loss:.3f}"))
         checkpoint, source, n = out, "trained", len(clips)
+        write_trained_on(out, videos_trained_on(train))
     card = pd.DataFrame([{"model": "video2command", "source": source,
                           "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                           "train_clips": n, "profile": prof}])
@@ -537,6 +541,11 @@ BLEU_SPLITS = {"test": "standard", "novel": "novel"}
     code_version=BLEU_VERSION,
     ins={name: dg.AssetIn(partition_mapping=dg.AllPartitionMapping())
          for name in ("raw_videos", "commands", "downsampled_clips", "keyframes", "action_labels")},
+    check_specs=[dg.AssetCheckSpec(
+        HELD_OUT_CHECK, asset="command_bleu", blocking=True,
+        description="No evaluated video comes from a split or a generator seed that trained "
+                    "the TSM, the object namer or Video2Command; such videos are left out of "
+                    "the table and named here.")],
 )
 def command_bleu(
     context: dg.AssetExecutionContext,
@@ -547,12 +556,20 @@ def command_bleu(
     action_labels: pd.DataFrame,
     object_namer_model: pd.DataFrame,
     video2command_model: pd.DataFrame,
-) -> dg.Output[pd.DataFrame]:
+    tsm_model: pd.DataFrame,
+):
     """Each row is BLEU-1..4 of one method on one split in one style, shaped like Tables 5-6:
     ours, ours w/o keyframes, ours w/o object selection, and the Video2Command baseline."""
     namer = object_naming.AttributeNamer.load(object_namer_model.iloc[0]["checkpoint"])
     v2c = video2command.Video2Command.load(video2command_model.iloc[0]["checkpoint"])
     evaluated = raw_videos[raw_videos["split"].isin(list(BLEU_SPLITS))]
+    overlaps: list[str] = []
+    for model, card in (("the TSM", tsm_model), ("the object namer", object_namer_model),
+                        ("Video2Command", video2command_model)):
+        evaluated, found = held_out_rows(evaluated, raw_videos, card.iloc[0]["checkpoint"], model)
+        overlaps += found
+    for msg in overlaps:
+        context.log.error(f"command_bleu leaves out: {msg}")
     ablations = {
         "ours w/o key frame": ioum.IOUMConfig(use_keyframes=False),
         "ours w/o object sel.": ioum.IOUMConfig(selection=SelectionConfig(enabled=False)),
@@ -590,5 +607,7 @@ def command_bleu(
             rows.extend(metrics.bleu_rows(method, split_name, refs, [h[k] for k in keys]))
     df = pd.DataFrame(rows, columns=["method", "split", "style", "bleu1", "bleu2", "bleu3",
                                      "bleu4", "videos"])
-    return dg.Output(df, metadata={"table": markdown_preview(df, 40),
-                                   "videos": len(evaluated)})
+    yield dg.Output(df, metadata={"table": markdown_preview(df, 40),
+                                  "videos": len(evaluated)})
+    yield dg.AssetCheckResult(check_name=HELD_OUT_CHECK, passed=not overlaps,
+                              metadata={"overlaps": dg.MetadataValue.json(overlaps)})

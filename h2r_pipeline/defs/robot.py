@@ -18,6 +18,7 @@ from h2r_pipeline.defs.common import (
     robot_actions,
     video_batches,
 )
+from h2r_pipeline.splits import RL_EVALUATION, ROBOT_EXECUTION, seed_overlaps
 from h2r_pipeline.storage.artifacts import cache_key
 from h2r_pipeline.vocabulary import PRIMITIVES
 
@@ -129,7 +130,11 @@ class EvaluationParams(dg.Config):
 
     episodes: int = 0
     n_objects: int = 19
-    seed: int = 10_000
+    #: first evaluation scene (``splits.RL_EVALUATION``: no policy trains on these)
+    seed: int = RL_EVALUATION.start
+
+
+HELD_OUT_CHECK = "evaluated_on_held_out_seeds"
 
 
 @dg.asset(
@@ -139,41 +144,61 @@ class EvaluationParams(dg.Config):
         "td3_policies": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
         "baseline_policies": dg.AssetIn(partition_mapping=dg.AllPartitionMapping()),
     },
+    check_specs=[dg.AssetCheckSpec(
+        HELD_OUT_CHECK, asset="policy_evaluation", blocking=True,
+        description="No evaluated scene seed is one that trained the evaluated policy "
+                    "(demonstrations, DAgger, training envs); overlapping policies are not "
+                    "evaluated and are named here.")],
 )
 def policy_evaluation(
     context: dg.AssetExecutionContext, config: EvaluationParams, paths: H2RPaths,
     profile: H2RProfile, td3_policies: pd.DataFrame, baseline_policies: pd.DataFrame,
-) -> dg.Output[pd.DataFrame]:
-    """Each row is one (algorithm, action, threshold 1-4 cm): success rate with its 95% Wilson
-    interval, average discounted return and episode length, like Table 7 and Fig. 14."""
+):
+    """Each row is one (algorithm, action, threshold 1-4 cm): success held for 10 steps with
+    its 95% Wilson interval, the single-step rate beside it, average discounted return and
+    episode length, like Table 7 and Fig. 14; ``trained_with`` names the phases that ran."""
     from h2r_pipeline.robot_imitation import evaluation, training  # torch: lazy
 
     n = config.episodes or EVAL_EPISODES[profile.value]
     cards = pd.concat([td3_policies, baseline_policies], ignore_index=True)
-    tables, returns = [], {}
+    tables, returns, refused = [], {}, {}
     for card in cards.itertuples():
         policy = training.load_policy(card.policy_path)
+        overlap = seed_overlaps((config.seed, config.seed + n),
+                                training.policy_training_seeds(policy.meta))
+        if overlap:
+            refused[f"{card.algorithm} {card.action}"] = overlap
+            context.log.error(f"{card.algorithm}/{card.action}: not evaluated: {overlap}")
+            continue
         make_env = evaluation.evaluation_env_factory(card.action, n_objects=config.n_objects)
         table, episodes = evaluation.evaluate_policy_thresholds(
             policy, make_env, n_episodes=n, seed=config.seed, algorithm=card.algorithm,
             action=card.action, checkpoint_sha256=card.policy_sha256, return_episodes=True)
+        table["trained_with"] = training.trained_with(policy.meta)
+        table["seeds"] = f"{config.seed}..{config.seed + n - 1}"
         tables.append(table)
         returns[f"{card.algorithm} {card.action}"] = list(episodes["discounted_return"])
         at2 = table[table["threshold_cm"] == 2.0]["success_rate"].iloc[0]
         context.log.info(f"{card.algorithm}/{card.action}: success at 2 cm {at2:.2f} over {n} episodes")
     df = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(
-        columns=list(evaluation.TABLE_COLUMNS))
+        columns=[*evaluation.TABLE_COLUMNS, "trained_with", "seeds"])
     out = paths.data.artifact_dir("policy_evaluation")
     out.mkdir(parents=True, exist_ok=True)
     bars = evaluation.plot_success_rates(df, out / "success_rates.png", "success rate per threshold")
     boxes = evaluation.plot_return_boxplots(returns, out / "returns_boxplot.png")
-    pivot = df.pivot_table(index=["algorithm", "action"], columns="threshold_cm",
+    pivot = df.pivot_table(index=["algorithm", "trained_with", "action"], columns="threshold_cm",
                            values="success_rate").reset_index() if len(df) else df
-    return dg.Output(df, metadata={
+    yield dg.Output(df, metadata={
         "table_7": markdown_preview(pivot, 40), "episodes_per_policy": n,
+        "success_definition": f"within the threshold for {evaluation.SUCCESS_HOLD_STEPS} "
+                              "consecutive steps with the sub-goals complete",
         "success_rates": image_metadata(bars), "returns_boxplot": image_metadata(boxes),
         **file_artifact_metadata([bars, boxes]),
     })
+    yield dg.AssetCheckResult(
+        check_name=HELD_OUT_CHECK, passed=not refused,
+        metadata={"evaluated_seeds": f"{config.seed}..{config.seed + n - 1}",
+                  "overlaps": dg.MetadataValue.json(refused)})
 
 
 class ExecutionParams(dg.Config):
@@ -181,7 +206,8 @@ class ExecutionParams(dg.Config):
 
     n_objects: int = 19
     videos: int = 3
-    seed: int = 0
+    #: scene of the first command (``splits.ROBOT_EXECUTION``)
+    seed: int = ROBOT_EXECUTION.start
 
 
 EXECUTION_COLUMNS = ["video_id", "command", "primitive", "used", "success", "final_error",

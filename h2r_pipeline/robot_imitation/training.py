@@ -43,9 +43,9 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
-from h2r_pipeline.splits import policy_trained_on
 from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy, PrivilegedObservation
 from h2r_pipeline.robot_imitation.normalization import WelfordNormalize
+from h2r_pipeline.splits import policy_trained_on
 from h2r_pipeline.storage.atomic import (  # noqa: F401  (atomic_write_bytes re-exported)
     atomic_torch_save,
     atomic_write_bytes,
@@ -1343,6 +1343,14 @@ def rl_updates(meta: dict[str, Any]) -> int:
         raise ValueError("policy meta records neither rl_updates nor learning_starts")
     after = max(0, steps - int(cfg["learning_starts"]))
     return after // int(cfg.get("train_freq", 1)) * int(cfg.get("gradient_steps", 1))
+
+
+def policy_training_seeds(meta: dict[str, Any]) -> dict[str, list[int]]:
+    """The seed ranges that trained a policy: its recorded ``trained_on``, else (policies
+    exported before it was recorded) derived from its config and seed."""
+    if "trained_on" in meta:
+        return {k: list(v) for k, v in meta["trained_on"].items()}
+    return policy_trained_on(meta.get("config", {}), int(meta.get("seed", 0)))
 
 
 def trained_with(meta: dict[str, Any]) -> str:

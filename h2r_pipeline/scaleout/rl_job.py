@@ -20,6 +20,8 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from h2r_pipeline.splits import RL_SEED_SELECTION
+
 SEEDS_FILE = "seeds.json"
 
 
@@ -41,7 +43,8 @@ class TrainingRequest:
     #: keyword arguments of the env (n_objects, max_steps, tau_d, ...)
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     eval_episodes: int = 5
-    eval_seed: int = 10_000
+    #: best-seed selection scenes (``splits.RL_SEED_SELECTION``, apart from Table 7's)
+    eval_seed: int = RL_SEED_SELECTION.start
     cpus_per_seed: float = 1.0
     #: GPUs per actor; None asks for one when the cluster has any
     gpus_per_seed: float | None = None
@@ -96,13 +99,17 @@ def evaluation_threshold_cm(env_kwargs: dict[str, Any]) -> float:
 def evaluate(policy_path: str | Path, action: str, env_kwargs: dict[str, Any], episodes: int,
              seed: int) -> dict[str, float]:
     """Load a saved policy and roll it out ``episodes`` times in the env (seeds seed, seed+1...)."""
-    from h2r_pipeline.robot_imitation.evaluation import rollout_episodes
-    from h2r_pipeline.robot_imitation.training import load_policy, make_env
+    from h2r_pipeline.robot_imitation.evaluation import evaluation_env_factory, rollout_episodes
+    from h2r_pipeline.robot_imitation.training import load_policy
 
     policy = load_policy(policy_path)
     tau_cm = evaluation_threshold_cm(env_kwargs)
-    rows = rollout_episodes(policy, lambda: make_env(action, **env_kwargs), episodes, seed,
-                            thresholds_cm=(tau_cm,))
+    kw = dict(env_kwargs)
+    kw.pop("tau_d", None)
+    # success as Table 7 counts it: held for the authors' 10 steps within tau
+    make = evaluation_env_factory(action, n_objects=int(kw.pop("n_objects", 19)),
+                                  tau_d=tau_cm / 100.0, **kw)
+    rows = rollout_episodes(policy, make, episodes, seed, thresholds_cm=(tau_cm,))
     return {
         "eval_episodes": int(len(rows)),
         "mean_return": float(rows["return"].mean()),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -107,14 +108,25 @@ def _video_rng(config: SynthConfig, index: int) -> np.random.Generator:
     return np.random.default_rng([config.seed, index, set_code])
 
 
-def plan_batch(config: SynthConfig) -> tuple[list[VideoSpec], list[str]]:
-    """Video ids and actions (balanced, shuffled with the seed) and each video's split."""
+def scoped_id_prefix(batch: str) -> str:
+    """The batch name as a video-id prefix (characters a video id may not hold become '-')."""
+    return re.sub(r"[^A-Za-z0-9._-]", "-", batch).lstrip(".")
+
+
+def plan_batch(config: SynthConfig, batch: str = "") -> tuple[list[VideoSpec], list[str]]:
+    """Video ids and actions (balanced, shuffled with the seed) and each video's split.
+
+    Ids are scoped to the batch (``<batch>-demo_<seed>_<index>``): two batches never share an
+    id, so an evaluated video is never mistaken for (or joined to) a training one.
+    """
     config.validate()
     acts = config.actions or ACTION_NAMES
     rng = np.random.default_rng([config.seed, 7919])
     order = [acts[i % len(acts)] for i in range(config.n_videos)]
     order = [order[i] for i in rng.permutation(config.n_videos)]
     prefix = ID_PREFIX[config.object_set]
+    if batch:
+        prefix = f"{scoped_id_prefix(batch)}-{prefix}"
     specs = [VideoSpec(f"{prefix}_{config.seed:04d}_{i:04d}", i, a, config.seed)
              for i, a in enumerate(order)]
     if config.object_set == "novel":
@@ -456,7 +468,7 @@ def generate_batch(out_dir: Path, config: SynthConfig,
     config.validate()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    specs, splits = plan_batch(config)
+    specs, splits = plan_batch(config, batch=out_dir.name)
     r = _Renderer(config)
     anns, truth = [], []
     try:

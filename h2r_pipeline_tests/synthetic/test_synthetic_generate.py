@@ -65,7 +65,7 @@ def test_commands_follow_the_grammar_and_name_the_annotated_objects(batch):
         assert row.command == render_command(row.action, row.object, target)
         parsed = parse_command(row.command)
         assert (parsed.action, parsed.object, parsed.target) == (row.action, row.object, target)
-        assert row.video_id == f"demo_0005_{int(row.video_id[-4:]):04d}"
+        assert row.video_id == f"{_batch_name(batch)}-demo_0005_{int(row.video_id[-4:]):04d}"
 
 
 def test_visible_boxes_lie_inside_the_frame_and_the_hand_moves(batch):
@@ -127,12 +127,12 @@ def test_same_seed_gives_identical_annotations_and_frames(tmp_path):
                          actions=("take_out", "push_left"))
     hashes = []
     for run in ("a", "b"):
-        generate_batch(tmp_path / run, config)
-        ann = (tmp_path / run / "annotations.csv").read_bytes()
+        generate_batch(tmp_path / run / "same", config)
+        ann = (tmp_path / run / "same" / "annotations.csv").read_bytes()
         frames = [hashlib.sha256(f.tobytes()).hexdigest()
-                  for v in sorted((tmp_path / run).glob("*.mp4")) for f in _frames(v)]
-        truth = pd.read_parquet(tmp_path / run / "frame_truth.parquet")
-        videos = [v.read_bytes() for v in sorted((tmp_path / run).glob("*.mp4"))]
+                  for v in sorted((tmp_path / run / "same").glob("*.mp4")) for f in _frames(v)]
+        truth = pd.read_parquet(tmp_path / run / "same" / "frame_truth.parquet")
+        videos = [v.read_bytes() for v in sorted((tmp_path / run / "same").glob("*.mp4"))]
         hashes.append((ann, frames, truth, videos))
     (a_ann, a_frames, a_truth, a_videos), (b_ann, b_frames, b_truth, b_videos) = hashes
     assert a_ann == b_ann and a_frames == b_frames and len(a_frames) == 18
@@ -148,7 +148,18 @@ def test_novel_set_uses_only_novel_categories_and_split(tmp_path):
     labels = set(truth[truth.kind == "object"].label)
     assert labels and all(CATEGORIES[lab.split()[1]].object_set == "novel" for lab in labels)
     assert set(ann.split) == {"novel"}
-    assert all(v.startswith("novel_0002_") for v in ann.video_id)
+    assert all(v.startswith(f"{tmp_path.name}-novel_0002_") for v in ann.video_id)
+
+
+def _batch_name(batch) -> str:
+    return batch[0].name
+
+
+def test_video_ids_are_scoped_to_their_batch():
+    a = [s.video_id for s in plan_batch(SynthConfig(5, 7), batch="std400")[0]]
+    b = [s.video_id for s in plan_batch(SynthConfig(5, 7), batch="lab day 1")[0]]
+    assert a[0] == "std400-demo_0007_0000" and b[0] == "lab-day-1-demo_0007_0000"
+    assert not set(a) & set(b)
 
 
 def test_splits_are_stratified_by_action_and_seeded():
