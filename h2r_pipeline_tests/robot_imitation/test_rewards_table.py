@@ -154,3 +154,19 @@ def test_suction_bonus_of_the_authors_variant_rewards_suction_during_approach():
     on = rw.r_approach(cfg, np.zeros(3), np.ones(3), math.pi, 0.0, suction_on=True)
     off = rw.r_approach(cfg, np.zeros(3), np.ones(3), math.pi, 0.0, suction_on=False)
     assert on - off == pytest.approx(0.1)
+
+
+def test_paper_weights_are_the_numbers_printed_in_table_2():
+    """Pinned to the paper's Table 2 and Eq. (7) text, not to ``RewardConfig()`` itself."""
+    paper = rw.RewardConfig.named("paper")
+    assert paper.w_approach_initial == (1.3, 0.2, 0.15)
+    assert paper.w_approach_final == (0.325, 0.2, 0.15)
+    assert paper.w_interaction == (2.0, 3.0)
+    assert paper.lambda_interaction[0] > paper.lambda_interaction[1]  # lambda_3 >> lambda_4
+    assert paper.w_alignment == 0.8
+    assert (paper.c_collision_ground_self, paper.c_collision_object) == (3.0, 1.5)
+    assert paper.c_step_limit == 2.0
+    assert paper.w_action_smoothness == 0.05
+    # the weight column of every other penalty (c_c, c_s, c_e, c_o, c_w) is 1.0
+    assert paper.penalty_weights == (1.0,) * 6
+    assert paper.scale == 10.0  # "normalize the total reward r_t by a scale factor of 10"
