@@ -25,3 +25,24 @@ def test_a_failed_render_names_the_batch_and_its_folder(tmp_path):
     blocker.write_text("a file where the data folder should be")
     with pytest.raises(RuntimeError, match="rendering batch tiny into .*root.*failed"):
         ensure_batch(DataPaths(blocker), "tiny", TINY)
+
+
+def test_an_existing_batch_rendered_with_another_seed_is_refused(tmp_path):
+    paths = DataPaths(tmp_path)
+    ensure_batch(paths, "tiny", TINY)
+    with pytest.raises(RuntimeError, match=r"tiny: .* generator seed\(s\) \[3\], the demo now uses 4"):
+        ensure_batch(paths, "tiny", DemoBatch("", 2, 4, "standard", (160, 120), 1.0, "a test"))
+
+
+def test_the_demo_evaluates_on_batches_no_committed_model_trained_on():
+    from h2r_pipeline import splits
+    from h2r_pipeline.demo import DEMO_BATCHES
+
+    trained = [splits.read_trained_on(f"data/models/{m}/model.pt")
+               for m in ("tsm_quick", "namer_quick", "video2command_quick")]
+    for spec in DEMO_BATCHES:
+        if spec.test_fraction == 0.0:
+            continue  # the demo's training batch
+        for rec in trained:
+            reason = splits.video_overlap_reason(f"sample{spec.suffix}", "test", spec.seed, rec)
+            assert reason is None, reason

@@ -135,10 +135,22 @@ class UR5eSuctionEnv(gym.Env):
 
     ## Starting State
     The home pose (pi/2, -pi/2, pi/2, -pi/2, 3pi/2, 0) plus uniform joint noise, suction off;
-    objects drawn, coloured and placed upright at random yaw at least 1 cm apart; the target
-    and place lie 0.30-0.72 m from the base axis, at bearings -130 to -50 degrees, the place
-    within 60 degrees of base rotation from the target, so that every task fits T_max at the
-    joint speed cap (``SceneConfig``). ``reset(seed=...)`` reproduces the scene; ``options``
+    objects drawn, coloured and placed upright at random yaw at least 1 cm apart, over the
+    whole 60 x 60 cm table. The task objects (target and place) are restricted, unlike the
+    paper, which randomises them over the whole workspace (``SceneConfig``; together they
+    leave about 69% of the table to the target):
+
+    * 0.30-0.72 m from the base axis: nearer, a top-down suction grasp puts the wrist over
+      the base (the UR5e's shoulder singularity); farther, the 0.85 m arm minus the suction
+      cup and the object's height cannot point the cup straight down at the object's top;
+    * bearings -130 to -50 degrees (the table spans about -146 to -34): the table's near
+      corners lie beside the base, where the same two limits bite first;
+    * the place within 60 degrees of base rotation from the target: at the 0.03 rad/step joint
+      speed cap, 60 degrees of base rotation alone take 35 of the 100 steps (T_max), and
+      approach, grasp, lift and lowering need most of the rest.
+
+    These keep every task solvable within T_max by the scripted planner, which generates the
+    demonstrations; the distractors, and the rest of the scene, use the whole table. ``reset(seed=...)`` reproduces the scene; ``options``
     may give ``joint_positions`` to start elsewhere. Each reset starts from a freshly built
     physics world (``_build_world``), so the same seed and actions replay the same episode.
 

@@ -8,6 +8,7 @@ import pytest
 
 from h2r_pipeline.scaleout import launch
 from h2r_pipeline.scaleout.engines import data_root_run_config, merge_run_config
+from h2r_pipeline.splits import RL_SEED_SELECTION
 
 pytestmark = [pytest.mark.scaleout, pytest.mark.timeout(240)]
 
@@ -107,6 +108,7 @@ def test_policy_trained_through_pipes_on_ray_is_saved_and_evaluates_in_the_env(
     policy = load_policy(best["policy_path"])
     assert policy.action == "reach" and policy.algorithm == "td3"
     # the saved policy, rolled out here on the job's evaluation seeds, scores what it scored there
-    again = evaluate(best["policy_path"], "reach", ENV, episodes=2, seed=10_000)
+    again = evaluate(best["policy_path"], "reach", ENV, episodes=2,
+                     seed=RL_SEED_SELECTION.start)
     assert again["mean_return"] == pytest.approx(best["mean_return"], abs=1e-6)
     assert again["policy_sha256"] == best["policy_sha256"]
