@@ -71,9 +71,12 @@ def _write_clip(folder: Path, frames) -> list[str]:
     return paths
 
 
-def _direction_records(root: Path, n: int, split: str = "train", n_frames: int = 8):
+def _direction_records(root: Path, n: int, split: str = "train", n_frames: int = 8,
+                       first: int = 0):
+    """``n`` clips of a square moving right or left; clip i is drawn with seed i (so clips
+    from ``first`` >= another set's ``n`` are new scenes, held out from it)."""
     records = []
-    for i in range(n):
+    for i in range(first, first + n):
         direction = 1 if i % 2 else -1
         paths = _write_clip(root / f"{split}{i}", _moving_square_frames(direction, n_frames, seed=i))
         records.append(ClipRecord(f"{split}{i}", paths, PUSH_RIGHT if direction > 0 else PUSH_LEFT,
@@ -595,7 +598,9 @@ def test_tsm_learns_motion_direction_from_identical_frame_sets(tmp_path):
     recs = _direction_records(tmp_path / "clips", 8)
     config = _smoke(epochs=10, batch_size=4, base_lr=0.1, min_crop_area=1.0, max_aspect_jitter=1.0,
                     colour_jitter=0.0, warmup_epochs=0.0, dropout=0.0)
-    result = train_tsm(recs, recs, config, tmp_path / "run")
+    # validated on clips it never trained on (other seeds: other squares and paths)
+    held_out = _direction_records(tmp_path / "held", 8, split="test", first=100)
+    result = train_tsm(recs, held_out, config, tmp_path / "run")
     assert result.history[-1]["val_top1"] == 1.0
 
 
@@ -603,7 +608,9 @@ def test_gray_diff_tsm_learns_motion_direction(tmp_path):
     recs = _direction_records(tmp_path / "clips", 8)
     config = _smoke(epochs=10, batch_size=4, base_lr=0.1, min_crop_area=1.0, max_aspect_jitter=1.0,
                     colour_jitter=0.0, warmup_epochs=0.0, dropout=0.0, modality="gray_diff")
-    result = train_tsm(recs, recs, config, tmp_path / "run")
+    # validated on clips it never trained on (other seeds: other squares and paths)
+    held_out = _direction_records(tmp_path / "held", 8, split="test", first=100)
+    result = train_tsm(recs, held_out, config, tmp_path / "run")
     assert result.history[-1]["val_top1"] == 1.0
     _, meta = load_tsm(result.last_checkpoint)
     assert meta["config"].modality == "gray_diff"  # prediction rebuilds the same input
