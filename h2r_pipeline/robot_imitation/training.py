@@ -45,7 +45,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 
 from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy, PrivilegedObservation
 from h2r_pipeline.robot_imitation.normalization import WelfordNormalize
-from h2r_pipeline.splits import policy_trained_on
+from h2r_pipeline.splits import RL_DAGGER, RL_DEMONSTRATIONS, policy_trained_on
 from h2r_pipeline.storage.atomic import (  # noqa: F401  (atomic_write_bytes re-exported)
     atomic_torch_save,
     atomic_write_bytes,
@@ -1028,11 +1028,11 @@ class _Runner:
         if demo_tau is not None:
             demo_kwargs["tau_d"] = demo_tau
         if noise > 0:
-            demos = [planner_rollouts(None, None, self.action, n_demo, self.seed + 10_000,
+            demos = [planner_rollouts(None, None, self.action, n_demo, RL_DEMONSTRATIONS.start + self.seed,
                                       demo_kwargs, self.env_factory, noise=noise,
                                       noise_seed=self.seed)]
         else:
-            demos = collect_planner_demonstrations(self.action, n_demo, self.seed + 10_000,
+            demos = collect_planner_demonstrations(self.action, n_demo, RL_DEMONSTRATIONS.start + self.seed,
                                                    demo_kwargs, self.env_factory)
         norm = self._warm_normalizer(demos)
         obs = normalize_with(norm, np.concatenate([d["obs"] for d in demos]))
@@ -1050,7 +1050,7 @@ class _Runner:
             behaviour_clone(self.model, obs, act, cfg.bc_updates, cfg.bc_learning_rate, self.seed)
             for k in range(cfg.dagger_rounds):
                 batch = planner_rollouts(self.model, norm, self.action, cfg.dagger_episodes,
-                                         self.seed + 20_000 + k * cfg.dagger_episodes,
+                                         RL_DAGGER.start + self.seed + k * cfg.dagger_episodes,
                                          demo_kwargs, self.env_factory,
                                          noise_seed=self.seed + 1 + k,
                                          beta=cfg.dagger_beta * 0.5 ** k)
