@@ -183,7 +183,11 @@ class TD3Config(CommonConfig):
         (``dagger_rounds``) did not help on top (move 87% with 1 round, put 54% with 3). In
         the TD3 phase, plain TD3 and TD3+BC with bc_weight 1 collapsed within ~1000 actor
         updates; with bc_weight 100 reach held 94% at 2 cm after 1500 actor updates (from
-        100%). The ``quick`` profile stops before the TD3 phase.
+        100%). The ``quick`` profile stops before the TD3 phase. Those figures count a
+        single step within 2 cm as success; held for the authors' 10 steps (Table 7 now), the
+        committed BC actors score reach 69%, pick 0%, move 85%, put 80%
+        (benchmarks/policy_success_held.py): the demonstrations end at their first step within
+        2 mm, so the actor never sees a goal held.
         """
         return replace(cls(name="fast", net_arch=(256, 256), learning_rate_actor=3e-4,
                            learning_rate_critic=1e-3, buffer_size=200_000, learning_starts=2_000,
