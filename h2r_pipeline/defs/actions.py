@@ -17,8 +17,10 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
+from h2r_pipeline.defs.held_out import HELD_OUT_CHECK, held_out_rows, write_trained_on
 from h2r_pipeline.ground_truth import with_ground_truth
 from h2r_pipeline.model_store import committed_dir
+from h2r_pipeline.splits import videos_trained_on
 from h2r_pipeline.storage.artifacts import cache_key
 from h2r_pipeline.storage.atomic import sha256_file
 from h2r_pipeline.vocabulary import ACTION_NAMES
@@ -124,6 +126,7 @@ def tsm_model(
 
         result = aum.train_tsm(train, val, cfg, run_dir, progress=log_epoch)
         checkpoint, source, history = result.best_checkpoint, "trained", result.history
+        write_trained_on(checkpoint, videos_trained_on(annotations, config.train_batches or None))
         steps, seconds, n_train, n_val = result.steps, result.seconds, len(train), len(val)
     val_top1 = max((h.get("val_top1", 0.0) for h in history), default=float("nan"))
     curve = aum.plot_training_curve(history, out_dir / "training_curve.png") if history else None
@@ -194,18 +197,28 @@ def action_labels(
     code_version=TSM_VERSION,
     ins={name: dg.AssetIn(partition_mapping=dg.AllPartitionMapping())
          for name in ("action_labels", "annotations")},
+    check_specs=[dg.AssetCheckSpec(
+        HELD_OUT_CHECK, asset="action_accuracy", blocking=True,
+        description="No evaluated video comes from a split or a generator seed that trained "
+                    "the TSM (its manifest's or run's trained_on); such videos are left out "
+                    "of the table and named here.")],
 )
 def action_accuracy(
     context: dg.AssetExecutionContext, paths: H2RPaths, tsm_model: pd.DataFrame,
     action_labels: pd.DataFrame, annotations: pd.DataFrame,
-) -> dg.Output[pd.DataFrame]:
+):
     """Each row is one (backbone, test set): top-1 and top-5 accuracy, shaped like Table 3,
-    over the videos whose ground truth has an action."""
+    over the videos whose ground truth has an action and that nothing which trained the TSM
+    touched."""
     from h2r_pipeline.video_understanding import action_understanding as aum  # torch: lazy
 
     backbone = str(tsm_model.iloc[0]["backbone"])
     labelled = with_ground_truth(action_labels, annotations, "action").rename(
         columns={"gt_action": "true_action"})
+    labelled, overlaps = held_out_rows(labelled, annotations, tsm_model.iloc[0]["checkpoint"],
+                                       "the TSM")
+    for msg in overlaps:
+        context.log.error(f"action_accuracy leaves out: {msg}")
     rows, cms = [], []
     for test_set, name, mask in [
         ("test set 1", "standard test split", labelled["split"] == "test"),
@@ -230,4 +243,6 @@ def action_accuracy(
             **file_artifact_metadata(cms)}
     for png in cms:
         meta[png.stem] = image_metadata(png)
-    return dg.Output(df, metadata=meta)
+    yield dg.Output(df, metadata=meta)
+    yield dg.AssetCheckResult(check_name=HELD_OUT_CHECK, passed=not overlaps,
+                              metadata={"overlaps": dg.MetadataValue.json(overlaps)})

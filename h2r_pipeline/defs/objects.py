@@ -21,8 +21,10 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
+from h2r_pipeline.defs.held_out import HELD_OUT_CHECK, held_out_rows, write_trained_on
 from h2r_pipeline.ground_truth import with_ground_truth
 from h2r_pipeline.model_store import committed_dir
+from h2r_pipeline.splits import videos_trained_on
 from h2r_pipeline.storage.artifacts import (
     atomic_dir,
     cache_key,
@@ -353,6 +355,7 @@ def object_namer_model(
             data.crops, data.colours, data.categories, epochs, out, seed=0,
             progress=lambda e, loss: context.log.info(f"namer epoch {e}/{epochs}: loss {loss:.3f}"))
         checkpoint, source, n = out, "trained", len(data)
+        write_trained_on(out, videos_trained_on(train))
     card = pd.DataFrame([{"model": "attribute_namer", "source": source,
                           "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                           "train_crops": n, "profile": prof}])
@@ -597,6 +600,7 @@ def video2command_model(
             progress=lambda s, loss: (s % 100 == 0) and context.log.info(
                 f"video2command step {s}/{steps}: loss {loss:.3f}"))
         checkpoint, source, n = out, "trained", len(clips)
+        write_trained_on(out, videos_trained_on(train))
     card = pd.DataFrame([{"model": "video2command", "source": source,
                           "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                           "train_clips": n, "profile": prof}])
@@ -647,12 +651,36 @@ def backend_mismatch(recorded: list[tuple[str, str, str, str]], config: BLEUPara
     return None
 
 
+#: the ablations of Tables 5-6: Algorithm 1 with one of its steps switched off
+ABLATIONS = ("ours w/o key frame", "ours w/o object sel.")
+
+
+def _ablations(config: BLEUParams, paths: H2RPaths, namer_card: pd.DataFrame,
+               batch_dirs: dict[str, Path]) -> dict[str, dict[str, Algorithm1]]:
+    """{detector backend: {ablation: Algorithm 1}} for the backends the batches resolve to."""
+    namer, checkpoint = make_namer(config.namer, namer_card), hoi_checkpoint(config.hoi, paths)
+    out: dict[str, dict[str, Algorithm1]] = {}
+    for folder in batch_dirs.values():
+        name = resolve_backend(config.hoi.backend, folder)
+        if name not in out:
+            ours = Algorithm1(make_detector(config.hoi, checkpoint, folder), namer)
+            out[name] = dict(zip(ABLATIONS, (
+                ours.ablated(use_keyframes=False),
+                ours.ablated(selection=SelectionConfig(enabled=False))), strict=True))
+    return out
+
+
 @dg.asset(
     group_name=GROUP_EVAL,
     code_version=BLEU_VERSION,
     ins={name: dg.AssetIn(partition_mapping=dg.AllPartitionMapping())
          for name in ("annotations", "commands", "downsampled_clips", "keyframes",
                       "action_labels")},
+    check_specs=[dg.AssetCheckSpec(
+        HELD_OUT_CHECK, asset="command_bleu", blocking=True,
+        description="No evaluated video comes from a split or a generator seed that trained "
+                    "the TSM, the object namer or Video2Command; such videos are left out of "
+                    "the table and named here.")],
 )
 def command_bleu(
     context: dg.AssetExecutionContext,
@@ -665,7 +693,8 @@ def command_bleu(
     action_labels: pd.DataFrame,
     object_namer_model: pd.DataFrame,
     video2command_model: pd.DataFrame,
-) -> dg.Output[pd.DataFrame]:
+    tsm_model: pd.DataFrame,
+):
     """Each row is BLEU-1..4 of one method on one split in one style, shaped like Tables 5-6:
     ours, ours w/o keyframes, ours w/o object selection (Algorithm 1 with the configured
     backends, one switch off), and the Video2Command baseline, over the videos whose ground
@@ -673,24 +702,21 @@ def command_bleu(
     evaluated = with_ground_truth(commands[["partition", "video_id", "command"]]
                                   if len(commands) else commands, annotations, "command")
     evaluated = evaluated[evaluated["split"].isin(list(BLEU_SPLITS))].reset_index(drop=True)
+    overlaps: list[str] = []
+    for model, card in (("the TSM", tsm_model), ("the object namer", object_namer_model),
+                        ("Video2Command", video2command_model)):
+        evaluated, found = held_out_rows(evaluated, annotations, card.iloc[0]["checkpoint"], model)
+        overlaps += found
+    for msg in overlaps:
+        context.log.error(f"command_bleu leaves out: {msg}")
     batch_dirs = {b: paths.data.batch_dir(b) for b in sorted(set(evaluated["partition"]))}
     why = backend_mismatch(_recorded_backends(context, sorted(batch_dirs)), config, batch_dirs)
     if why:
         raise dg.Failure(why)
-    namer, checkpoint = make_namer(config.namer, object_namer_model), hoi_checkpoint(config.hoi, paths)
-    per_backend = {}  # the ablations of Algorithm 1 for each detector the batches resolve to
-    for folder in batch_dirs.values():
-        name = resolve_backend(config.hoi.backend, folder)
-        if name not in per_backend:
-            ours = Algorithm1(make_detector(config.hoi, checkpoint, folder), namer)
-            per_backend[name] = {
-                "ours w/o key frame": ours.ablated(use_keyframes=False),
-                "ours w/o object sel.": ours.ablated(selection=SelectionConfig(enabled=False)),
-            }
     backend_of = {b: resolve_backend(config.hoi.backend, f) for b, f in batch_dirs.items()}
-    ablation_names = ["ours w/o key frame", "ours w/o object sel."]
+    per_backend = _ablations(config, paths, object_namer_model, batch_dirs)
     v2c = video2command.Video2Command.load(video2command_model.iloc[0]["checkpoint"])
-    hyps: dict[str, dict[tuple, str]] = {m: {} for m in ["ours", *ablation_names, "video2command"]}
+    hyps: dict[str, dict[tuple, str]] = {m: {} for m in ["ours", *ABLATIONS, "video2command"]}
     labels = action_labels.set_index(["partition", "video_id"])
     for i, v in enumerate(evaluated.itertuples(), start=1):
         key = (v.partition, v.video_id)
@@ -698,7 +724,7 @@ def command_bleu(
         clip = downsampled_clips[downsampled_clips["partition"] == v.partition]
         frames, indices = _clip_frames(clip, v.video_id)
         if not frames or key not in labels.index:
-            for m in [*ablation_names, "video2command"]:
+            for m in [*ABLATIONS, "video2command"]:
                 hyps[m][key] = "none"
             continue
         kf = keyframes[(keyframes["partition"] == v.partition) & (keyframes["video_id"] == v.video_id)]
@@ -722,10 +748,12 @@ def command_bleu(
                 [h[k] == r for k, r in zip(keys, refs, strict=True)]))
     df = pd.DataFrame(rows, columns=["method", "split", "style", "bleu1", "bleu2", "bleu3",
                                      "bleu4", "videos"])
-    return dg.Output(df, metadata={"table": markdown_preview(df, 40),
-                                   "videos": len(evaluated),
-                                   "videos_without_ground_truth": len(commands) - len(evaluated),
-                                   "exact_match": dg.MetadataValue.json(exact),
-                                   "backends": f"{config.hoi.backend} detector "
-                                               f"({', '.join(f'{b}: {n}' for b, n in backend_of.items())}), "
-                                               f"{config.namer.namer} namer"})
+    yield dg.Output(df, metadata={"table": markdown_preview(df, 40),
+                                  "videos": len(evaluated),
+                                  "videos_without_ground_truth": len(commands) - len(evaluated),
+                                  "exact_match": dg.MetadataValue.json(exact),
+                                  "backends": f"{config.hoi.backend} detector "
+                                              f"({', '.join(f'{b}: {n}' for b, n in backend_of.items())}), "
+                                              f"{config.namer.namer} namer"})
+    yield dg.AssetCheckResult(check_name=HELD_OUT_CHECK, passed=not overlaps,
+                              metadata={"overlaps": dg.MetadataValue.json(overlaps)})

@@ -135,12 +135,24 @@ class UR5eSuctionEnv(gym.Env):
 
     ## Starting State
     The home pose (pi/2, -pi/2, pi/2, -pi/2, 3pi/2, 0) plus uniform joint noise, suction off;
-    objects drawn, coloured and placed upright at random yaw at least 1 cm apart; the target
-    and place lie 0.30-0.72 m from the base axis, at bearings -130 to -50 degrees, the place
-    within 60 degrees of base rotation from the target, so that every task fits T_max at the
-    joint speed cap (``SceneConfig``). ``reset(seed=...)`` reproduces the scene; ``options``
-    may give ``joint_positions`` to start elsewhere. The world is built once per env: a reset
-    re-poses, recolours and puts to sleep a pool of bodies instead of reloading anything.
+    objects drawn, coloured and placed upright at random yaw at least 1 cm apart, over the
+    whole 60 x 60 cm table. The task objects (target and place) are restricted, unlike the
+    paper, which randomises them over the whole workspace (``SceneConfig``; together they
+    leave about 69% of the table to the target):
+
+    * 0.30-0.72 m from the base axis: nearer, a top-down suction grasp puts the wrist over
+      the base (the UR5e's shoulder singularity); farther, the 0.85 m arm minus the suction
+      cup and the object's height cannot point the cup straight down at the object's top;
+    * bearings -130 to -50 degrees (the table spans about -146 to -34): the table's near
+      corners lie beside the base, where the same two limits bite first;
+    * the place within 60 degrees of base rotation from the target: at the 0.03 rad/step joint
+      speed cap, 60 degrees of base rotation alone take 35 of the 100 steps (T_max), and
+      approach, grasp, lift and lowering need most of the rest.
+
+    These keep every task solvable within T_max by the scripted planner, which generates the
+    demonstrations; the distractors, and the rest of the scene, use the whole table. ``reset(seed=...)`` reproduces the scene; ``options``
+    may give ``joint_positions`` to start elsewhere. Each reset starts from a freshly built
+    physics world (``_build_world``), so the same seed and actions replay the same episode.
 
     ## Episode End
     Termination: success (the task error ``distance`` <= tau_d with the target touched (reach)
@@ -217,16 +229,7 @@ class UR5eSuctionEnv(gym.Env):
 
         c = self.config
         self.client = p.connect(p.DIRECT)
-        p.setTimeStep(c.sim_dt, physicsClientId=self.client)
-        p.setPhysicsEngineParameter(numSolverIterations=c.solver_iterations,
-                                    physicsClientId=self.client)
-        p.setGravity(0, 0, -9.81, physicsClientId=self.client)
-        self.scene = Scene(self.client, self.scene_config)
-        self.robot = UR5eSuction(self.client, position_gain=c.position_gain,
-                                 velocity_gain=c.velocity_gain)
-        for link in (-1, self.robot.link_ids["shoulder_link"]):
-            p.setCollisionFilterPair(self.robot.body, self.scene.plane, link, -1, 0,
-                                     physicsClientId=self.client)
+        self._build_world()
         self.home = np.array(c.home_joints if c.home_joints is not None else HOME_JOINTS)
         lo, hi = self.scene.table_bounds
         th = self.scene_config.table_height
@@ -242,6 +245,28 @@ class UR5eSuctionEnv(gym.Env):
         self.joint_targets = self.home.copy()
         self._reset_episode_state()
 
+    def _build_world(self) -> None:
+        """Empty the physics world and build table, object pool and robot afresh.
+
+        Every used world is rebuilt before a reset: re-posing bodies in a world that has run
+        left Bullet's contact manifolds, pair caches and solver warm starts of earlier episodes
+        behind, so two resets with one seed differed by ~1e-5 m and outcomes depended on the
+        order of episodes. A rebuilt world makes an episode a function of its seed and actions.
+        """
+        c, cl = self.config, self.client
+        p.resetSimulation(physicsClientId=cl)
+        p.setTimeStep(c.sim_dt, physicsClientId=cl)
+        p.setPhysicsEngineParameter(numSolverIterations=c.solver_iterations,
+                                    deterministicOverlappingPairs=1, physicsClientId=cl)
+        p.setGravity(0, 0, -9.81, physicsClientId=cl)
+        self.scene = Scene(cl, self.scene_config)
+        self.robot = UR5eSuction(cl, position_gain=c.position_gain,
+                                 velocity_gain=c.velocity_gain)
+        for link in (-1, self.robot.link_ids["shoulder_link"]):
+            p.setCollisionFilterPair(self.robot.body, self.scene.plane, link, -1, 0,
+                                     physicsClientId=cl)
+        self._world_used = False
+
     # -- episode state -----------------------------------------------------------------------
     def _reset_episode_state(self) -> None:
         self.steps = 0
@@ -249,6 +274,7 @@ class UR5eSuctionEnv(gym.Env):
         self.prev_actions = [np.zeros(7), np.zeros(7)]  # a_{t-1}, a_{t-2}
         self.prev_r_interaction = 0.0
         self.best_distance = math.inf
+        self.ready_distance = math.inf
         self._contacts: list[tuple] = []
         self.goal = np.zeros(3)
         self.pick_goal: np.ndarray | None = None
@@ -276,6 +302,9 @@ class UR5eSuctionEnv(gym.Env):
         options = options or {}
         c = self.config
         self._reset_episode_state()
+        if self._world_used:
+            self._build_world()
+        self._world_used = True
         self.robot.reset_suction()
         # draw the start noise even when the start is given, so a seed gives one layout
         q = self.home + self.np_random.uniform(-c.init_joint_noise, c.init_joint_noise, 6)
@@ -429,6 +458,8 @@ class UR5eSuctionEnv(gym.Env):
             ready = state["held"]
         if ready:
             self.best_distance = min(self.best_distance, state["distance"])
+        #: the task error while the sub-goals are complete (inf otherwise): what success tests
+        self.ready_distance = state["distance"] if ready else math.inf
         ok = ready and state["distance"] <= c.tau_d
         self.success_count = self.success_count + 1 if ok else 0
         return self.success_count >= c.success_hold_steps
@@ -489,6 +520,7 @@ class UR5eSuctionEnv(gym.Env):
             "distance": state["distance"],
             "final_distance": state["distance"],
             "best_distance": self.best_distance,
+            "ready_distance": getattr(self, "ready_distance", math.inf),
             "contact": bool(state["contact"]),
             "suction": bool(self.robot.suction.on),
             "held": bool(state["held"]),

@@ -46,6 +46,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from h2r_pipeline.robot_imitation import checkpoints
 from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy, PrivilegedObservation
 from h2r_pipeline.robot_imitation.normalization import WelfordNormalize
+from h2r_pipeline.splits import RL_DAGGER, RL_DEMONSTRATIONS, policy_trained_on
 from h2r_pipeline.storage.atomic import (  # noqa: F401  (atomic_write_bytes re-exported)
     atomic_torch_save,
     atomic_write_bytes,
@@ -187,7 +188,11 @@ class TD3Config(CommonConfig):
         (``dagger_rounds``) did not help on top (move 87% with 1 round, put 54% with 3). In
         the TD3 phase, plain TD3 and TD3+BC with bc_weight 1 collapsed within ~1000 actor
         updates; with bc_weight 100 reach held 94% at 2 cm after 1500 actor updates (from
-        100%). The ``quick`` profile stops before the TD3 phase.
+        100%). The ``quick`` profile stops before the TD3 phase. Those figures count a
+        single step within 2 cm as success; held for the authors' 10 steps (Table 7 now), the
+        committed BC actors score reach 69%, pick 0%, move 85%, put 80%
+        (benchmarks/policy_success_held.py): the demonstrations end at their first step within
+        2 mm, so the actor never sees a goal held.
         """
         return replace(cls(name="fast", net_arch=(256, 256), learning_rate_actor=3e-4,
                            learning_rate_critic=1e-3, buffer_size=200_000, learning_starts=2_000,
@@ -1058,7 +1063,7 @@ class _Runner:
                             progress=checkpoints.BCProgress(self.phases, cfg.bc_updates))
             for k in range(cfg.dagger_rounds):
                 batch = planner_rollouts(self.model, norm, self.action, cfg.dagger_episodes,
-                                         self.seed + 20_000 + k * cfg.dagger_episodes,
+                                         RL_DAGGER.start + self.seed + k * cfg.dagger_episodes,
                                          demo_kwargs, self.env_factory,
                                          noise_seed=self.seed + 1 + k,
                                          beta=cfg.dagger_beta * 0.5 ** k)
@@ -1086,9 +1091,9 @@ class _Runner:
         """The planner's demonstrations, collected in resumable chunks (``checkpoints``)."""
         def collect(first: int, n: int, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
             if noise > 0:
-                return [planner_rollouts(None, None, self.action, n, self.seed + 10_000 + first,
+                return [planner_rollouts(None, None, self.action, n, RL_DEMONSTRATIONS.start + self.seed + first,
                                          demo_kwargs, self.env_factory, noise=noise, rng=rng)]
-            return collect_planner_demonstrations(self.action, n, self.seed + 10_000 + first,
+            return collect_planner_demonstrations(self.action, n, RL_DEMONSTRATIONS.start + self.seed + first,
                                                   demo_kwargs, self.env_factory)
 
         return checkpoints.resumable_demonstrations(self.phases, n_demo, self.seed, collect)
@@ -1137,7 +1142,10 @@ class _Runner:
                 "steps": self.state.steps, "episodes": self.state.episodes,
                 "seconds": round(self.seconds(), 2), "cpu_seconds": round(self.cpu_seconds(), 2),
                 "env_kwargs": self.env_kwargs,
-                "demo_transitions": self.state.demo_transitions}
+                "demo_transitions": self.state.demo_transitions,
+                "rl_updates": int(getattr(self.model, "_n_updates", 0)),
+                "trained_on": policy_trained_on(config_to_dict(self.config), self.seed)}
+        meta["trained_with"] = trained_with({**meta, "algorithm": self.algorithm})
         policy = export_policy(self.model, self.algorithm, norm, meta)
         policy.save(self.out_dir / "policy")
         curve_path = self.out_dir / "curve.csv"
@@ -1356,3 +1364,52 @@ def write_manifest(policy_dir: str | Path, *, command: str, evaluation: Any,
     out = d / "manifest.json"
     atomic_write_text(out, json.dumps(doc, indent=2, default=_json_default))
     return out
+
+
+def _k(n: int) -> str:
+    return f"{n // 1000}k" if n >= 1000 and n % 1000 == 0 else str(n)
+
+
+def rl_updates(meta: dict[str, Any]) -> int:
+    """Gradient updates the RL algorithm itself ran: recorded as ``rl_updates``; for older
+    off-policy policies derived from SB3's rule (one ``train`` call every ``train_freq`` steps
+    once past ``learning_starts``, ``gradient_steps`` updates each)."""
+    if "rl_updates" in meta:
+        return int(meta["rl_updates"])
+    cfg, steps = meta.get("config", {}), int(meta.get("steps", 0))
+    if "learning_starts" not in cfg:
+        raise ValueError("policy meta records neither rl_updates nor learning_starts")
+    after = max(0, steps - int(cfg["learning_starts"]))
+    return after // int(cfg.get("train_freq", 1)) * int(cfg.get("gradient_steps", 1))
+
+
+def policy_training_seeds(meta: dict[str, Any]) -> dict[str, list[int]]:
+    """The seed ranges that trained a policy: its recorded ``trained_on``, else (policies
+    exported before it was recorded) derived from its config and seed."""
+    if "trained_on" in meta:
+        return {k: list(v) for k, v in meta["trained_on"].items()}
+    return policy_trained_on(meta.get("config", {}), int(meta.get("seed", 0)))
+
+
+def trained_with(meta: dict[str, Any]) -> str:
+    """What ran, phase by phase, e.g. ``bc (20k updates) + td3 (0 updates)``: behaviour
+    cloning, DAgger refits and the RL algorithm's own gradient updates (for TD3/DDPG the
+    actor moves on every ``policy_delay``-th update after the critic warm-up)."""
+    cfg, algorithm = meta.get("config", {}), str(meta.get("algorithm", "unknown"))
+    parts = []
+    if int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0):
+        parts.append(f"bc ({_k(int(cfg['bc_updates']))} updates)")
+    rounds = int(cfg.get("dagger_rounds", 0) or 0)
+    if parts and rounds:
+        parts.append(f"dagger ({rounds} rounds, {_k(rounds * int(cfg['bc_refit_updates']))} "
+                     "updates)")
+    n = rl_updates(meta)
+    if algorithm in ("td3", "ddpg") and n:
+        frozen = int(cfg.get("critic_warmup_updates", 0) or 0) if parts else 0
+        delay = int(cfg.get("policy_delay", 1)) if algorithm == "td3" else 1
+        actor = sum(1 for u in range(frozen + 1, n + 1) if u % delay == 0)
+        bc = f", +bc weight {cfg['bc_weight']:g}" if parts and cfg.get("bc_weight") else ""
+        parts.append(f"{algorithm} ({_k(n)} updates, {_k(actor)} actor{bc})")
+    else:
+        parts.append(f"{algorithm} ({_k(n)} updates)")
+    return " + ".join(parts)
