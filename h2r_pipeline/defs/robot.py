@@ -184,16 +184,20 @@ def policy_evaluation(
         columns=[*evaluation.TABLE_COLUMNS, "trained_with", "seeds"])
     out = paths.data.artifact_dir("policy_evaluation")
     out.mkdir(parents=True, exist_ok=True)
-    bars = evaluation.plot_success_rates(df, out / "success_rates.png", "success rate per threshold")
-    boxes = evaluation.plot_return_boxplots(returns, out / "returns_boxplot.png")
+    pictures: dict = {}
+    if len(df):  # nothing to draw when every policy was refused
+        bars = evaluation.plot_success_rates(df, out / "success_rates.png",
+                                             "success rate per threshold")
+        boxes = evaluation.plot_return_boxplots(returns, out / "returns_boxplot.png")
+        pictures = {"success_rates": image_metadata(bars), "returns_boxplot": image_metadata(boxes),
+                    **file_artifact_metadata([bars, boxes])}
     pivot = df.pivot_table(index=["algorithm", "trained_with", "action"], columns="threshold_cm",
                            values="success_rate").reset_index() if len(df) else df
     yield dg.Output(df, metadata={
         "table_7": markdown_preview(pivot, 40), "episodes_per_policy": n,
         "success_definition": f"within the threshold for {evaluation.SUCCESS_HOLD_STEPS} "
                               "consecutive steps with the sub-goals complete",
-        "success_rates": image_metadata(bars), "returns_boxplot": image_metadata(boxes),
-        **file_artifact_metadata([bars, boxes]),
+        **pictures,
     })
     yield dg.AssetCheckResult(
         check_name=HELD_OUT_CHECK, passed=not refused,
