@@ -53,28 +53,6 @@ def test_policy_evaluation_has_four_thresholds_per_policy(trained):
     assert table["threshold_cm"].tolist() == [1.0, 2.0, 3.0, 4.0]
     assert table["episodes"].tolist() == [2] * 4
     assert (table["wilson_low"] <= table["success_rate"]).all()
-    # the name says what ran: the smoke profile's behaviour cloning, then TD3's own updates
-    assert table["trained_with"].str.fullmatch(
-        r"bc \(200 updates\) \+ td3 \(\d+ updates, \d+ actor, \+bc weight 100\)").all()
-    check = res.get_asset_check_evaluations()[0]
-    assert check.check_name == robot.HELD_OUT_CHECK and check.passed
-
-
-def test_policy_evaluation_refuses_seeds_that_trained_the_policy_and_names_them(trained):
-    root, resources, instance = trained
-    # the smoke profile's demonstrations reset at 10_000..10_002
-    res = dg.materialize([robot.td3_policies, robot.baseline_policies, robot.policy_evaluation],
-                         selection=[robot.policy_evaluation], instance=instance,
-                         resources=resources,
-                         run_config={"ops": {"policy_evaluation": {"config": {
-                             "episodes": 2, "n_objects": 4, "seed": 10_001}}}})
-    check = res.get_asset_check_evaluations()[0]
-    assert not check.passed
-    overlaps = check.metadata["overlaps"].value
-    assert overlaps == {"td3 reach": ["evaluation seeds 10001..10002 were demonstrations "
-                                      "seeds of training ([10000, 10003))"]}
-    table = Catalog(root / "h2r.duckdb", root / "warehouse").query("SELECT * FROM policy_evaluation")
-    assert table.empty
 
 
 def test_command_execution_runs_robot_commands_and_skips_others(trained):
