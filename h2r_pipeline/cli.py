@@ -140,9 +140,9 @@ def cmd_train_models(args: argparse.Namespace) -> int:
     import dagster as dg
 
     from h2r_pipeline import demo
-    from h2r_pipeline.definitions import defs
     from h2r_pipeline.defs.common import video_batches
     from h2r_pipeline.model_store import MODEL_ASSETS
+    from h2r_pipeline.run_launch import CodeLocationRuns
 
     swallowed = [b for b in args.train_batch if b in MODEL_ASSETS]
     if swallowed:  # argparse gives trailing positionals to --train-batch's list
@@ -159,20 +159,17 @@ def cmd_train_models(args: argparse.Namespace) -> int:
     os.environ["H2R_DATA_ROOT"] = str(paths.root)
     os.environ["H2R_PROFILE"] = args.profile
     instance = demo._instance()
-    for b in args.train_batch:
-        if not instance.has_dynamic_partition(video_batches.name, b):
-            instance.add_dynamic_partitions(video_batches.name, [b])
-        res = defs.resolve_job_def("video_prep_job").execute_in_process(
-            instance=instance, partition_key=b, raise_on_error=False)
-        if not res.success:
-            print(f"video_prep_job failed for batch {b}", file=sys.stderr)
-            return 1
-    cfg = {"config": {"train_batches": list(args.train_batch), "reuse_committed": False}}
-    selection = args.assets or ["tsm_model", "object_namer_model", "video2command_model"]
-    res = defs.resolve_job_def("models_job").execute_in_process(
-        instance=instance, run_config={"ops": {a: cfg for a in selection}},
-        asset_selection=[dg.AssetKey(a) for a in selection],
-        raise_on_error=False)
+    with CodeLocationRuns(instance) as location:  # runs the UI lists and can re-execute
+        for b in args.train_batch:
+            if not instance.has_dynamic_partition(video_batches.name, b):
+                instance.add_dynamic_partitions(video_batches.name, [b])
+            if not location.run("video_prep_job", partition=b).success:
+                print(f"video_prep_job failed for batch {b}", file=sys.stderr)
+                return 1
+        cfg = {"config": {"train_batches": list(args.train_batch), "reuse_committed": False}}
+        selection = args.assets or ["tsm_model", "object_namer_model", "video2command_model"]
+        res = location.run("models_job", run_config={"ops": {a: cfg for a in selection}},
+                           asset_selection=[dg.AssetKey(a) for a in selection])
     if not res.success:
         print("models_job failed", file=sys.stderr)
         return 1

@@ -99,8 +99,8 @@ def run_demo(
     paths: DataPaths, batch: str, profile: str, summary: list[tuple[str, str]]
 ) -> int:
     """Generate the sample batch if missing, run every job on it, print the DuckDB summary."""
-    from h2r_pipeline.definitions import defs
     from h2r_pipeline.defs.common import video_batches
+    from h2r_pipeline.run_launch import CodeLocationRuns
 
     t0 = time.time()
     # the profile resource reads it, in this process and in any run it launches
@@ -118,22 +118,21 @@ def run_demo(
         if not instance.has_dynamic_partition(video_batches.name, name):
             instance.add_dynamic_partitions(video_batches.name, [name])
 
-    for step in demo_steps(batch, profile, train=batch + "_train" in names):
-        job = defs.resolve_job_def(step["job"])
-        label = step["job"] + (f" [{step['partition']}]" if step.get("partition") else "")
-        print(f"--> {label}")
-        t = time.time()
-        result = job.execute_in_process(
-            instance=instance, partition_key=step.get("partition"),
-            run_config=step.get("run_config"), raise_on_error=False,
-        )
-        status = "ok" if result.success else "FAILED"
-        print(f"    {status} in {time.time() - t:.1f} s (run {result.run_id[:8]})")
-        if not result.success:
-            for ev in result.all_events:
-                if ev.is_failure:
-                    print(f"    {ev.message}")
-            return 1
+    # runs are created with the code location's origin, so `make ui` lists them under their
+    # jobs and can re-execute them
+    with CodeLocationRuns(instance) as location:
+        for step in demo_steps(batch, profile, train=batch + "_train" in names):
+            label = step["job"] + (f" [{step['partition']}]" if step.get("partition") else "")
+            print(f"--> {label}")
+            t = time.time()
+            result = location.run(step["job"], partition=step.get("partition"),
+                                  run_config=step.get("run_config"))
+            status = "ok" if result.success else "FAILED"
+            print(f"    {status} in {time.time() - t:.1f} s (run {result.run_id[:8]})")
+            if not result.success:
+                for message in result.errors:
+                    print(f"    {message}")
+                return 1
 
     print_summary(paths, summary)
     print(f"\ndemo finished in {time.time() - t0:.0f} s; explore it with `make ui` or "
