@@ -2,16 +2,18 @@
 
 import dagster as dg
 
-from h2r_pipeline.defs import actions, ingest, objects, robot, video
+from h2r_pipeline.defs import actions, checks, ingest, objects, reports, robot, video
 from h2r_pipeline.defs.common import H2RPaths, H2RProfile, robot_actions, video_batches
+from h2r_pipeline.defs.conventions import apply_conventions
 from h2r_pipeline.defs.sensors import make_batch_sensor
 from h2r_pipeline.storage.io_manager import ParquetIOManager
 
 #: modules whose assets are all partitioned by video batch, or that feed them
 BATCH_ASSET_MODULES = [ingest, video]
-ALL_MODULES = [ingest, video, actions, objects, robot]
+ALL_MODULES = [ingest, video, actions, objects, robot, reports]
 
-all_assets = dg.load_assets_from_modules(ALL_MODULES)
+#: kinds, owners, tags and automation conditions are set in one place (defs/conventions.py)
+all_assets = apply_conventions(dg.load_assets_from_modules(ALL_MODULES))
 
 per_batch = dg.AssetSelection.assets(
     *[a for a in all_assets if a.partitions_def == video_batches]
@@ -43,6 +45,7 @@ models_job = dg.define_asset_job(
 )
 hoi_detector_job = dg.define_asset_job(
     "hoi_detector_job", selection=dg.AssetSelection.assets(objects.hoi_detector_model),
+    config={"ops": {"hoi_detector_model": {"config": {"allow_training": True}}}},
     description="Train the learned hand-object detector (torchvision) on the batches' keyframes, "
     "or register a local checkpoint; used by hand_object_crops with backend 'torchvision'.",
 )
@@ -59,6 +62,7 @@ td3_policies_job = dg.define_asset_job(
 baseline_policies_job = dg.define_asset_job(
     "baseline_policies_job", selection=dg.AssetSelection.assets(robot.baseline_policies),
     partitions_def=robot.baseline_partitions,
+    config={"ops": {"baseline_policies": {"config": {"allow_training": True}}}},
     description="Train (or reuse committed) one RL baseline (SAC, DDPG, PPO, Asym-PPO) for one action.",
 )
 #: re-scored nightly: every policy, Table 3 and Tables 5-6 over all batches
@@ -78,13 +82,17 @@ batch_rescoring_job = dg.define_asset_job(
 NIGHTLY = "0 2 * * *"
 
 
+# on by default (README: "Automation"); stop them on the Automation page or with
+# `dagster schedule stop`
 @dg.schedule(job=reevaluation_job, cron_schedule=NIGHTLY, execution_timezone="UTC",
+             default_status=dg.DefaultScheduleStatus.RUNNING,
              description="Nightly re-evaluation of all policies and of the video-understanding tables.")
 def nightly_reevaluation(context: dg.ScheduleEvaluationContext):
     return dg.RunRequest(run_key=f"reevaluation-{context.scheduled_execution_time:%Y-%m-%d}")
 
 
 @dg.schedule(job=batch_rescoring_job, cron_schedule=NIGHTLY, execution_timezone="UTC",
+             default_status=dg.DefaultScheduleStatus.RUNNING,
              description="Nightly re-scoring of every materialised video batch.")
 def nightly_batch_rescoring(context: dg.ScheduleEvaluationContext):
     day = f"{context.scheduled_execution_time:%Y-%m-%d}"
@@ -96,6 +104,7 @@ def nightly_batch_rescoring(context: dg.ScheduleEvaluationContext):
 
 defs = dg.Definitions(
     assets=[*all_assets],
+    asset_checks=checks.all_checks,
     jobs=[video_batch_job, video_prep_job, models_job, hoi_detector_job, video_evaluation_job,
           td3_policies_job, baseline_policies_job, reevaluation_job, batch_rescoring_job],
     schedules=[nightly_reevaluation, nightly_batch_rescoring],

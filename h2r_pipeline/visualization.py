@@ -114,8 +114,8 @@ def keyframe_contact_sheet(
     names: dict[str, str] | None = None,
     title: Sequence[str] = (),
     read=None,
-    width: int = 240,
-    columns: int = 4,
+    width: int = 230,
+    columns: int = 3,
 ) -> np.ndarray:
     """One video's keyframes side by side, each with its hand boxes (blue), object boxes (green,
     ``*`` when in contact) and, thick red, the selected pickable/placeable object with its name.
@@ -148,8 +148,9 @@ def keyframe_contact_sheet(
 
 def crop_grid(crops: Sequence[tuple[np.ndarray, str]], width: int = 160, columns: int = 6
               ) -> np.ndarray:
-    """Crops (image, caption) as equal-width tiles, each under its caption."""
-    tiles = [with_title(_fit(img, width)[0], [caption]) for img, caption in crops]
+    """Crops (image, caption) as equal-width tiles, each under its caption (a line per line
+    of the caption)."""
+    tiles = [with_title(_fit(img, width)[0], caption.split("\n")) for img, caption in crops]
     return grid(tiles, columns)
 
 
@@ -174,7 +175,7 @@ def video_frames(path: str | Path, count: int) -> list[np.ndarray]:
 
 
 def rollout_filmstrip(video: str | Path, command: str, success: bool, detail: str,
-                      frames: int = 6, width: int = 200) -> np.ndarray:
+                      frames: int = 5, width: int = 140) -> np.ndarray:
     """A robot rollout as one strip of evenly spaced frames under its command and outcome."""
     tiles = [_fit(f, width)[0] for f in video_frames(video, frames)]
     strip = grid(tiles, len(tiles))
@@ -253,12 +254,12 @@ def video_pictures(video_id: str, keyframes: pd.DataFrame, detections: pd.DataFr
             keyframes, detections, selected, names, title=[f"{video_id}: {command}"]),
             out_dir / f"{video_id}_keyframes.png")
     if len(selected):
-        tiles = [(_read_image(r.crop_path), f"{r.role}: {names.get(r.role, '?')}")
+        tiles = [(_read_image(r.crop_path), f"{r.role}\n{names.get(r.role, '?')}")
                  for r in selected.itertuples()]
-        crops = write_png(crop_grid(tiles), out_dir / f"{video_id}_crops.png")
+        crops = write_png(crop_grid(tiles, width=120), out_dir / f"{video_id}_crops.png")
     video = (execution or {}).get("rollout_video")
     if isinstance(video, str) and video and Path(video).is_file():
-        rollout = write_png(rollout_filmstrip(
-            video, command, bool(execution["success"]), str(execution.get("reason") or "")),
+        detail = f"{execution.get('used') or 'not run'}, {execution.get('reason') or ''}"
+        rollout = write_png(rollout_filmstrip(video, command, bool(execution["success"]), detail),
             out_dir / f"{video_id}_rollout.png")
     return VideoPictures(video_id, sheet, crops, rollout)

@@ -12,8 +12,8 @@ from h2r_pipeline.defs.common import (
     H2RProfile,
     code_version,
     file_artifact_metadata,
-    image_metadata,
     markdown_preview,
+    picture_metadata,
     reuse_stored,
     video_batches,
 )
@@ -141,7 +141,7 @@ def tsm_model(
         **file_artifact_metadata([Path(checkpoint)] + ([curve] if curve else [])),
     }
     if curve:
-        meta["training_curve"] = image_metadata(curve)
+        meta["training_curve"] = picture_metadata(context, curve)
     return dg.Output(card, metadata=meta)
 
 
@@ -219,5 +219,5 @@ def action_accuracy(
     df = pd.DataFrame(rows, columns=["backbone", "test_set", "description", "top1", "top5", "clips"])
     meta = {"table": markdown_preview(df), **file_artifact_metadata(cms)}
     for png in cms:
-        meta[png.stem] = image_metadata(png)
+        meta[png.stem] = picture_metadata(context, png)
     return dg.Output(df, metadata=meta)

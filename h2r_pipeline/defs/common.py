@@ -23,6 +23,7 @@ GROUP_VIDEO = "video_understanding"
 GROUP_ACTION = "action_understanding"
 GROUP_ROBOT = "robot_imitation"
 GROUP_EVAL = "evaluation"
+GROUP_REPORTS = "reports"
 
 
 class H2RPaths(dg.ConfigurableResource):
@@ -62,11 +63,73 @@ def code_version(*module_names: str) -> str:
     return h.hexdigest()[:12]
 
 
+#: decimals shown in metadata tables (a BLEU of 5.37e-155 reads 0.0)
+TABLE_DECIMALS = 3
+
+
+def _cell(value):
+    """A table cell the UI shows as is: floats rounded, NaN and None empty, the rest text."""
+    import math
+
+    import numpy as np
+
+    if value is None or (isinstance(value, float | np.floating) and math.isnan(value)):
+        return None
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        return round(float(value), TABLE_DECIMALS)
+    return str(value)
+
+
 def markdown_preview(df: pd.DataFrame, rows: int = 10) -> dg.MetadataValue:
-    """A small markdown table of the first rows, for the asset's metadata page."""
-    if df.empty:
-        return dg.MetadataValue.md("_(no rows)_")
-    return dg.MetadataValue.md(df.head(rows).to_markdown(index=False))
+    """The first rows as a table the asset page shows inline, floats rounded to
+    ``TABLE_DECIMALS`` (the name is kept from when this was a markdown table)."""
+    from h2r_pipeline.storage.column_schema import table_schema
+
+    head = df.head(rows)
+    records = [dg.TableRecord({c: _cell(v) for c, v in zip(map(str, head.columns), r, strict=True)})
+               for r in head.itertuples(index=False)]
+    return dg.MetadataValue.table(records, schema=table_schema(head))
+
+
+#: folder under the instance's local compute-log directory that holds the pictures the
+#: webserver serves (its ``/logs/`` route), so that they show inline on the asset page
+PICTURES_DIR = "h2r_pictures"
+
+
+def picture_metadata(context: dg.AssetExecutionContext | dg.OpExecutionContext, png: Path,
+                     name: str = "") -> dg.MetadataValue:
+    """A PNG shown inline on the asset page.
+
+    Dagster 1.13 draws markdown metadata inline only under 1,000 characters, so a picture is
+    referenced by URL rather than embedded: it is copied into the instance's local compute-log
+    directory, which the webserver serves under ``/logs/<path>/<extension>``. Without a local
+    compute-log manager (e.g. an ephemeral instance) the PNG is embedded as a data URI instead,
+    which the UI shows behind "[Show Markdown]".
+    """
+    import re
+
+    from dagster._core.storage.local_compute_log_manager import LocalComputeLogManager
+
+    from h2r_pipeline.storage.atomic import atomic_write_bytes
+
+    png = Path(png)
+    manager = context.instance.compute_log_manager
+    base = getattr(manager, "_base_dir", None)
+    if not isinstance(manager, LocalComputeLogManager) or not base:
+        return image_metadata(png)
+    stem = re.sub(r"[^A-Za-z0-9_-]+", "_", f"{context.op.name}_{name or png.stem}")[:80]
+    atomic_write_bytes(Path(base) / PICTURES_DIR / context.run.run_id / f"{stem}.png",
+                       png.read_bytes())
+    return dg.MetadataValue.md(picture_markdown(context.run.run_id, stem, name or png.stem))
+
+
+def picture_markdown(run_id: str, stem: str, alt: str) -> str:
+    """Markdown of a picture stored by :func:`picture_metadata` (under 1,000 characters)."""
+    return f"![{alt}](/logs/{PICTURES_DIR}/{run_id}/{stem}/png)"
 
 
 def artifact_metadata(folders: list[Path]) -> dict:
@@ -160,7 +223,8 @@ def reuse_stored(
 
 
 #: metadata the IO manager adds itself on every write
-_IO_MANAGER_KEYS = {"path", "sha256", "dagster/row_count", "duckdb_view", "reused"}
+_IO_MANAGER_KEYS = {"path", "sha256", "dagster/row_count", "dagster/column_schema", "duckdb_view",
+                    "reused"}
 
 
 def _previous_metadata(context: dg.AssetExecutionContext, key: dg.AssetKey,

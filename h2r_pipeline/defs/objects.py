@@ -21,6 +21,7 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
+from h2r_pipeline.defs.reports import named_crops_metadata
 from h2r_pipeline.model_store import committed_dir
 from h2r_pipeline.storage.artifacts import atomic_dir, cache_key, is_cached
 from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
@@ -306,6 +307,8 @@ class HOIDetectorParams(dg.Config):
     steps: int = 0
     #: at most this many keyframes train, and this many are evaluated (evenly spread)
     max_frames: int = 240
+    #: training needs this (``hoi_detector_job`` sets it), so "Materialize all" does not train
+    allow_training: bool = False
 
 
 def _labelled_keyframes(paths: H2RPaths, raw_videos: pd.DataFrame, keyframes: pd.DataFrame,
@@ -348,6 +351,9 @@ def hoi_detector_model(
     if config.checkpoint:
         detector = hoi.TorchvisionHOIDetector.load(config.checkpoint)
         checkpoint, source, n = Path(config.checkpoint).resolve(), "local", 0
+    elif not config.allow_training:
+        raise dg.Failure("hoi_detector_model: training the detector needs allow_training: true "
+                         "(hoi_detector_job sets it), or a checkpoint to register")
     else:
         train, truth = _labelled_keyframes(paths, rv, keyframes, "train", config.max_frames)
         if not train:
@@ -415,8 +421,8 @@ def make_namer(params: NamerParams, namer_card: pd.DataFrame) -> object_naming.O
 
 @dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=NAMING_VERSION)
 def object_names(
-    context: dg.AssetExecutionContext, config: NamerParams, selected_objects: pd.DataFrame,
-    object_namer_model: pd.DataFrame,
+    context: dg.AssetExecutionContext, config: NamerParams, paths: H2RPaths,
+    selected_objects: pd.DataFrame, object_namer_model: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """Each row names a selected object, e.g. ``red block``, with the top-3 candidates (one,
     or none if unparsed, from LLaVA)."""
@@ -437,7 +443,9 @@ def object_names(
                          "phrase": c[0][0] if c else object_naming.UNNAMED,
                          "score": c[0][1] if c else 0.0, "candidates": json.dumps(c)})
     df = pd.DataFrame(rows, columns=NAME_COLUMNS)
+    out = paths.data.artifact_dir("object_names", context.partition_key)
     return dg.Output(df, metadata={"named": len(df), "namer": config.namer,
+                                   **named_crops_metadata(context, selected_objects, df, out),
                                    "unnamed": int((df["phrase"] == object_naming.UNNAMED).sum()),
                                    "preview": markdown_preview(df.drop(columns=["candidates"]))})
 

@@ -12,12 +12,13 @@ from h2r_pipeline.defs.common import (
     H2RProfile,
     code_version,
     file_artifact_metadata,
-    image_metadata,
     markdown_preview,
+    picture_metadata,
     reuse_stored,
     robot_actions,
     video_batches,
 )
+from h2r_pipeline.defs.reports import rollout_metadata
 from h2r_pipeline.storage.artifacts import cache_key
 from h2r_pipeline.vocabulary import PRIMITIVES
 
@@ -96,7 +97,7 @@ def _policy_card(context, paths: H2RPaths, profile: str, action: str, algorithm:
         png = Path(row["curve_path"]).with_suffix(".png")
         evaluation.plot_training_curves({algorithm: training.read_curve(row["curve_path"])}, png,
                                         title=f"{algorithm} {action}")
-        meta["training_curve"] = image_metadata(png)
+        meta["training_curve"] = picture_metadata(context, png)
         meta.update(file_artifact_metadata([png]))
     return card, meta
 
@@ -112,13 +113,26 @@ def td3_policies(
     return dg.Output(card, metadata=meta)
 
 
+class BaselineParams(PolicyParams):
+    """A baseline trains only with ``allow_training`` (``baseline_policies_job`` sets it), so
+    that "Materialize all" does not start 16 RL trainings unasked."""
+
+    allow_training: bool = False
+
+
 @dg.asset(partitions_def=baseline_partitions, group_name=GROUP_ROBOT, code_version=RL_VERSION)
 def baseline_policies(
-    context: dg.AssetExecutionContext, config: PolicyParams, paths: H2RPaths,
+    context: dg.AssetExecutionContext, config: BaselineParams, paths: H2RPaths,
     profile: H2RProfile,
 ) -> dg.Output[pd.DataFrame]:
     """One row per (action, algorithm): the paper's RL baselines SAC, DDPG, PPO and Asym-PPO."""
     keys = context.partition_key.keys_by_dimension
+    from h2r_pipeline.robot_imitation import training  # torch: lazy
+
+    if not config.allow_training and not (config.reuse_committed and training.committed_policy_dir(
+            keys["action"], keys["algorithm"], root=paths.data.policies) is not None):
+        raise dg.Failure(f"baseline_policies [{context.partition_key}]: no committed policy, and "
+                         "training one needs allow_training: true (baseline_policies_job sets it)")
     card, meta = _policy_card(context, paths, profile.value, keys["action"], keys["algorithm"],
                               config, "baseline_policies")
     return dg.Output(card, metadata=meta)
@@ -167,11 +181,12 @@ def policy_evaluation(
     out.mkdir(parents=True, exist_ok=True)
     bars = evaluation.plot_success_rates(df, out / "success_rates.png", "success rate per threshold")
     boxes = evaluation.plot_return_boxplots(returns, out / "returns_boxplot.png")
-    pivot = df.pivot_table(index=["algorithm", "action"], columns="threshold_cm",
+    pivot = df.pivot_table(index=["algorithm", "action", "episodes"], columns="threshold_cm",
                            values="success_rate").reset_index() if len(df) else df
     return dg.Output(df, metadata={
         "table_7": markdown_preview(pivot, 40), "episodes_per_policy": n,
-        "success_rates": image_metadata(bars), "returns_boxplot": image_metadata(boxes),
+        "success_rates": picture_metadata(context, bars),
+        "returns_boxplot": picture_metadata(context, boxes),
         **file_artifact_metadata([bars, boxes]),
     })
 
@@ -229,5 +244,5 @@ def command_execution(
         "commands": len(df), "robot_commands": len(robot),
         "success_rate": float(robot["success"].mean()) if len(robot) else float("nan"),
         "preview": markdown_preview(df.drop(columns=["rollout_video"]), 20),
-        **file_artifact_metadata(videos),
+        **file_artifact_metadata(videos), **rollout_metadata(context, df, out_dir),
     })

@@ -21,6 +21,7 @@ import pyarrow.parquet as pq
 from h2r_pipeline.settings import DataPaths, data_root
 from h2r_pipeline.storage.atomic import atomic_path, atomic_write_text, sha256_file
 from h2r_pipeline.storage.catalog import Catalog, LineageRecord
+from h2r_pipeline.storage.column_schema import table_schema
 
 UNPARTITIONED = "_all"
 # inputs consumed per (run, step), so the output's lineage row can name them (kept for every
@@ -154,6 +155,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                 "path": dg.MetadataValue.path(str(path)),
                 "sha256": digest,
                 "dagster/row_count": len(obj),
+                "dagster/column_schema": table_schema(obj),
                 "duckdb_view": asset,
                 # True when the asset handed back the stored table (unchanged inputs) unwritten
                 "reused": not written,

@@ -62,7 +62,8 @@ def test_torchvision_crops_need_then_use_the_trained_hoi_detector(prepared):
     res = _materialise(root, instance, ["hand_object_crops"], BATCH, tv)
     assert not res.success and "hoi_detector_job" in _failure_text(res)
 
-    res = _materialise(root, instance, ["hoi_detector_model"])
+    res = _materialise(root, instance, ["hoi_detector_model"],
+                       ops={"hoi_detector_model": {"config": {"allow_training": True}}})
     assert res.success
     meta = res.asset_materializations_for_node("hoi_detector_model")[0].metadata
     assert meta["source"].value == "trained" and meta["train_frames"].value > 0

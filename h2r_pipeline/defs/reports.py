@@ -1,0 +1,134 @@
+"""Per-video pages: for each video of a batch, the keyframes with the boxes the chain drew, the
+selected objects with their names, the command and the robot's execution of it, as pictures."""
+
+from pathlib import Path
+
+import dagster as dg
+import pandas as pd
+
+from h2r_pipeline import visualization
+from h2r_pipeline.defs.common import (
+    GROUP_REPORTS,
+    H2RPaths,
+    code_version,
+    file_artifact_metadata,
+    markdown_preview,
+    picture_metadata,
+    video_batches,
+)
+
+REPORT_VERSION = code_version("h2r_pipeline.visualization", "h2r_pipeline.defs.reports")
+PAGE_COLUMNS = ["video_id", "command", "pickable", "placeable", "executed", "success",
+                "contact_sheet", "crops", "rollout"]
+BOX_COLUMNS = ["frame_index", "kind", "x1", "y1", "x2", "y2"]
+
+
+def _rows_of(df: pd.DataFrame, video_id: str, columns: list[str]) -> pd.DataFrame:
+    """The video's rows with ``columns`` (empty when the table lacks any of them)."""
+    if df.empty or not set(columns) <= set(df.columns) or "video_id" not in df:
+        return pd.DataFrame(columns=columns)
+    return df[df["video_id"] == video_id]
+
+
+@dg.asset(partitions_def=video_batches, group_name=GROUP_REPORTS, code_version=REPORT_VERSION)
+def video_pages(
+    context: dg.AssetExecutionContext,
+    paths: H2RPaths,
+    keyframes: pd.DataFrame,
+    hand_object_crops: pd.DataFrame,
+    selected_objects: pd.DataFrame,
+    object_names: pd.DataFrame,
+    commands: pd.DataFrame,
+    command_execution: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """Each row is one video's page: its keyframe contact sheet (hand and object boxes, the
+    selected objects in red with their names), the crops of the selected objects, the fused
+    command and, when the robot ran it, a filmstrip of the rollout with the outcome. The
+    pictures are shown on this asset's page, one entry per video."""
+    out = paths.data.artifact_dir("video_pages", context.partition_key)
+    executed = command_execution.set_index("video_id").to_dict("index") \
+        if len(command_execution) else {}
+    rows, meta, files = [], {}, []
+    for c in commands.sort_values("video_id").itertuples():
+        vid = str(c.video_id)
+        names_df = _rows_of(object_names, vid, ["role", "phrase"])
+        names = dict(zip(names_df["role"], names_df["phrase"], strict=True))
+        run = executed.get(vid)
+        pics = visualization.video_pictures(
+            vid, _rows_of(keyframes, vid, ["frame_index", "path"]),
+            _rows_of(hand_object_crops, vid, BOX_COLUMNS),
+            _rows_of(selected_objects, vid, ["frame_index", "role", "crop_path", *BOX_COLUMNS[2:]]),
+            names, str(c.command), run, out)
+        ran = run is not None and run.get("used") is not None
+        rows.append({"video_id": vid, "command": c.command, "pickable": names.get("pickable"),
+                     "placeable": names.get("placeable"), "executed": ran,
+                     "success": bool(run["success"]) if ran else None,
+                     "contact_sheet": _str(pics.contact_sheet), "crops": _str(pics.crops),
+                     "rollout": _str(pics.rollout)})
+        meta[f"video {vid}"] = _page(context, rows[-1], pics)
+        files += [p for p in (pics.contact_sheet, pics.crops, pics.rollout) if p is not None]
+    df = pd.DataFrame(rows, columns=PAGE_COLUMNS)
+    context.log.info(f"{len(df)} video pages, {len(files)} pictures in {out}")
+    return dg.Output(df, metadata={
+        "videos": len(df), "executed": int(df["executed"].sum()) if len(df) else 0,
+        "pages": markdown_preview(df.drop(columns=["contact_sheet", "crops", "rollout"]), 50),
+        **meta, **file_artifact_metadata(files)})
+
+
+def _str(p) -> str | None:
+    return str(p) if p is not None else None
+
+
+def _page(context, row: dict, pics: visualization.VideoPictures) -> dg.MetadataValue:
+    """One video's entry: command, outcome and its pictures inline."""
+    if not row["executed"]:
+        outcome = "not executed"
+    else:
+        outcome = "**success**" if row["success"] else "**failure**"
+    parts = [f"`{row['command']}` - {outcome}"]
+    for label, png in (("keyframes", pics.contact_sheet), ("crops", pics.crops),
+                       ("rollout", pics.rollout)):
+        if png is not None:
+            md = picture_metadata(context, png, f"{row['video_id']}_{label}")
+            parts.append(md.value)
+    return dg.MetadataValue.md("\n\n".join(parts))
+
+
+def named_crops_metadata(context, selected: pd.DataFrame, names: pd.DataFrame,
+                         out_dir, limit: int = 48) -> dict:
+    """``{"named_crops": picture}``: the batch's selected crops, each under its video, role and
+    the name it was given (empty when nothing was selected)."""
+    if selected.empty or "crop_path" not in selected:
+        return {}
+    phrase = {(r.video_id, r.role): r.phrase for r in names.itertuples()} if len(names) else {}
+    tiles = [(visualization._read_image(r.crop_path),
+              f"{r.video_id} {r.role}\n{phrase.get((r.video_id, r.role), '?')}")
+             for r in selected.head(limit).itertuples()]
+    png = visualization.write_png(visualization.crop_grid(tiles, width=120, columns=6),
+                                  f"{out_dir}/named_crops.png")
+    return {"named_crops": picture_metadata(context, png)}
+
+
+def rollout_metadata(context, executions: pd.DataFrame, out_dir) -> dict:
+    """One filmstrip per recorded rollout, under its command and outcome, and success bars
+    whose counts include every command (``k/n``; not executed counts as not succeeded)."""
+    meta = {}
+    for r in executions.itertuples():
+        video = getattr(r, "rollout_video", None)
+        if isinstance(video, str) and video and Path(video).is_file():
+            strip = visualization.rollout_filmstrip(video, r.command, bool(r.success),
+                                                    f"{r.used or 'not run'}, {r.reason or ''}")
+            png = visualization.write_png(strip, Path(out_dir) / f"{r.video_id}_filmstrip.png")
+            meta[f"rollout {r.video_id}"] = picture_metadata(context, png)
+    if len(executions):
+        ran = executions["used"].notna()
+        won = executions["success"].astype(bool)
+        labels, ok, total = ["all commands", "executed"], [int(won.sum())] * 2, [len(ran), int(ran.sum())]
+        for prim, g in executions[ran].groupby("primitive"):
+            labels.append(f"  {prim}")
+            ok.append(int(g["success"].astype(bool).sum()))
+            total.append(len(g))
+        png = visualization.write_png(visualization.outcome_bars(labels, ok, total),
+                                      Path(out_dir) / "outcomes.png")
+        meta["outcomes"] = picture_metadata(context, png)
+    return meta

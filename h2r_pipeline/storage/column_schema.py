@@ -1,0 +1,22 @@
+"""Dagster column schemas of the stored tables, read from the DataFrame itself."""
+
+import dagster as dg
+import pandas as pd
+
+
+def _column_type(dtype) -> str:
+    if pd.api.types.is_bool_dtype(dtype):
+        return "bool"
+    if pd.api.types.is_integer_dtype(dtype):
+        return "int"
+    if pd.api.types.is_float_dtype(dtype):
+        return "float"
+    if pd.api.types.is_datetime64_any_dtype(dtype):
+        return "datetime"
+    return "string"
+
+
+def table_schema(df: pd.DataFrame) -> dg.TableSchema:
+    """One column per DataFrame column, typed bool/int/float/datetime/string."""
+    return dg.TableSchema(columns=[dg.TableColumn(str(c), _column_type(t))
+                                   for c, t in df.dtypes.items()])

@@ -1,0 +1,264 @@
+"""What a researcher came to see, in Chromium: per-video pictures, inline plots and rounded
+tables, runs that belong to the code location (job pages, re-execution), schedules that are on,
+kinds and checks.
+
+One ``dagster dev`` (own process group, temporary DAGSTER_HOME and data root) serves the
+pipeline. Before it starts, one small synthetic batch goes through the whole chain with runs
+launched the way ``make demo`` launches them (``run_launch.CodeLocationRuns``), in the smoke
+profile. Screenshots go to ``test-artifacts/ui/pictures/``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import dagster as dg
+import pytest
+from test_dagster_ui_browser import CHROMIUM, CHROMIUM_ARGS, REPO, Site, _free_port
+
+from h2r_pipeline.defs.common import video_batches
+from h2r_pipeline.vocabulary import PRIMITIVES
+
+sync_api = pytest.importorskip("playwright.sync_api")
+sync_api.expect.set_options(timeout=30_000)
+
+SHOTS = REPO / "test-artifacts" / "ui" / "pictures"
+BATCH = "pics"
+LOCATION = "h2r_pipeline.definitions"
+
+pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
+                                "(make sysdeps installs Debian's chromium)")
+
+
+def _run_chain(home: Path, root: Path) -> dict[str, str]:
+    """Render a 6-video batch and run the demo's jobs on it; the run id of each job.
+
+    No policy is trained: TD3 reuses the committed policies and no baseline exists, which
+    ``policy_evaluation``'s checks report."""
+    from h2r_pipeline.run_launch import CodeLocationRuns
+    from h2r_pipeline.synthetic import SynthConfig, generate_batch
+
+    generate_batch(root / "raw" / BATCH, SynthConfig(
+        n_videos=6, seed=3, size=(160, 120), fps=10, test_fraction=0.5,
+        actions=("reach", "pick", "put_into")))
+    instance = dg.DagsterInstance.from_config(str(home))
+    instance.add_dynamic_partitions(video_batches.name, [BATCH])
+    train = {"config": {"train_batches": [BATCH], "reuse_committed": False}}
+    steps = [
+        ("video_prep_job", BATCH, None),
+        ("models_job", None, {"ops": {m: train for m in (
+            "tsm_model", "object_namer_model", "video2command_model")}}),
+        # the TD3 policies committed in data/policies/ (reused, not trained)
+        *(("td3_policies_job", a, None) for a in PRIMITIVES),
+        ("video_batch_job", BATCH, {"ops": {"command_execution": {"config": {"videos": 2}}}}),
+        ("reevaluation_job", None, {"ops": {"policy_evaluation": {"config": {
+            "episodes": 2, "n_objects": 4}}}}),
+    ]
+    runs = {}
+    with CodeLocationRuns(instance) as location:
+        for job, partition, cfg in steps:
+            res = location.run(job, partition=partition, run_config=cfg)
+            assert res.success, f"{job} [{partition}] failed: {res.errors}"
+            runs[job] = res.run_id
+    return runs
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    base = tmp_path_factory.mktemp("ui_pictures")
+    home, root = base / "dagster_home", base / "data"
+    home.mkdir()
+    (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    env_keys = {"H2R_DATA_ROOT": str(root), "H2R_PROFILE": "smoke"}
+    old = {k: os.environ.get(k) for k in env_keys}
+    os.environ.update(env_keys)
+    try:
+        runs = _run_chain(home, root)
+    finally:
+        for k, v in old.items():
+            os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
+    port = _free_port()
+    env = {**os.environ, **env_keys, "DAGSTER_HOME": str(home),
+           "DAGSTER_DISABLE_TELEMETRY": "1"}
+    log = SHOTS / "dagster_dev.log"
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen(
+            [str(Path(sys.executable).parent / "dagster"), "dev", "-m", LOCATION,
+             "-h", "127.0.0.1", "-p", str(port)],
+            cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    s = Site(f"http://127.0.0.1:{port}", root, log)
+    s.runs = runs
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            if proc.poll() is not None:
+                raise AssertionError(f"dagster dev exited with {proc.returncode}; see {log}")
+            try:
+                if s.graphql("{ assetNodes { id } }")["assetNodes"]:
+                    break
+            except (OSError, AssertionError, ValueError):
+                pass
+            time.sleep(1.0)
+        yield s
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def page(site):
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        pg = browser.new_page(viewport={"width": 1600, "height": 1100})
+        pg.set_default_timeout(60_000)
+        # the first-run pop-up of a fresh instance: skip it on the first page and whenever
+        # it shows up again
+        popup = pg.get_by_text("Join the Dagster community")
+        pg.goto(f"{site.url}/overview")
+        try:
+            popup.wait_for(timeout=15_000)
+            pg.get_by_role("button", name="Skip").click()
+        except sync_api.TimeoutError:
+            pass
+        pg.add_locator_handler(popup, lambda _: pg.get_by_role("button", name="Skip").click())
+        try:
+            yield pg
+        finally:
+            browser.close()
+
+
+def shot(pg, name: str, at=None) -> None:
+    """A screenshot of the window, scrolled to ``at`` (a locator) when given: the asset pages
+    scroll inside a panel, so a full-page shot would show only their top."""
+    if at is not None:
+        at.scroll_into_view_if_needed()
+    pg.screenshot(path=str(SHOTS / f"{name}.png"))
+
+
+def _metadata(pg):
+    return pg.get_by_role("heading", name="Metadata").or_(
+        pg.get_by_text("Metadata", exact=True)).first
+
+
+def _inline_pictures(pg, minimum: int) -> list[tuple[int, int]]:
+    """Sizes of the decoded pictures shown on the page without opening anything."""
+    images = pg.locator("img[src*='/logs/h2r_pictures/']")
+    sync_api.expect(images.nth(minimum - 1)).to_be_visible()
+    pg.wait_for_function(
+        "n => [...document.querySelectorAll(\"img[src*='/logs/h2r_pictures/']\")]"
+        ".slice(0, n).every(i => i.complete && i.naturalWidth > 0)", arg=minimum)
+    return images.evaluate_all("els => els.map(i => [i.naturalWidth, i.naturalHeight])")
+
+
+def test_each_video_has_its_page_of_pictures(site, page):
+    page.goto(f"{site.url}/assets/video_pages?partition={BATCH}")
+    sync_api.expect(page.get_by_text(re.compile(r"^video \S+_0000$")).first).to_be_visible()
+    # six videos: a contact sheet each, crops where objects were selected, two rollouts
+    sizes = _inline_pictures(page, 6)
+    images = page.locator("img[src*='/logs/h2r_pictures/']")
+    shot(page, "10_video_pages", images.first)
+    shot(page, "10b_video_pages_rollout", images.nth(2))
+    assert all(w > 100 and h > 40 for w, h in sizes), sizes
+    assert page.get_by_text("[Show Markdown]").count() == 0
+
+
+def test_rollouts_show_as_filmstrips_beside_counted_outcomes(site, page):
+    page.goto(f"{site.url}/assets/command_execution?partition={BATCH}")
+    sync_api.expect(page.get_by_text("outcomes", exact=True).first).to_be_visible()
+    sizes = _inline_pictures(page, 2)
+    shot(page, "11_command_execution", page.locator("img[src*='/logs/h2r_pictures/']").first)
+    assert len(sizes) >= 3, sizes  # two filmstrips and the outcome bars
+
+
+def test_confusion_matrices_and_tables_are_inline_and_rounded(site, page):
+    page.goto(f"{site.url}/assets/action_accuracy")
+    _inline_pictures(page, 1)
+    shot(page, "12_action_accuracy", page.locator("img[src*='/logs/h2r_pictures/']").first)
+    page.goto(f"{site.url}/assets/command_bleu")
+    sync_api.expect(page.get_by_text("bleu4", exact=True).first).to_be_visible()
+    shot(page, "13_command_bleu", _metadata(page))
+    table = page.locator("table").filter(has=page.get_by_text("bleu4", exact=True)).last
+    cells = table.locator("td").all_inner_texts()
+    numbers = [c for c in cells if c.replace(".", "", 1).isdigit()]
+    assert numbers, cells
+    assert not [c for c in cells if "e-" in c], cells
+    assert all(len(c.partition(".")[2]) <= 3 for c in numbers), numbers
+
+
+def test_demo_runs_are_listed_on_their_job_page(site, page):
+    page.goto(f"{site.url}/locations/{LOCATION}/jobs/video_batch_job/runs")
+    sync_api.expect(page.get_by_text(site.runs["video_batch_job"][:8]).first).to_be_visible()
+    shot(page, "14_job_runs")
+    assert page.get_by_text("No runs found").count() == 0
+
+
+PARENT = """query($id: ID!) { runOrError(runId: $id) { ... on Run { status parentRunId } } }"""
+CHILDREN = """query($root: String!) { runsOrError(filter: {tags: [{key: "dagster/root_run_id",
+value: $root}]}) { ... on Runs { results { runId status parentRunId } } } }"""
+
+
+def test_a_demo_run_is_re_executed_from_the_ui(site, page):
+    parent = site.runs["video_prep_job"]
+    page.goto(f"{site.url}/runs/{parent}")
+    sync_api.expect(page.get_by_text("Success").first).to_be_visible()
+    page.get_by_role("button", name="Re-execute all").first.click()
+    child, deadline = None, time.time() + 180
+    while time.time() < deadline:
+        runs = site.graphql(CHILDREN, {"root": parent})["runsOrError"]["results"]
+        done = [r for r in runs if r["parentRunId"] == parent
+                and r["status"] in ("SUCCESS", "FAILURE", "CANCELED")]
+        if done:
+            child = done[0]
+            break
+        time.sleep(1.0)
+    shot(page, "15_reexecuted_run")
+    assert child is not None, "the re-execution did not finish within 180 s"
+    assert child["status"] == "SUCCESS", child
+
+
+def test_kinds_owners_and_checks_are_on_the_asset_pages(site, page):
+    page.goto(f"{site.url}/assets/tsm_model")
+    sync_api.expect(page.get_by_text("pytorch").first).to_be_visible()
+    sync_api.expect(page.get_by_text("video-understanding").first).to_be_visible()
+    shot(page, "16_tsm_model_overview")
+    # policy_evaluation lacks every baseline: a warning check, not a silently fresh table
+    page.goto(f"{site.url}/assets/policy_evaluation?view=checks")
+    sync_api.expect(page.get_by_text("every_policy_evaluated").first).to_be_visible()
+    shot(page, "17_policy_evaluation_checks")
+    page.goto(f"{site.url}/assets/policy_evaluation")
+    _inline_pictures(page, 1)
+    shot(page, "17b_policy_evaluation", page.locator("img[src*='/logs/h2r_pictures/']").first)
+    checks = site.graphql("""{ assetNodeOrError(assetKey: {path: ["policy_evaluation"]}) {
+        ... on AssetNode { assetChecksOrError { ... on AssetChecks { checks { name
+        executionForLatestMaterialization { evaluation { success severity } } } } } } } }""")
+    by_name = {c["name"]: c["executionForLatestMaterialization"]["evaluation"]
+               for c in checks["assetNodeOrError"]["assetChecksOrError"]["checks"]}
+    assert by_name["every_policy_evaluated"] == {"success": False, "severity": "WARN"}
+
+
+def test_schedules_are_running_by_default(site, page):
+    data = site.graphql("""{ schedulesOrError(repositorySelector: {repositoryName:
+        "__repository__", repositoryLocationName: "h2r_pipeline.definitions"}) {
+        ... on Schedules { results { name scheduleState { status } } } } }""")
+    states = {s["name"]: s["scheduleState"]["status"]
+              for s in data["schedulesOrError"]["results"]}
+    assert states == {"nightly_reevaluation": "RUNNING", "nightly_batch_rescoring": "RUNNING"}
+    sensors = site.graphql("""{ sensorsOrError(repositorySelector: {repositoryName:
+        "__repository__", repositoryLocationName: "h2r_pipeline.definitions"}) {
+        ... on Sensors { results { name sensorState { status } } } } }""")
+    # the automation conditions of action_accuracy and command_bleu are evaluated by it
+    assert {s["name"]: s["sensorState"]["status"] for s in sensors["sensorsOrError"]["results"]
+            }["default_automation_condition_sensor"] == "RUNNING"
+    page.goto(f"{site.url}/automation")
+    sync_api.expect(page.get_by_text("nightly_reevaluation").first).to_be_visible()
+    # the four toggles (two sensors, two schedules) load switched on
+    page.wait_for_function("() => document.querySelectorAll(\"input[type='checkbox']:checked\")"
+                           ".length >= 4", timeout=30_000)
+    shot(page, "18_automation")
