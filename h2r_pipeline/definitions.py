@@ -4,7 +4,7 @@ import dagster as dg
 
 from h2r_pipeline.defs import actions, checks, ingest, objects, reports, robot, video
 from h2r_pipeline.defs.common import H2RPaths, H2RProfile, robot_actions, video_batches
-from h2r_pipeline.defs.conventions import apply_conventions
+from h2r_pipeline.defs.conventions import apply_conventions, evaluation_automation_sensor
 from h2r_pipeline.defs.sensors import make_batch_sensor
 from h2r_pipeline.storage.io_manager import ParquetIOManager
 
@@ -108,7 +108,7 @@ defs = dg.Definitions(
     jobs=[video_batch_job, video_prep_job, models_job, hoi_detector_job, video_evaluation_job,
           td3_policies_job, baseline_policies_job, reevaluation_job, batch_rescoring_job],
     schedules=[nightly_reevaluation, nightly_batch_rescoring],
-    sensors=[make_batch_sensor(video_batch_job)],
+    sensors=[make_batch_sensor(video_batch_job), evaluation_automation_sensor],
     # one process per run: on a laptop the steps of a run share 2 cores anyway, and a process
     # per step would re-import torch for each (docs/scaling-out.md has the distributed engines)
     executor=dg.in_process_executor,

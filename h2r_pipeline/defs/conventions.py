@@ -44,6 +44,14 @@ def follows(*upstream: str) -> dg.AutomationCondition:
 #: the evaluation tables re-score themselves after a new batch's labels or commands
 AUTOMATION = {"action_accuracy": follows("action_labels"), "command_bleu": follows("commands")}
 
+#: evaluates those conditions; on by default (Dagster's own default automation sensor starts
+#: stopped), evaluated by the daemon that `make ui` runs
+evaluation_automation_sensor = dg.AutomationConditionSensorDefinition(
+    "evaluation_automation_sensor", target=dg.AssetSelection.assets(*AUTOMATION),
+    default_status=dg.DefaultSensorStatus.RUNNING, minimum_interval_seconds=30,
+    description="Re-scores action_accuracy and command_bleu after new action labels or "
+    "commands (their automation conditions).")
+
 
 def _spec(spec: dg.AssetSpec) -> dg.AssetSpec:
     name = spec.key.to_user_string()

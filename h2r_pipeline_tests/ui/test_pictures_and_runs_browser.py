@@ -255,7 +255,7 @@ def test_schedules_are_running_by_default(site, page):
         ... on Sensors { results { name sensorState { status } } } } }""")
     # the automation conditions of action_accuracy and command_bleu are evaluated by it
     assert {s["name"]: s["sensorState"]["status"] for s in sensors["sensorsOrError"]["results"]
-            }["default_automation_condition_sensor"] == "RUNNING"
+            }["evaluation_automation_sensor"] == "RUNNING"
     page.goto(f"{site.url}/automation")
     sync_api.expect(page.get_by_text("nightly_reevaluation").first).to_be_visible()
     # the four toggles (two sensors, two schedules) load switched on
