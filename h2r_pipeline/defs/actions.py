@@ -12,8 +12,8 @@ from h2r_pipeline.defs.common import (
     H2RProfile,
     code_version,
     file_artifact_metadata,
-    image_metadata,
     markdown_preview,
+    picture_metadata,
     reuse_stored,
     video_batches,
 )
@@ -152,7 +152,7 @@ def tsm_model(
         **file_artifact_metadata([Path(checkpoint)] + ([curve] if curve else [])),
     }
     if curve:
-        meta["training_curve"] = image_metadata(curve)
+        meta["training_curve"] = picture_metadata(context, curve)
     return dg.Output(card, metadata=meta)
 
 
@@ -242,7 +242,7 @@ def action_accuracy(
             "videos_without_action_label": len(action_labels) - len(labelled),
             **file_artifact_metadata(cms)}
     for png in cms:
-        meta[png.stem] = image_metadata(png)
+        meta[png.stem] = picture_metadata(context, png)
     yield dg.Output(df, metadata=meta)
     yield dg.AssetCheckResult(check_name=HELD_OUT_CHECK, passed=not overlaps,
                               metadata={"overlaps": dg.MetadataValue.json(overlaps)})

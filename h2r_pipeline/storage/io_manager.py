@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 from h2r_pipeline.settings import DataPaths, data_root
 from h2r_pipeline.storage.atomic import atomic_write_text, publish_file, sha256_file, stage_file
 from h2r_pipeline.storage.catalog import Catalog, LineageRecord
+from h2r_pipeline.storage.column_schema import table_schema
 from h2r_pipeline.storage.names import UnsafeNameError, check_asset_name, check_partition_key
 
 UNPARTITIONED = "_all"
@@ -144,6 +145,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                 "path": dg.MetadataValue.path(str(path)),
                 "sha256": digest,
                 "dagster/row_count": len(obj),
+                "dagster/column_schema": table_schema(obj),
                 "duckdb_view": asset,
                 # True when the asset handed back the stored table (unchanged inputs) unwritten
                 "reused": not written,
