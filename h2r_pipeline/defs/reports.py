@@ -130,5 +130,5 @@ def rollout_metadata(context, executions: pd.DataFrame, out_dir) -> dict:
             total.append(len(g))
         png = visualization.write_png(visualization.outcome_bars(labels, ok, total),
                                       Path(out_dir) / "outcomes.png")
-        meta["outcomes"] = picture_metadata(context, png)
+        meta["outcome_bars"] = picture_metadata(context, png)
     return meta

@@ -281,7 +281,7 @@ def test_bad_arguments_raise_clear_errors():
         UR5eSuctionEnv(task="fly")
     with pytest.raises(ValueError, match="not a robot primitive"):
         UR5eSuctionEnv(command="push red block left")
-    with pytest.raises(ValueError, match="matches no command template"):
+    with pytest.raises(ValueError, match="unknown action word 'juggle'"):
         UR5eSuctionEnv(command="juggle the red block")
     with pytest.raises(ValueError, match="takes no goal"):
         UR5eSuctionEnv(task="reach", goal="yellow bowl")

@@ -78,9 +78,11 @@ def test_sensor_skips_folders_with_unsafe_names(tmp_path):
     for name in ("good-1", "bad name!", "ünï", "-lead"):
         (raw / name).mkdir(parents=True)
         (raw / name / "annotations.csv").write_text("video_id,file\n")
+        (raw / name / "READY").write_text("")  # complete folders: only the name can refuse them
     ready, skipped = discover_batches(H2RPaths(root=str(tmp_path)))
     assert ready == ["good-1"]
     assert sorted(skipped) == sorted(["bad name!", "ünï", "-lead"])
+    assert all(why.startswith("not a batch name") for why in skipped.values())
 
 
 def _materialise_batch_assets(root, batch, extra=(), instance=None):

@@ -171,7 +171,7 @@ def test_each_video_has_its_page_of_pictures(site, page):
 
 def test_rollouts_show_as_filmstrips_beside_counted_outcomes(site, page):
     page.goto(f"{site.url}/assets/command_execution?partition={BATCH}")
-    sync_api.expect(page.get_by_text("outcomes", exact=True).first).to_be_visible()
+    sync_api.expect(page.get_by_text("outcome_bars", exact=True).first).to_be_visible()
     sizes = _inline_pictures(page, 2)
     shot(page, "11_command_execution", page.locator("img[src*='/logs/h2r_pictures/']").first)
     assert len(sizes) >= 3, sizes  # two filmstrips and the outcome bars
