@@ -215,6 +215,8 @@ def action_accuracy(
     backbone = str(tsm_model.iloc[0]["backbone"])
     labelled = with_ground_truth(action_labels, annotations, "action").rename(
         columns={"gt_action": "true_action"})
+    # only the test splits are scored (a batch's train videos are never evaluated)
+    labelled = labelled[labelled["split"].isin(["test", "novel"])]
     labelled, overlaps = held_out_rows(labelled, annotations, tsm_model.iloc[0]["checkpoint"],
                                        "the TSM")
     for msg in overlaps:
@@ -238,8 +240,9 @@ def action_accuracy(
         aum.plot_confusion_matrix(cm, list(ACTION_NAMES), png)
         cms.append(png)
     df = pd.DataFrame(rows, columns=["backbone", "test_set", "description", "top1", "top5", "clips"])
-    meta = {"table": markdown_preview(df), "videos_with_action_label": len(labelled),
-            "videos_without_action_label": len(action_labels) - len(labelled),
+    # not evaluated: no action label, a train split, or left out by the held-out check
+    meta = {"table": markdown_preview(df), "videos_evaluated": len(labelled),
+            "videos_not_evaluated": len(action_labels) - len(labelled),
             **file_artifact_metadata(cms)}
     for png in cms:
         meta[png.stem] = picture_metadata(context, png)

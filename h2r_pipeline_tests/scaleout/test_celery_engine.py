@@ -55,4 +55,5 @@ def test_three_partition_runs_launched_at_once_on_celery_are_all_written(
     assert videos["n"].tolist() == [3, 3, 3]
     lineage = cat.query("SELECT partition, count(DISTINCT asset) AS n FROM lineage "
                         "WHERE kind = 'table' GROUP BY 1 ORDER BY 1")
-    assert lineage["n"].tolist() == [4, 4, 4]
+    # raw_videos, rejected_videos, annotations, downsampled_clips, keyframes
+    assert lineage["n"].tolist() == [5, 5, 5]

@@ -33,7 +33,8 @@ def rendered(tmp_path_factory):
     generate_batch(out, SynthConfig(n_videos=2, seed=3, size=(640, 480), fps=10, duration_s=3.0,
                                     renderer="tiny"))
     truth = pd.read_parquet(out / "frame_truth.parquet")
-    vid = "demo_0003_0001"
+    vid = pd.read_csv(out / "annotations.csv")["video_id"].iloc[1]  # ids are scoped to the batch
+    assert vid.endswith("demo_0003_0001"), vid
     cap = cv2.VideoCapture(str(out / f"{vid}.mp4"))
     frames = []
     while True:

@@ -84,8 +84,9 @@ def test_open_vocabulary_maps_kinds_to_plain_nouns():
 
 
 def test_open_nouns_are_phrases_the_captioner_keeps():
-    assert is_phrase("white pillow") and is_phrase("red block")
-    assert not is_phrase("white kimono") and not is_phrase("pillow")
+    # open vocabulary (issue 13): any 1-3 plain words, colour optional
+    assert is_phrase("white pillow") and is_phrase("red block") and is_phrase("pillow")
+    assert not is_phrase("big old white pillow") and not is_phrase("pillow into bowl")
     cmd = fuse_command({"pick": 1.0}, {"pickable": [("white pillow", 0.9)]})
     assert cmd.command == "pick white pillow up"
 
