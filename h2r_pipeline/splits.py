@@ -83,6 +83,8 @@ VIDEO_BATCHES: tuple[VideoBatch, ...] = (
     VideoBatch("sample_train", 9, "standard", "demo: trains the object namer and Video2Command"),
     VideoBatch("sample", 31, "standard", "demo: held out, every video in the test split"),
     VideoBatch("sample_novel", 33, "novel", "demo: held out, novel objects (test set 2)"),
+    VideoBatch("namer_crops", 11, "standard",
+               "trains the pretrained namer's catalogue head (data/models/pretrained_namer_quick)"),
 )
 
 

@@ -711,9 +711,14 @@ def command_bleu(
                                   if len(commands) else commands, annotations, "command")
     evaluated = evaluated[evaluated["split"].isin(list(BLEU_SPLITS))].reset_index(drop=True)
     overlaps: list[str] = []
-    for model, card in (("the TSM", tsm_model), ("the object namer", object_namer_model),
-                        ("Video2Command", video2command_model)):
-        evaluated, found = held_out_rows(evaluated, annotations, card.iloc[0]["checkpoint"], model)
+    namer_file = (DEFAULT_HEAD if config.namer.namer == "pretrained"  # the namer that ran
+                  else object_namer_model.iloc[0]["checkpoint"])
+    for model, checkpoint in (("the TSM", tsm_model.iloc[0]["checkpoint"]),
+                              ("the object namer", namer_file),
+                              ("Video2Command", video2command_model.iloc[0]["checkpoint"])):
+        if config.namer.namer == "llava" and model == "the object namer":
+            continue  # the user's own LLaVA weights: nothing of this project trained them
+        evaluated, found = held_out_rows(evaluated, annotations, checkpoint, model)
         overlaps += found
     for msg in overlaps:
         context.log.error(f"command_bleu leaves out: {msg}")

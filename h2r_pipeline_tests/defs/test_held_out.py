@@ -37,3 +37,18 @@ def test_a_model_trained_in_a_run_is_checked_from_its_trained_on_file(tmp_path):
     assert kept["video_id"].tolist() == ["c"]
     assert overlaps == ["batch 'ev2' is rendered with generator seed 1, like 'tr' that trained "
                         "the namer (the same scenes) (1 videos)"]
+
+
+def test_the_pretrained_namer_head_names_the_scenes_it_was_fitted_on():
+    """The default namer's committed head was fitted on a batch rendered with seed 11: a batch
+    rendered again with that seed is not held out from it, the demo's batches are."""
+    from h2r_pipeline.video_understanding.pretrained_namer import DEFAULT_HEAD
+
+    assert splits.read_trained_on(DEFAULT_HEAD)["batches"]["namer_crops"]["seeds"] == [
+        splits.video_batch("namer_crops").seed]
+    raw = _videos([("lab", "a", "test", 11), ("sample", "b", "test",
+                                              splits.video_batch("sample").seed)])
+    kept, overlaps = held_out_rows(raw, raw, DEFAULT_HEAD, "the object namer")
+    assert kept["video_id"].tolist() == ["b"]
+    assert overlaps == ["batch 'lab' is rendered with generator seed 11, like 'namer_crops' "
+                        "that trained the object namer (the same scenes) (1 videos)"]
