@@ -45,9 +45,10 @@ SUMMARY_QUERIES: list[tuple[str, str]] = [
         "WHERE style = 'sentence' ORDER BY split DESC, method",
     ),
     (
-        "Policy success rate by threshold (Table 7, %)",
-        "PIVOT (SELECT algorithm, action, threshold_cm, round(100 * success_rate) AS success "
-        "FROM policy_evaluation) ON threshold_cm USING first(success) ORDER BY algorithm, action",
+        "Policy success held for 10 steps, by threshold (Table 7, %; trained_with: what ran)",
+        "PIVOT (SELECT algorithm, trained_with, action, threshold_cm, "
+        "round(100 * success_rate) AS success FROM policy_evaluation) ON threshold_cm "
+        "USING first(success) ORDER BY algorithm, action",
     ),
     (
         "Commands executed in simulation",
