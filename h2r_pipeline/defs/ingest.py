@@ -82,11 +82,33 @@ def ingest_batch(context: dg.AssetExecutionContext, paths: H2RPaths):
         context.log.warning(f"rejected {row.file or row.video_id}: {row.reason} ({row.detail})")
     context.log.info(f"batch {batch}: {len(accepted)} accepted ({len(labels)} with labels), "
                      f"{ingest.rejection_summary(rejected)}")
-    reasons = rejected["reason"].value_counts().to_dict() if len(rejected) else {}
-    outputs = {
+    outputs = _outputs(accepted, rejected, labels)
+    if "rejected_videos" in selected:
+        yield outputs["rejected_videos"]
+    if accepted.empty:
+        raise _nothing_accepted(batch, batch_dir, rejected)
+    for name in ("raw_videos", "annotations"):
+        if name in selected:
+            yield outputs[name]
+    if "raw_videos" in selected:
+        yield from _checks(accepted)
+
+
+OUTPUTS = ("raw_videos", "rejected_videos", "annotations")
+
+
+def _reason_counts(rejected: pd.DataFrame) -> dict[str, int]:
+    counts = rejected["reason"].value_counts().to_dict() if len(rejected) else {}
+    return {str(k): int(v) for k, v in counts.items()}
+
+
+def _outputs(accepted: pd.DataFrame, rejected: pd.DataFrame,
+             labels: pd.DataFrame) -> dict[str, dg.Output]:
+    """The three tables of a scanned batch, each with its readable metadata."""
+    return {
         "rejected_videos": dg.Output(rejected, output_name="rejected_videos", metadata={
             "rejected": len(rejected),
-            "reasons": dg.MetadataValue.json({str(k): int(v) for k, v in reasons.items()}),
+            "reasons": dg.MetadataValue.json(_reason_counts(rejected)),
             "preview": markdown_preview(rejected),
         }),
         "raw_videos": dg.Output(accepted, output_name="raw_videos", metadata={
@@ -104,22 +126,14 @@ def ingest_batch(context: dg.AssetExecutionContext, paths: H2RPaths):
             "preview": markdown_preview(labels),
         }),
     }
-    if "rejected_videos" in selected:
-        yield outputs["rejected_videos"]
-    if accepted.empty:
-        raise dg.Failure(
-            f"batch {batch!r}: no video was accepted from {batch_dir} "
-            f"({ingest.rejection_summary(rejected)}); see rejected_videos for each file's reason",
-            metadata={"reasons": dg.MetadataValue.json(
-                {str(k): int(v) for k, v in reasons.items()})})
-    for name in ("raw_videos", "annotations"):
-        if name in selected:
-            yield outputs[name]
-    if "raw_videos" in selected:
-        yield from _checks(accepted)
 
 
-OUTPUTS = ("raw_videos", "rejected_videos", "annotations")
+def _nothing_accepted(batch: str, batch_dir, rejected: pd.DataFrame) -> dg.Failure:
+    """The failure of a batch in which no video was accepted, naming the rejection counts."""
+    return dg.Failure(
+        f"batch {batch!r}: no video was accepted from {batch_dir} "
+        f"({ingest.rejection_summary(rejected)}); see rejected_videos for each file's reason",
+        metadata={"reasons": dg.MetadataValue.json(_reason_counts(rejected))})
 
 
 def _checks(accepted: pd.DataFrame):
