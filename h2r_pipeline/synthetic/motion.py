@@ -239,79 +239,105 @@ def _clear_to(probe: Probe, pose: HandPose, body: int, direction, want: float,
     return pose
 
 
+@dataclass
+class _Draws:
+    """The random phase durations and path bulges of one hand script, all from one generator."""
+
+    rng: np.random.Generator
+
+    def dur(self, name: str) -> float:
+        return PHASE_S[name] * float(self.rng.uniform(0.75, 1.3))
+
+    def bulge(self, scale: float = 0.04) -> np.ndarray:
+        return self.rng.normal(0.0, scale, 3) * np.array([1.0, 1.0, 0.5]) + np.array([0, 0, scale])
+
+
 def plan(task: Task, rng: np.random.Generator, probe: Probe) -> Script:
     """The hand script of ``task.action`` (nominal times; stretch it to the video length)."""
-
-    def dur(name: str) -> float:
-        return PHASE_S[name] * float(rng.uniform(0.75, 1.3))
-
-    def bulge(scale: float = 0.04) -> np.ndarray:
-        return rng.normal(0.0, scale, 3) * np.array([1.0, 1.0, 0.5]) + np.array([0, 0, scale])
-
-    obj, action = task.obj, task.action
-    yaw = _yaw_towards(task.start, obj.pos) + float(rng.uniform(-0.15, 0.15))
+    draws = _Draws(rng)
+    yaw = _yaw_towards(task.start, task.obj.pos) + float(rng.uniform(-0.15, 0.15))
     pitch = float(rng.uniform(0.0, 0.12))
     start = HandPose(np.asarray(task.start, float), yaw, pitch, 0.0, 0.0)
     end = HandPose(np.asarray(task.end, float), yaw, pitch, 0.0, 0.0)
-    s = Script(start)
+    if task.action in ("push_left", "push_right"):
+        return _plan_push(task, draws, probe, start, end)
+    if task.action == "reach":
+        return _plan_reach(task, draws, probe, Script(start), end, yaw, pitch)
+    grasp = grasp_pose(task.obj, yaw, pitch)
+    if task.action == "pretend_pick":
+        return _plan_pretend_pick(task, draws, probe, Script(start), end, grasp, yaw)
+    return _plan_grasped(task, draws, Script(start), end, grasp)
 
-    if action in ("push_left", "push_right"):
-        d = np.asarray(task.push_dir, float)
-        roll = math.pi / 2 if action == "push_left" else -math.pi / 2
-        # palm normal is the hand's +y (push_left, roll +90) or -y (push_right, roll -90)
-        y_axis = d if action == "push_left" else -d
-        push_yaw = math.atan2(-y_axis[0], y_axis[1])  # forward = y_axis rotated by -90 deg
-        ext = obj.extent_along(d)
-        pre = HandPose(np.r_[np.asarray(obj.pos[:2]) - d[:2] * (ext + 0.04), 0.05],
-                       push_yaw, 0.0, roll, 0.15)
-        contact = _clear_to(probe, pre, obj.body, d, 0.001)
-        start = replace(start, yaw=push_yaw, roll=roll)
-        s = Script(start)
-        s.go(pre.moved((0, 0, 0.06)), dur("approach"), bulge())
-        s.go(pre, dur("descend"))
-        s.go(contact, dur("touch")).attach()
-        s.go(contact.moved(d * task.push_len), dur("push"))
-        s.detach()
-        s.go(s.pose.moved(-d * 0.03 + np.array([0, 0, 0.04]), closure=0.1), dur("rise"))
-        s.go(replace(end, yaw=push_yaw, roll=roll), dur("withdraw"), bulge())
-        return s
 
-    if action == "reach":
-        c = 0.25
-        pose = HandPose(np.r_[np.asarray(obj.pos[:2]) - _unit(yaw)[:2] * fingertip_reach(c),
-                              obj.top + fingertip_drop(c) + 0.02], yaw, pitch, 0.0, c)
-        touch = _clear_to(probe, pose, obj.body, (0, 0, -1), 0.001)
-        s.go(touch.moved((0, 0, 0.05), closure=0.1), dur("approach"), bulge())
-        s.go(touch, dur("touch"))
-        s.wait(dur("hold"))
-        s.go(touch.moved((0, 0, 0.04), closure=0.1), dur("rise"))
+def _plan_push(task: Task, draws: _Draws, probe: Probe, start: HandPose,
+               end: HandPose) -> Script:
+    """Push left/right: the palm faces the push direction, touches the object and slides it."""
+    obj, dur, bulge = task.obj, draws.dur, draws.bulge
+    d = np.asarray(task.push_dir, float)
+    roll = math.pi / 2 if task.action == "push_left" else -math.pi / 2
+    # palm normal is the hand's +y (push_left, roll +90) or -y (push_right, roll -90)
+    y_axis = d if task.action == "push_left" else -d
+    push_yaw = math.atan2(-y_axis[0], y_axis[1])  # forward = y_axis rotated by -90 deg
+    ext = obj.extent_along(d)
+    pre = HandPose(np.r_[np.asarray(obj.pos[:2]) - d[:2] * (ext + 0.04), 0.05],
+                   push_yaw, 0.0, roll, 0.15)
+    contact = _clear_to(probe, pre, obj.body, d, 0.001)
+    s = Script(replace(start, yaw=push_yaw, roll=roll))
+    s.go(pre.moved((0, 0, 0.06)), dur("approach"), bulge())
+    s.go(pre, dur("descend"))
+    s.go(contact, dur("touch")).attach()
+    s.go(contact.moved(d * task.push_len), dur("push"))
+    s.detach()
+    s.go(s.pose.moved(-d * 0.03 + np.array([0, 0, 0.04]), closure=0.1), dur("rise"))
+    s.go(replace(end, yaw=push_yaw, roll=roll), dur("withdraw"), bulge())
+    return s
+
+
+def _plan_reach(task: Task, draws: _Draws, probe: Probe, s: Script, end: HandPose,
+                yaw: float, pitch: float) -> Script:
+    """Reach: the fingertips come down onto the object's top, rest there and withdraw."""
+    obj, dur, bulge = task.obj, draws.dur, draws.bulge
+    c = 0.25
+    pose = HandPose(np.r_[np.asarray(obj.pos[:2]) - _unit(yaw)[:2] * fingertip_reach(c),
+                          obj.top + fingertip_drop(c) + 0.02], yaw, pitch, 0.0, c)
+    touch = _clear_to(probe, pose, obj.body, (0, 0, -1), 0.001)
+    s.go(touch.moved((0, 0, 0.05), closure=0.1), dur("approach"), bulge())
+    s.go(touch, dur("touch"))
+    s.wait(dur("hold"))
+    s.go(touch.moved((0, 0, 0.04), closure=0.1), dur("rise"))
+    s.go(end, dur("withdraw"), bulge())
+    return s
+
+
+def _plan_pretend_pick(task: Task, draws: _Draws, probe: Probe, s: Script, end: HandPose,
+                       grasp: HandPose, yaw: float) -> Script:
+    """Pretend pick: the grasp and lift are made beside the object, never touching it."""
+    obj, dur, bulge, rng = task.obj, draws.dur, draws.bulge, draws.rng
+    fwd = _unit(yaw)
+    side = np.array([-fwd[1], fwd[0], 0.0]) * (1.0 if rng.random() < 0.5 else -1.0)
+    near = grasp.moved(side * (obj.extent_along(side) + 0.055), closure=0.0)
+    # step sideways until neither the open nor the closing hand comes near the object
+    for _ in range(12):
+        gaps = [probe(replace(near, closure=c), obj.body) for c in (0.0, 0.1, 0.5, 0.9)]
+        if all(g is None or g > 0.012 for g in gaps):
+            break
+        near = near.moved(side * 0.01)
+    near = replace(near, closure=0.9)
+    s.go(near.moved((0, 0, 0.06), closure=0.0), dur("approach"), bulge())
+    s.go(replace(near, closure=0.1), dur("descend"))
+    s.go(near, dur("close"))
+    s.go(near.moved((0, 0, task.lift)), dur("lift"))
+    s.wait(dur("hold"))
+    if rng.random() < 0.5:
         s.go(end, dur("withdraw"), bulge())
-        return s
+    return s
 
-    grasp = grasp_pose(obj, yaw, pitch)
+
+def _plan_grasped(task: Task, draws: _Draws, s: Script, end: HandPose,
+                  grasp: HandPose) -> Script:
+    """Every other action grasps the object first, then lifts, puts back or carries it."""
+    obj, dur, bulge, action = task.obj, draws.dur, draws.bulge, task.action
     above = grasp.moved((0, 0, 0.06), closure=0.0)
-
-    if action == "pretend_pick":
-        fwd = _unit(yaw)
-        side = np.array([-fwd[1], fwd[0], 0.0]) * (1.0 if rng.random() < 0.5 else -1.0)
-        near = grasp.moved(side * (obj.extent_along(side) + 0.055), closure=0.0)
-        # step sideways until neither the open nor the closing hand comes near the object
-        for _ in range(12):
-            gaps = [probe(replace(near, closure=c), obj.body) for c in (0.0, 0.1, 0.5, 0.9)]
-            if all(g is None or g > 0.012 for g in gaps):
-                break
-            near = near.moved(side * 0.01)
-        near = replace(near, closure=0.9)
-        s.go(near.moved((0, 0, 0.06), closure=0.0), dur("approach"), bulge())
-        s.go(replace(near, closure=0.1), dur("descend"))
-        s.go(near, dur("close"))
-        s.go(near.moved((0, 0, task.lift)), dur("lift"))
-        s.wait(dur("hold"))
-        if rng.random() < 0.5:
-            s.go(end, dur("withdraw"), bulge())
-        return s
-
-    # everything else grasps the object first
     s.go(above, dur("approach"), bulge())
     s.go(replace(grasp, closure=grasp.closure * 0.4), dur("descend"))
     s.go(grasp, dur("close")).attach()
