@@ -80,7 +80,7 @@ def load_models(namer: str, head: Path | None = None):
     """(TSM model, its TrainConfig, namer) for the chain."""
     import torch
 
-    from h2r_pipeline.video_understanding.action_understanding import load_tsm
+    from h2r_pipeline.video_understanding.tsm_inference import load_tsm
     from h2r_pipeline.video_understanding.object_naming import AttributeNamer
 
     torch.set_num_threads(1)
@@ -98,7 +98,7 @@ def load_models(namer: str, head: Path | None = None):
 def action_probabilities(model, config, frames: list[np.ndarray]) -> np.ndarray:
     import torch
 
-    from h2r_pipeline.video_understanding.action_understanding import clip_input
+    from h2r_pipeline.video_understanding.tsm_inference import clip_input
 
     rgb = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames]
     with torch.no_grad():

@@ -26,11 +26,14 @@ import cv2
 import numpy as np
 import torch
 
-from h2r_pipeline.video_understanding import action_understanding as aum
+from h2r_pipeline.video_understanding.clip_dataset import ClipDataset, FrameCache
+from h2r_pipeline.video_understanding.clip_records import ClipRecord
 from h2r_pipeline.video_understanding.tsm import set_segments
+from h2r_pipeline.video_understanding.tsm_config import TrainConfig, build_model
+from h2r_pipeline.video_understanding.tsm_training import make_optimiser
 
 
-def write_clips(root: Path, n: int, n_frames: int = 22, size=(160, 120)) -> list[aum.ClipRecord]:
+def write_clips(root: Path, n: int, n_frames: int = 22, size=(160, 120)) -> list[ClipRecord]:
     """``n`` clips of a textured scene with a moving block, as JPEG folders."""
     rng = np.random.default_rng(0)
     w, h = size
@@ -48,17 +51,17 @@ def write_clips(root: Path, n: int, n_frames: int = 22, size=(160, 120)) -> list
             p = folder / f"{i:06d}.jpg"
             cv2.imwrite(str(p), img)
             paths.append(str(p))
-        records.append(aum.ClipRecord(f"clip{c:03d}", paths, c % 10, "train"))
+        records.append(ClipRecord(f"clip{c:03d}", paths, c % 10, "train"))
     return records
 
 
 def read_seconds(records, modality: str, cached: bool, epochs: int = 2) -> float:
     """Median seconds per clip over the last epoch of ``epochs`` (the first fills a cache)."""
-    cfg = aum.TrainConfig.profile("quick")
-    cache = aum.FrameCache(2**31) if cached else None
-    ds = aum.ClipDataset(records, cfg.n_segments, cfg.size, train=True, modality=modality,
-                         min_crop_area=cfg.min_crop_area, max_aspect_jitter=cfg.max_aspect_jitter,
-                         colour_jitter=cfg.colour_jitter, cache=cache)
+    cfg = TrainConfig.profile("quick")
+    cache = FrameCache(2**31) if cached else None
+    ds = ClipDataset(records, cfg.n_segments, cfg.size, train=True, modality=modality,
+                     min_crop_area=cfg.min_crop_area, max_aspect_jitter=cfg.max_aspect_jitter,
+                     colour_jitter=cfg.colour_jitter, cache=cache)
     per_clip = []
     for epoch in range(epochs):
         ds.set_epoch(epoch)
@@ -72,11 +75,11 @@ def read_seconds(records, modality: str, cached: bool, epochs: int = 2) -> float
 
 def step_seconds(shape: tuple[int, int], rounds: int) -> float:
     """Median seconds of one quick-profile training step at (segments, size)."""
-    cfg = aum.TrainConfig.profile("quick")
+    cfg = TrainConfig.profile("quick")
     torch.manual_seed(0)
-    model = aum.build_model(cfg).to(memory_format=torch.channels_last)
+    model = build_model(cfg).to(memory_format=torch.channels_last)
     set_segments(model, shape[0])
-    opt = aum.make_optimiser(model, cfg)
+    opt = make_optimiser(model, cfg)
     x = torch.randn(cfg.batch_size * shape[0], 3, shape[1], shape[1]).contiguous(
         memory_format=torch.channels_last)
     y = torch.randint(0, 10, (cfg.batch_size,))
@@ -107,7 +110,7 @@ def main() -> None:
     cv2.setNumThreads(1)
     print(f"torch {torch.__version__}, {args.threads} threads, load average "
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())}")
-    cfg = aum.TrainConfig.profile("quick")
+    cfg = TrainConfig.profile("quick")
     with tempfile.TemporaryDirectory() as tmp:
         records = write_clips(Path(tmp), args.clips)
         reads: dict[tuple[str, bool], list[float]] = {}

@@ -88,7 +88,7 @@ class ChainModels:
         machine shared with other jobs a second OpenMP thread spins and runs ~10x slower."""
         import torch
 
-        from h2r_pipeline.video_understanding import action_understanding as aum
+        from h2r_pipeline.video_understanding import tsm_config as aum
         from h2r_pipeline.video_understanding.object_naming import AttributeNamer
 
         torch.manual_seed(seed)
@@ -137,7 +137,7 @@ def tsm_probabilities(models: ChainModels, frames: ioum.LazyFrames) -> np.ndarra
     on CPU as ``predict``; only the sampled frames are decoded."""
     import torch
 
-    from h2r_pipeline.video_understanding import action_understanding as aum
+    from h2r_pipeline.video_understanding import tsm_inference as aum
 
     cfg = models.tsm_config
     rgb = _RGBFrames(frames)

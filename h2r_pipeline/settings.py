@@ -105,3 +105,89 @@ def default_profile() -> str:
     if p not in PROFILES:
         raise ValueError(f"H2R_PROFILE={p!r}: expected one of {', '.join(PROFILES)}")
     return p
+
+
+# --------------------------------------------------------------------------------------------
+# TSM run profiles (the Action Understanding Module's training runs)
+
+
+@dataclass(frozen=True)
+class TSMProfile:
+    """The TSM training settings a run profile sets; every other ``TrainConfig`` field keeps its
+    default. Defaults are the paper's reference recipe (the same as ``TrainConfig``'s)."""
+
+    backbone: str = "resnet50"
+    """torchvision ResNet depth (Table 3 compares resnet34/50/101)."""
+    n_segments: int = 8
+    """Frames per clip T (the paper samples 8)."""
+    size: int = 224
+    """Square input side in pixels."""
+    epochs: int = 50
+    """Training epochs."""
+    batch_size: int = 64
+    """Clips per optimiser step."""
+    optimizer: str = "sgd"
+    """``sgd`` (the reference recipe) or ``adamw``."""
+    base_lr: float = 0.01
+    """Learning rate for a batch of 64 clips, scaled linearly to ``batch_size``."""
+    weight_decay: float = 1e-4
+    """Weight decay on conv and linear weights."""
+    schedule: str = "step"
+    """``step`` (decay at ``lr_steps``) or ``cosine`` (to 0 over the run)."""
+    lr_steps: tuple[int, ...] = (20, 40)
+    """Epochs at which the step schedule decays the learning rate."""
+    warmup_epochs: float = 0.0
+    """Linear warm-up from 0, in epochs."""
+    dropout: float = 0.5
+    """Dropout before the classifier."""
+    min_crop_area: float = 0.6
+    """Smallest training crop, as a fraction of the frame area."""
+    max_aspect_jitter: float = 4 / 3
+    """Largest aspect-ratio change of a training crop."""
+    colour_jitter: float = 0.3
+    """Brightness, contrast and saturation jitter strength."""
+    zero_init_residual: bool = False
+    """Zero-initialise the last BN of each residual branch (training from scratch)."""
+    modality: str = "rgb"
+    """Network input: ``rgb`` (the paper), ``gray_diff`` or ``rgb_diff``."""
+    coarse_epochs: int = 0
+    """Leading epochs trained at ``coarse_shape`` (coarse-to-fine; 0: none)."""
+    coarse_shape: tuple[int, int] = (4, 80)
+    """(segments, size) of the coarse epochs."""
+    test_clips: int = 1
+    """Test clips per video."""
+    three_crop: bool = False
+    """Three crops per test clip (the paper's "3 crops")."""
+    num_threads: int | None = 2
+    """CPU threads for torch (None: torch's default)."""
+    num_workers: int = 0
+    """DataLoader worker processes."""
+    channels_last: bool = True
+    """Channels-last memory format (faster convolutions on CPU)."""
+    bf16: bool = False
+    """bfloat16 autocast of the forward pass."""
+
+
+#: The TSM settings of each run profile (``PROFILES``); ``TrainConfig.profile`` reads them.
+TSM_PROFILES: dict[str, TSMProfile] = {
+    # tests: a tiny network that trains in seconds
+    "smoke": TSMProfile(backbone="resnet18", n_segments=4, size=32, epochs=1, batch_size=4,
+                        base_lr=0.05, schedule="cosine", num_threads=1, channels_last=False),
+    # from scratch on a 2-core CPU (no ImageNet weights here), deviating from the reference
+    # recipe where measurements said so: the gray_diff input (on RGB frames every recipe tried
+    # stayed at chance for the first 4-9 epochs; with gray_diff the same run reached 59%
+    # validation top-1 after 7 epochs on 320 clips), AdamW (SGD at lr 0.006-0.02 per 8 clips
+    # stayed at chance or diverged), bf16 autocast (2x faster on AMX CPUs), lighter crops,
+    # dropout 0.2; 4 of the 14 epochs coarse (4 frames of 80 px: half the time of a full
+    # epoch), 2 threads (22-23 min measured on 2 cores)
+    "quick": TSMProfile(backbone="resnet18", n_segments=8, size=112, epochs=14, batch_size=8,
+                        optimizer="adamw", base_lr=0.008, weight_decay=0.01, schedule="cosine",
+                        warmup_epochs=1.0, dropout=0.2, min_crop_area=0.85,
+                        max_aspect_jitter=1.15, colour_jitter=0.2, num_threads=2, bf16=True,
+                        modality="gray_diff", zero_init_residual=True, coarse_epochs=4,
+                        coarse_shape=(4, 80)),
+    # the paper's settings on a GPU: ResNet-50 8 x 224, SGD, step schedule, 8 clips x 3 crops
+    "paper": TSMProfile(backbone="resnet50", n_segments=8, size=224, epochs=50, batch_size=64,
+                        base_lr=0.01, schedule="step", lr_steps=(20, 40), test_clips=8,
+                        three_crop=True, num_threads=None, num_workers=4),
+}

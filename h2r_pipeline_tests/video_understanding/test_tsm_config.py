@@ -1,0 +1,48 @@
+"""Tests of the TSM run configuration (tsm_config.py) and its profiles (settings.TSM_PROFILES)."""
+
+from __future__ import annotations
+
+from dataclasses import fields, replace
+
+import pytest
+
+from h2r_pipeline.settings import PROFILES, TSM_PROFILES, TSMProfile
+from h2r_pipeline.video_understanding.tsm_config import TrainConfig
+
+
+def test_profiles_follow_the_issue_and_scale_lr_with_the_batch():
+    quick = TrainConfig.profile("quick")
+    assert (quick.backbone, quick.size, quick.n_segments) == ("resnet18", 112, 8)
+    paper = TrainConfig.profile("paper")
+    assert (paper.backbone, paper.size, paper.n_segments) == ("resnet50", 224, 8)
+    assert paper.lr == pytest.approx(0.01) and paper.lr_steps == (20, 40) and paper.epochs == 50
+    assert (paper.weight_decay, paper.dropout, paper.clip_grad) == (1e-4, 0.5, 20.0)
+    assert (paper.optimizer, paper.momentum, paper.bf16) == ("sgd", 0.9, False)
+    assert replace(paper, batch_size=16).lr == pytest.approx(0.0025)
+    assert TrainConfig.profile("paper", backbone="resnet101").backbone == "resnet101"
+    with pytest.raises(ValueError, match="unknown profile"):
+        TrainConfig.profile("huge")
+    with pytest.raises(ValueError, match="schedule"):
+        TrainConfig(schedule="linear")
+    assert TrainConfig.from_dict(quick.to_dict()) == quick
+
+
+def test_an_epochs_override_keeps_the_profiles_share_of_coarse_epochs():
+    assert TrainConfig.profile("quick").coarse_epochs == 4
+    assert TrainConfig.profile("quick", epochs=2).coarse_epochs == 1  # the demo's short run
+    assert TrainConfig.profile("quick", epochs=1).coarse_epochs == 0
+    assert TrainConfig.profile("quick", epochs=28).coarse_epochs == 8
+    assert TrainConfig.profile("quick", epochs=5, coarse_epochs=0).coarse_epochs == 0
+    assert TrainConfig.profile("paper", epochs=3).coarse_epochs == 0
+
+
+def test_profile_registry_names_every_run_profile_and_defaults_to_the_reference_recipe():
+    assert tuple(TSM_PROFILES) == PROFILES
+    reference = TrainConfig()
+    for f in fields(TSMProfile):  # a profile leaves unset fields at the reference recipe
+        assert getattr(TSMProfile(), f.name) == getattr(reference, f.name), f.name
+    for name, prof in TSM_PROFILES.items():
+        config = TrainConfig.profile(name)
+        assert all(getattr(config, f.name) == getattr(prof, f.name) for f in fields(TSMProfile))
+    with pytest.raises(Exception, match="frozen|cannot assign"):
+        TSM_PROFILES["quick"].epochs = 3  # type: ignore[misc]
