@@ -80,8 +80,8 @@ def load_models(namer: str, head: Path | None = None):
     """(TSM model, its TrainConfig, namer) for the chain."""
     import torch
 
-    from h2r_pipeline.video_understanding.tsm_inference import load_tsm
     from h2r_pipeline.video_understanding.object_naming import AttributeNamer
+    from h2r_pipeline.video_understanding.tsm_inference import load_tsm
 
     torch.set_num_threads(1)
     model, meta = load_tsm(TSM, device="cpu")
