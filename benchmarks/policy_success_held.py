@@ -12,8 +12,9 @@ import time
 
 import torch
 
-from h2r_pipeline import splits
-from h2r_pipeline.robot_imitation import evaluation, training
+from h2r_pipeline import model_store, splits
+from h2r_pipeline.robot_imitation import evaluation
+from h2r_pipeline.robot_imitation.policy import load_policy
 
 
 def main() -> None:
@@ -30,12 +31,12 @@ def main() -> None:
     tables = []
     for action in args.actions:
         t0 = time.time()
-        d = training.committed_policy_dir(action, root=args.policies)
-        policy = training.load_policy(d)
+        d = model_store.committed_policy_dir(action, root=args.policies)
+        policy = load_policy(d)
         table = evaluation.evaluate_policy_thresholds(
             policy, evaluation.evaluation_env_factory(action), n_episodes=args.episodes,
             seed=args.seed, action=action)
-        table["trained_with"] = training.trained_with(policy.meta)
+        table["trained_with"] = model_store.trained_with(policy.meta)
         tables.append(table)
         print(table[["action", "threshold_cm", "success_rate", "wilson_low",
                      "single_step_success_rate", "mean_episode_length"]].to_string(index=False),

@@ -21,8 +21,12 @@ import time
 from dataclasses import fields, replace
 from pathlib import Path
 
+from h2r_pipeline import model_store
 from h2r_pipeline.robot_imitation import evaluation as E
-from h2r_pipeline.robot_imitation import training as T
+from h2r_pipeline.robot_imitation import rl_configs, training
+from h2r_pipeline.robot_imitation.policy import load_policy
+from h2r_pipeline.robot_imitation.training_curve import read_curve
+from h2r_pipeline.settings import N_OBJECTS
 
 BAR = {"reach": 0.95, "pick": 0.90, "move": 0.90, "put": 0.90}
 BUDGET_S = {"reach": 20 * 60, "pick": 2 * 3600, "move": 2 * 3600, "put": 2 * 3600}
@@ -31,7 +35,7 @@ BUDGET_S = {"reach": 20 * 60, "pick": 2 * 3600, "move": 2 * 3600, "put": 2 * 360
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--action", default="reach", choices=list(BAR))
-    ap.add_argument("--algorithm", default="td3", choices=list(T.ALGORITHMS))
+    ap.add_argument("--algorithm", default="td3", choices=list(rl_configs.ALGORITHMS))
     ap.add_argument("--config", default="fast", help="TD3 configuration: paper, authors, fast")
     ap.add_argument("--stages", default="2000,10000,30000", help="cumulative training steps")
     ap.add_argument("--episodes", type=int, default=100)
@@ -51,20 +55,20 @@ def main() -> None:
         evaluate_and_commit(args)
         return
 
-    config = (T.default_config(args.algorithm, args.config) if args.algorithm == "td3"
-              else T.default_config(args.algorithm))
+    config = (rl_configs.default_config(args.algorithm, args.config) if args.algorithm == "td3"
+              else rl_configs.default_config(args.algorithm))
     config = with_overrides(config, args.set)
     out = Path(args.out)
     stages = [int(s) for s in args.stages.split(",")]
     rows = []
     table = None
     for steps in stages:
-        res = T.train_policy(args.action, args.algorithm, config, out, seed=args.seed,
+        res = training.train_policy(args.action, args.algorithm, config, out, seed=args.seed,
                              total_steps=steps,
                              progress=lambda d: print("  progress", json.dumps(d), flush=True))
         meta = json.loads((res.policy_path / "policy.json").read_text())
         t0 = time.perf_counter()
-        policy = T.load_policy(res.policy_path)
+        policy = load_policy(res.policy_path)
         table, episodes = E.evaluate_policy_thresholds(
             policy, E.evaluation_env_factory(args.action), n_episodes=args.episodes,
             seed=args.eval_seed, return_episodes=True)
@@ -99,13 +103,13 @@ def main() -> None:
         dest.mkdir(parents=True, exist_ok=True)
         for name in ("actor.pt", "policy.json"):
             shutil.copyfile(res.policy_path / name, dest / name)
-        curve = T.read_curve(res.curve_path)
+        curve = read_curve(res.curve_path)
         E.plot_training_curves({args.algorithm: curve}, dest / "training_curve.png",
                                title=f"{args.action} ({args.config})")
         command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
-        T.write_manifest(dest, command=command, evaluation=table,
+        model_store.write_manifest(dest, command=command, evaluation=table,
                          extra={"stages": rows, "eval_seed": args.eval_seed,
-                                "eval_episodes": args.episodes, "n_objects": 19,
+                                "eval_episodes": args.episodes, "n_objects": N_OBJECTS,
                                 "machine": f"{os.cpu_count()} CPUs, shared; load in stages"})
         print(f"committed policy to {dest}")
 
@@ -140,7 +144,7 @@ def failure_summary(episodes) -> dict:
 def evaluate_and_commit(args: argparse.Namespace) -> None:
     """Evaluate a trained policy on ``--episodes`` seeded episodes and optionally commit it."""
     src = Path(args.evaluate_policy)
-    policy = T.load_policy(src)
+    policy = load_policy(src)
     t0 = time.perf_counter()
     table, episodes = E.evaluate_policy_thresholds(
         policy, E.evaluation_env_factory(args.action), n_episodes=args.episodes,
@@ -155,13 +159,13 @@ def evaluate_and_commit(args: argparse.Namespace) -> None:
     for name in ("actor.pt", "policy.json"):
         shutil.copyfile(src / name, dest / name)
     if (src / "curve.csv").exists():
-        E.plot_training_curves({policy.algorithm: T.read_curve(src / "curve.csv")},
+        E.plot_training_curves({policy.algorithm: read_curve(src / "curve.csv")},
                                dest / "training_curve.png", title=f"{args.action}")
-    T.write_manifest(dest, command=args.made_by or "unknown", evaluation=table,
+    model_store.write_manifest(dest, command=args.made_by or "unknown", evaluation=table,
                      extra={"evaluation_command": "python " + " ".join(
                          shlex.quote(a) for a in sys.argv),
                             "eval_seed": args.eval_seed, "eval_episodes": args.episodes,
-                            "n_objects": 19, "success_definition": (
+                            "n_objects": N_OBJECTS, "success_definition": (
                                 "all sub-goals done (reach: cup touches the target; others: "
                                 "target held by suction) and task error <= threshold"),
                             "machine": f"{os.cpu_count()} CPUs shared with other jobs"})

@@ -1,9 +1,15 @@
-"""Committed models: copy a trained model from the warehouse into ``data/models/<name>_<profile>/``.
+"""The one store of committed models and policies: where they live and their manifests.
 
-The ``tsm_model``, ``object_namer_model`` and ``video2command_model`` assets reuse a committed
-``model.pt`` instead of training, so a fresh clone can run the demo in minutes. A manifest beside
-each file records how it was made (command, seeds, data, wall-clock, evaluation) so it can be
-reproduced and audited.
+* Vision models: the ``tsm_model``, ``object_namer_model`` and ``video2command_model`` assets
+  reuse a committed ``data/models/<name>_<profile>/model.pt`` instead of training, so a fresh
+  clone can run the demo in minutes; ``export_model`` copies a trained one there.
+* Robot policies: ``data/policies/<action>/`` (TD3) and ``data/policies/<algorithm>/<action>/``
+  (baselines) hold ``actor.pt`` + ``policy.json`` (``robot_imitation.policy``);
+  ``committed_policy_dir`` finds one, ``write_manifest`` describes it, and ``trained_with``,
+  ``rl_updates`` and ``policy_training_seeds`` read what trained it from its ``policy.json``.
+
+A manifest beside each model or policy records how it was made (command, seeds, data,
+wall-clock, evaluation) so it can be reproduced and audited. This module imports no torch.
 """
 
 from __future__ import annotations
@@ -13,11 +19,19 @@ import platform
 import shutil
 import time
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from h2r_pipeline.settings import DataPaths
-from h2r_pipeline.storage.atomic import atomic_write_bytes, sha256_file
+from h2r_pipeline.splits import policy_trained_on
+from h2r_pipeline.storage.atomic import (
+    atomic_path,
+    atomic_write_bytes,
+    atomic_write_text,
+    sha256_file,
+)
 
 #: asset name -> folder prefix under data/models/
 MODEL_ASSETS = {"tsm_model": "tsm", "object_namer_model": "namer",
@@ -53,9 +67,8 @@ def export_model(paths: DataPaths, asset: str, card: pd.Series, command: str,
             "train_clips": extra.get("train_clips"), "val_clips": extra.get("val_clips"),
             "train_seconds": extra.get("train_seconds")})
     else:
-        tmp = target.with_name(".tmp-" + target.name)
-        shutil.copyfile(source, tmp)
-        tmp.replace(target)
+        with atomic_path(target) as tmp:
+            shutil.copyfile(source, tmp)
     manifest = {
         "asset": asset,
         "file": target.name,
@@ -69,3 +82,96 @@ def export_model(paths: DataPaths, asset: str, card: pd.Series, command: str,
     }
     atomic_write_bytes(dest / "manifest.json", json.dumps(manifest, indent=2, default=str).encode())
     return target
+
+
+# ---------------------------------------------------------------------------------------------
+# robot policies (data/policies/<action>/ with a manifest)
+# ---------------------------------------------------------------------------------------------
+def committed_policy_dir(action: str, algorithm: str = "td3",
+                         root: str | Path | None = None) -> Path | None:
+    """The committed policy folder for a primitive (``<policies>/<action>``, TD3; baselines in
+    ``<policies>/<algorithm>/<action>``), or None when none is committed."""
+    base = Path(root) if root is not None else DataPaths.default().policies
+    d = base / action if algorithm == "td3" else base / algorithm / action
+    return d if (d / "policy.json").exists() and (d / "actor.pt").exists() else None
+
+
+def write_manifest(policy_dir: str | Path, *, command: str, evaluation: Any,
+                   extra: dict[str, Any] | None = None) -> Path:
+    """Write ``manifest.json`` beside a committed policy: the command that made it, its seed,
+    steps, wall-clock and CPU time, and the evaluation table (a DataFrame or list of rows)."""
+    d = Path(policy_dir)
+    meta = json.loads((d / "policy.json").read_text())
+    rows = evaluation.to_dict("records") if hasattr(evaluation, "to_dict") else list(evaluation)
+    doc = {"command": command, "action": meta.get("action"), "algorithm": meta.get("algorithm"),
+           "config": meta.get("config", {}).get("name"), "seed": meta.get("seed"),
+           "steps": meta.get("steps"), "episodes": meta.get("episodes"),
+           "wall_clock_s": meta.get("seconds"), "cpu_s": meta.get("cpu_seconds"),
+           "sha256": meta.get("sha256"), "actor_bytes": (d / "actor.pt").stat().st_size,
+           "evaluation": rows, **(extra or {})}
+    out = d / "manifest.json"
+    atomic_write_text(out, json.dumps(doc, indent=2, default=json_default))
+    return out
+
+
+def _k(n: int) -> str:
+    return f"{n // 1000}k" if n >= 1000 and n % 1000 == 0 else str(n)
+
+
+def rl_updates(meta: dict[str, Any]) -> int:
+    """Gradient updates the RL algorithm itself ran: recorded as ``rl_updates``; for older
+    off-policy policies derived from SB3's rule (one ``train`` call every ``train_freq`` steps
+    once past ``learning_starts``, ``gradient_steps`` updates each)."""
+    if "rl_updates" in meta:
+        return int(meta["rl_updates"])
+    cfg, steps = meta.get("config", {}), int(meta.get("steps", 0))
+    if "learning_starts" not in cfg:
+        raise ValueError("policy meta records neither rl_updates nor learning_starts")
+    after = max(0, steps - int(cfg["learning_starts"]))
+    return after // int(cfg.get("train_freq", 1)) * int(cfg.get("gradient_steps", 1))
+
+
+def policy_training_seeds(meta: dict[str, Any]) -> dict[str, list[int]]:
+    """The seed ranges that trained a policy: its recorded ``trained_on``, else (policies
+    exported before it was recorded) derived from its config and seed."""
+    if "trained_on" in meta:
+        return {k: list(v) for k, v in meta["trained_on"].items()}
+    return policy_trained_on(meta.get("config", {}), int(meta.get("seed", 0)))
+
+
+def trained_with(meta: dict[str, Any]) -> str:
+    """What ran, phase by phase, e.g. ``bc (20k updates) + td3 (0 updates)``: behaviour
+    cloning, DAgger refits and the RL algorithm's own gradient updates (for TD3/DDPG the
+    actor moves on every ``policy_delay``-th update after the critic warm-up)."""
+    cfg, algorithm = meta.get("config", {}), str(meta.get("algorithm", "unknown"))
+    parts = []
+    if int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0):
+        parts.append(f"bc ({_k(int(cfg['bc_updates']))} updates)")
+    rounds = int(cfg.get("dagger_rounds", 0) or 0)
+    if parts and rounds:
+        parts.append(f"dagger ({rounds} rounds, {_k(rounds * int(cfg['bc_refit_updates']))} "
+                     "updates)")
+    n = rl_updates(meta)
+    if algorithm in ("td3", "ddpg") and n:
+        frozen = int(cfg.get("critic_warmup_updates", 0) or 0) if parts else 0
+        delay = int(cfg.get("policy_delay", 1)) if algorithm == "td3" else 1
+        actor = sum(1 for u in range(frozen + 1, n + 1) if u % delay == 0)
+        bc = f", +bc weight {cfg['bc_weight']:g}" if parts and cfg.get("bc_weight") else ""
+        parts.append(f"{algorithm} ({_k(n)} updates, {_k(actor)} actor{bc})")
+    else:
+        parts.append(f"{algorithm} ({_k(n)} updates)")
+    return " + ".join(parts)
+
+
+def json_default(o: Any) -> Any:
+    """JSON for numpy scalars and arrays and paths (policy.json, manifests)."""
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+

@@ -92,7 +92,7 @@ def _policy_check(asset, partitions_def) -> dg.AssetChecksDefinition:
                     description="The policy loads (weights match policy.json's sha256), has the "
                     "card's sha256, and the card's fields are filled.")
     def check(card: pd.DataFrame) -> dg.AssetCheckResult:
-        from h2r_pipeline.robot_imitation import training  # torch: lazy
+        from h2r_pipeline.robot_imitation.policy import load_policy  # torch: lazy
 
         problems = []
         for row in card.to_dict("records"):
@@ -101,7 +101,7 @@ def _policy_check(asset, partitions_def) -> dg.AssetChecksDefinition:
             if empty:
                 problems.append(f"empty fields: {', '.join(empty)}")
             try:
-                if training.load_policy(row["policy_path"]).sha256 != row["policy_sha256"]:
+                if load_policy(row["policy_path"]).sha256 != row["policy_sha256"]:
                     problems.append(f"{row['policy_path']}: sha256 differs from the card's")
             except Exception as e:  # noqa: BLE001 - any load failure is the finding
                 problems.append(f"{row.get('policy_path')}: does not load: {e}")

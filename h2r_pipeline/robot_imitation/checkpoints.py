@@ -1,4 +1,10 @@
-"""Mid-phase checkpoints of the phases before TD3 proper: demonstrations and behaviour cloning.
+"""Checkpoints of a training run: TD3-phase step checkpoints, and mid-phase checkpoints of the
+phases before TD3 proper (demonstrations and behaviour cloning).
+
+A step checkpoint (``save_checkpoint``) is one complete folder ``<run>/checkpoints/step_N/``
+(SB3 model, replay buffer where it fits, normaliser, TD3+BC labels, curve, ``TrainState``)
+published by renaming it into place and then pointing ``latest.json`` at it; a killed run
+resumes from ``latest_checkpoint`` with its step count.
 
 Training a primitive (``training.train_policy``) runs three phases: planner demonstrations
 (hundreds of episodes), behaviour cloning of the actor (thousands of updates), then TD3 steps.
@@ -16,17 +22,32 @@ minibatches.
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import shutil
+import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.vec_env import VecEnv
 
-from h2r_pipeline.storage.atomic import atomic_torch_save
+from h2r_pipeline.robot_imitation.env_factory import normalizer_state
+from h2r_pipeline.robot_imitation.rl_configs import AnyConfig
+from h2r_pipeline.robot_imitation.training_curve import write_curve
+from h2r_pipeline.storage.atomic import (
+    TMP_PREFIX,
+    atomic_torch_save,
+    atomic_write_text,
+    remove_stale_temporaries,
+)
 
 #: how many checkpoints a phase gets over its length (at most; the clock may add more)
 SAVES_PER_PHASE = 10
@@ -77,6 +98,75 @@ class PhaseStore:
 
 
 # ---------------------------------------------------------------------------------------------
+# step checkpoints of the TD3 phase (and of the baselines)
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class TrainState:
+    """What a resumed run needs besides the SB3 model: counts, clock and curve."""
+
+    steps: int = 0
+    episodes: int = 0
+    seconds: float = 0.0
+    #: CPU seconds of this process (the machine is shared: wall-clock alone misleads)
+    cpu_seconds: float = 0.0
+    demo_transitions: int = 0
+    bc_done: bool = False
+    #: TD3/DDPG: actor updates stay off until this many gradient updates (critic warm-up)
+    actor_frozen_until: int = 0
+
+
+def _checkpoint_root(out_dir: Path) -> Path:
+    """``<run>/checkpoints``."""
+    return out_dir / "checkpoints"
+
+
+def latest_checkpoint(out_dir: str | Path) -> Path | None:
+    """The folder of the newest complete checkpoint under ``out_dir``, or None."""
+    pointer = _checkpoint_root(Path(out_dir)) / "latest.json"
+    if not pointer.exists():
+        return None
+    name = json.loads(pointer.read_text())["checkpoint"]
+    path = _checkpoint_root(Path(out_dir)) / name
+    return path if (path / "state.json").exists() else None
+
+
+def save_checkpoint(out_dir: Path, model: BaseAlgorithm, venv: VecEnv, state: TrainState,
+                    curve: list[dict[str, Any]], config: AnyConfig, keep: int = 2) -> Path:
+    """Write a complete checkpoint folder atomically, then point ``latest.json`` at it."""
+    root = _checkpoint_root(out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(root, recursive=False)  # a killed writer's half-written folder
+    name = f"step_{state.steps:010d}"
+    # the folder is written under a hidden temporary name and renamed into place whole
+    # (storage/atomic.py publishes files; a folder of several writers' files needs a rename)
+    tmp = Path(tempfile.mkdtemp(dir=root, prefix=f"{TMP_PREFIX}{name}-"))
+    try:
+        model.save(tmp / "model.zip")
+        if isinstance(model, OffPolicyAlgorithm) and model.replay_buffer is not None:
+            mb = model.replay_buffer.observations.nbytes * 2 / 2 ** 20
+            if mb <= config.replay_buffer_checkpoint_mb:
+                model.save_replay_buffer(tmp / "replay_buffer.pkl")
+        (tmp / "normalizer.json").write_text(json.dumps(normalizer_state(venv)))
+        if getattr(model, "bc_obs", None) is not None:
+            np.savez_compressed(tmp / "bc_data.npz", obs=model.bc_obs.cpu().numpy(),
+                                actions=model.bc_actions.cpu().numpy())
+        write_curve(tmp / "curve.csv", curve)
+        (tmp / "state.json").write_text(json.dumps(asdict(state)))
+        final = root / name
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    atomic_write_text(root / "latest.json", json.dumps({"checkpoint": name, "steps": state.steps}))
+    old = sorted(d for d in root.glob("step_*") if d.is_dir() and d.name != name)
+    for d in old[:max(0, len(old) - (keep - 1))]:
+        shutil.rmtree(d, ignore_errors=True)
+    return final
+
+
+# ---------------------------------------------------------------------------------------------
 # demonstrations
 # ---------------------------------------------------------------------------------------------
 Collect = Callable[[int, int, np.random.Generator], list[dict[str, np.ndarray]]]
@@ -111,7 +201,7 @@ def resumable_demonstrations(store: PhaseStore, n_episodes: int, noise_seed: int
 # behaviour cloning
 # ---------------------------------------------------------------------------------------------
 class BCProgress:
-    """Saves and restores a behaviour-cloning loop (``training.behaviour_clone``) mid-way."""
+    """Saves and restores a behaviour-cloning loop (``demonstrations.behaviour_clone``) mid-way."""
 
     PHASE = "behaviour_cloning"
 

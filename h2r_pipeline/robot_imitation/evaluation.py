@@ -26,14 +26,19 @@ Rows look like Table 7 (success per threshold) and carry what Figs. 13-14 plot.
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 import pandas as pd
+
+from h2r_pipeline.settings import N_OBJECTS
+from h2r_pipeline.storage.atomic import atomic_write_bytes
 
 TABLE_COLUMNS: tuple[str, ...] = (
     "algorithm", "action", "threshold_cm", "success_rate", "wilson_low", "wilson_high",
@@ -216,7 +221,7 @@ def evaluate_policy_thresholds(policy: ActsOnObservations, make_env: Callable[[]
     return (table, episodes) if return_episodes else table
 
 
-def evaluation_env_factory(action: str, n_objects: int = 19, tau_d: float = 0.01,
+def evaluation_env_factory(action: str, n_objects: int = N_OBJECTS, tau_d: float = 0.01,
                            hold_steps: int = SUCCESS_HOLD_STEPS,
                            **env_kwargs: Any) -> Callable[[], gym.Env]:
     """A ``make_env`` for ``evaluate_policy_thresholds``: the paper's env at the strictest tau,
@@ -224,7 +229,7 @@ def evaluation_env_factory(action: str, n_objects: int = 19, tau_d: float = 0.01
     from dataclasses import replace
 
     from h2r_pipeline.robot_imitation.env import EnvConfig
-    from h2r_pipeline.robot_imitation.training import make_env
+    from h2r_pipeline.robot_imitation.env_factory import make_env
 
     config = replace(env_kwargs.pop("config", None) or EnvConfig(), success_hold_steps=hold_steps)
 
@@ -232,6 +237,73 @@ def evaluation_env_factory(action: str, n_objects: int = 19, tau_d: float = 0.01
         return make_env(action, n_objects=n_objects, tau_d=tau_d, config=config, **env_kwargs)
 
     return _make
+
+
+@dataclass
+class PolicyEvaluation:
+    """Table 7 over several policies: the rows, per-policy episode returns, refused policies."""
+
+    #: ``TABLE_COLUMNS`` + ``trained_with`` + ``seeds``, one row per (policy, threshold)
+    table: pd.DataFrame
+    #: "<algorithm> <action>" -> discounted return of each episode (Fig. 13's boxes)
+    returns: dict[str, list[float]]
+    #: "<algorithm> <action>" -> the training seeds the evaluation scenes overlap (not evaluated)
+    refused: dict[str, Any]
+
+
+def evaluate_policy_cards(cards: pd.DataFrame, n_episodes: int, seed: int,
+                          n_objects: int = N_OBJECTS,
+                          log: Callable[[str], None] = lambda _msg: None,
+                          error: Callable[[str], None] = lambda _msg: None) -> PolicyEvaluation:
+    """Evaluate every policy of ``cards`` (rows with action, algorithm, policy_path,
+    policy_sha256) on scenes ``seed .. seed + n_episodes - 1``; a policy whose training seeds
+    overlap those scenes (``splits.seed_overlaps``) is refused, not evaluated."""
+    from h2r_pipeline.model_store import policy_training_seeds, trained_with
+    from h2r_pipeline.robot_imitation.policy import load_policy
+    from h2r_pipeline.splits import seed_overlaps
+
+    tables, returns, refused = [], {}, {}
+    for card in cards.itertuples():
+        name = f"{card.algorithm} {card.action}"
+        policy = load_policy(card.policy_path)
+        overlap = seed_overlaps((seed, seed + n_episodes), policy_training_seeds(policy.meta))
+        if overlap:
+            refused[name] = overlap
+            error(f"{card.algorithm}/{card.action}: not evaluated: {overlap}")
+            continue
+        table, episodes = evaluate_policy_thresholds(
+            policy, evaluation_env_factory(card.action, n_objects=n_objects),
+            n_episodes=n_episodes, seed=seed, algorithm=card.algorithm, action=card.action,
+            checkpoint_sha256=card.policy_sha256, return_episodes=True)
+        table["trained_with"] = trained_with(policy.meta)
+        table["seeds"] = f"{seed}..{seed + n_episodes - 1}"
+        tables.append(table)
+        returns[name] = list(episodes["discounted_return"])
+        at2 = table[table["threshold_cm"] == 2.0]["success_rate"].iloc[0]
+        log(f"{card.algorithm}/{card.action}: success at 2 cm {at2:.2f} over {n_episodes} episodes")
+    df = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(
+        columns=[*TABLE_COLUMNS, "trained_with", "seeds"])
+    return PolicyEvaluation(df, returns, refused)
+
+
+def table_7(table: pd.DataFrame) -> pd.DataFrame:
+    """Success rate per threshold (columns) for each algorithm and action, like Table 7."""
+    if not len(table):
+        return table
+    return table.pivot_table(index=["algorithm", "trained_with", "action", "episodes"],
+                             columns="threshold_cm", values="success_rate").reset_index()
+
+
+def evaluation_figures(result: PolicyEvaluation, out_dir: Path) -> dict[str, Path]:
+    """The success-rate bars and return box plots of an evaluation (none when every policy
+    was refused)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if not len(result.table):
+        return {}
+    return {"success_rates": plot_success_rates(result.table, out_dir / "success_rates.png",
+                                                "success rate per threshold"),
+            "returns_boxplot": plot_return_boxplots(result.returns,
+                                                    out_dir / "returns_boxplot.png")}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -247,11 +319,7 @@ def _pyplot():
 
 
 def _save(fig: Any, path: str | Path) -> Path:
-    from h2r_pipeline.robot_imitation.training import atomic_write_bytes
-
     out = Path(path)
-    import io
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     atomic_write_bytes(out, buf.getvalue())

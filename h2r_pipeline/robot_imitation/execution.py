@@ -12,17 +12,18 @@ instead, and the result says so. Every command gets one of ``OUTCOMES``; only
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from h2r_pipeline import vocabulary
 from h2r_pipeline.robot_imitation.grounding import GroundingError, ground_command
+from h2r_pipeline.settings import N_OBJECTS
+from h2r_pipeline.storage.atomic import atomic_path
 
 NOT_A_PRIMITIVE = "not a robot primitive"
 #: what became of a command, with its meaning (shown in the user guide)
@@ -48,27 +49,19 @@ def _write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
 
     if not frames:
         raise ValueError(f"{path}: no frames to write")
-    path.parent.mkdir(parents=True, exist_ok=True)
     h, w = frames[0].shape[:2]
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".mp4")
-    os.close(fd)
-    try:
-        writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    with atomic_path(path) as tmp:  # keeps the .mp4 suffix OpenCV reads the format from
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
         if not writer.isOpened():
             raise RuntimeError(f"{path}: OpenCV cannot open an mp4v writer")
         for f in frames:
             writer.write(cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2BGR))
         writer.release()
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 
 def execute_command(command: str, policy_for_primitive: PolicyLookup, seed: int = 0,
-                    record_video_path: str | Path | None = None, *, n_objects: int = 19,
+                    record_video_path: str | Path | None = None, *, n_objects: int = N_OBJECTS,
                     tau_d: float = 0.02, max_steps: int = 100, strict: bool = True,
                     video_size: tuple[int, int] = (320, 240), video_fps: int = 20
                     ) -> dict[str, Any]:
@@ -109,8 +102,8 @@ def execute_command(command: str, policy_for_primitive: PolicyLookup, seed: int 
         for g in (grounded.object, grounded.target) if g is not None))
 
     from h2r_pipeline.robot_imitation.env import EnvConfig
+    from h2r_pipeline.robot_imitation.env_factory import make_env
     from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
-    from h2r_pipeline.robot_imitation.training import make_env
 
     record = record_video_path is not None
     env_kwargs: dict[str, Any] = {"command": grounded.command, "tau_d": tau_d,
@@ -148,3 +141,47 @@ def execute_command(command: str, policy_for_primitive: PolicyLookup, seed: int 
             "final_error": float(info["final_distance"]), "steps": steps, "used": used,
             "reason": info["termination_reason"], "video": None if video is None else str(video),
             "placed_target": info.get("target"), "placed_place": info.get("place")}
+
+
+EXECUTION_COLUMNS = ["video_id", "command", "outcome", "primitive", "grounded_command",
+                     "grounding", "used", "success", "final_error", "steps", "reason",
+                     "rollout_video", "ground_truth", "matches_ground_truth"]
+
+
+def execute_batch(commands: pd.DataFrame, policy_for_primitive: PolicyLookup,
+                  truth: dict[str, str], out_dir: Path, *, seed: int, n_objects: int = N_OBJECTS,
+                  videos: int = 3, log: Callable[[str], None] = lambda _msg: None
+                  ) -> tuple[pd.DataFrame, list[Path]]:
+    """Run each (video_id, command) row of ``commands`` in its own scene (seeds ``seed``,
+    ``seed + 1`` ... in video-id order), keeping rollout videos of the first ``videos`` into
+    ``out_dir``. ``truth`` (video id -> labelled command) only scores: ``matches_ground_truth``
+    says whether the command executed is the labelled one. Returns the ``EXECUTION_COLUMNS``
+    table and the videos written."""
+    rows, written = [], []
+    for i, c in enumerate(commands.sort_values("video_id").itertuples()):
+        video = out_dir / f"{c.video_id}.mp4" if len(written) < videos else None
+        res = execute_command(c.command, policy_for_primitive, seed=seed + i,
+                              record_video_path=video, n_objects=n_objects, strict=False)
+        if res.get("video"):
+            written.append(Path(res["video"]))
+        gt = truth.get(c.video_id) or None
+        rows.append({"video_id": c.video_id, "command": c.command, "outcome": res["outcome"],
+                     "primitive": res["primitive"], "grounded_command": res["grounded_command"],
+                     "grounding": res["grounding"], "used": res["used"],
+                     "success": bool(res["success"]), "final_error": res["final_error"],
+                     "steps": res["steps"], "reason": res["reason"],
+                     "rollout_video": res.get("video"), "ground_truth": gt,
+                     "matches_ground_truth": None if gt is None else c.command == gt})
+        log(f"{c.video_id}: {c.command!r} -> {res['outcome']} ({res['reason']})")
+    return pd.DataFrame(rows, columns=EXECUTION_COLUMNS), written
+
+
+def execution_summary(table: pd.DataFrame) -> dict[str, Any]:
+    """Commands, success rate over all of them, outcome counts and ground-truth matches."""
+    scored = table.dropna(subset=["matches_ground_truth"])
+    return {"commands": len(table),
+            "success_rate": float(table["success"].mean()) if len(table) else float("nan"),
+            "outcomes": {k: int((table["outcome"] == k).sum()) for k in OUTCOMES},
+            "labelled_commands": len(scored),
+            "matching_ground_truth": int(scored["matches_ground_truth"].sum()) if len(scored)
+            else 0}

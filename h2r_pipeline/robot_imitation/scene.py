@@ -21,6 +21,7 @@ import numpy as np
 import pybullet as p
 
 from h2r_pipeline import shapes, vocabulary
+from h2r_pipeline.settings import N_OBJECTS
 from h2r_pipeline.vocabulary import Category
 
 #: Where unused pool bodies wait (x offset of the parking grid, m).
@@ -41,7 +42,7 @@ class SceneConfig:
     #: table-top height in the base frame (m)
     table_height: float = 0.0
     #: objects in a scene (the paper: 19 sampled from the training set)
-    n_objects: int = 19
+    n_objects: int = N_OBJECTS
     #: how many of them are placeables; None: a fifth of the scene, at least 1
     n_placeable: int | None = None
     #: which catalogue set objects come from ("standard" for training, "novel" for zero-shot)

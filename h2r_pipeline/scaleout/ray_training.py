@@ -24,6 +24,7 @@ from h2r_pipeline.defs.common import (
     robot_actions,
 )
 from h2r_pipeline.scaleout.rl_job import SEEDS_FILE, TrainingRequest
+from h2r_pipeline.settings import N_OBJECTS
 
 
 def source_version(*module_names: str) -> str:
@@ -39,8 +40,11 @@ def source_version(*module_names: str) -> str:
     return h.hexdigest()[:12]
 
 
-RL_JOB_VERSION = source_version("h2r_pipeline.scaleout.rl_job",
-                                "h2r_pipeline.robot_imitation.training")
+RL_JOB_VERSION = source_version(
+    "h2r_pipeline.scaleout.rl_job", "h2r_pipeline.robot_imitation.training",
+    "h2r_pipeline.robot_imitation.rl_configs", "h2r_pipeline.robot_imitation.paper_td3",
+    "h2r_pipeline.robot_imitation.demonstrations", "h2r_pipeline.robot_imitation.env_factory",
+    "h2r_pipeline.robot_imitation.checkpoints", "h2r_pipeline.robot_imitation.policy")
 
 
 class RayTrainingCluster(dg.ConfigurableResource):
@@ -72,14 +76,14 @@ class RayTrainingParams(dg.Config):
     """What to train: algorithm and configuration, steps, seeds, env and evaluation."""
 
     algorithm: str = "td3"
-    #: named configuration of ``training.default_config`` ("paper": Table 4)
+    #: named configuration of ``rl_configs.default_config`` ("paper": Table 4)
     config_name: str = "paper"
     #: JSON object of configuration field overrides, e.g. '{"net_arch": [64, 64]}'
     config_overrides_json: str = "{}"
     #: training steps per seed (0: the run profile's steps for the primitive)
     total_steps: int = 0
     seeds: list[int] = [0]
-    n_objects: int = 19
+    n_objects: int = N_OBJECTS
     #: episode length (0: the env's default)
     max_steps: int = 0
     eval_episodes: int = 10
@@ -88,7 +92,7 @@ class RayTrainingParams(dg.Config):
 def build_request(params: RayTrainingParams, cluster: RayTrainingCluster, action: str,
                   profile: str, out_dir: Path) -> TrainingRequest:
     """The ``TrainingRequest`` sent to the Ray job as Pipes extras."""
-    from h2r_pipeline.robot_imitation.training import profile_steps
+    from h2r_pipeline.robot_imitation.rl_configs import profile_steps
 
     try:
         overrides = json.loads(params.config_overrides_json or "{}")

@@ -20,6 +20,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from h2r_pipeline.settings import N_OBJECTS
 from h2r_pipeline.splits import RL_SEED_SELECTION
 
 SEEDS_FILE = "seeds.json"
@@ -34,7 +35,7 @@ class TrainingRequest:
     #: folder under the shared data root where every seed writes ``seed_<k>/``
     out_dir: str
     algorithm: str = "td3"
-    #: named configuration of ``training.default_config`` ("paper": Table 4)
+    #: named configuration of ``rl_configs.default_config`` ("paper": Table 4)
     config_name: str = "paper"
     #: field overrides of that configuration (lists become tuples)
     config_overrides: dict[str, Any] = field(default_factory=dict)
@@ -75,7 +76,7 @@ class TrainingRequest:
 
 def build_config(request: TrainingRequest, device: str = "cpu"):
     """The algorithm's named configuration with the request's overrides and the device."""
-    from h2r_pipeline.robot_imitation.training import default_config
+    from h2r_pipeline.robot_imitation.rl_configs import default_config
 
     cfg = default_config(request.algorithm, request.config_name)
     names = {f.name for f in fields(cfg)}
@@ -100,14 +101,14 @@ def evaluate(policy_path: str | Path, action: str, env_kwargs: dict[str, Any], e
              seed: int) -> dict[str, float]:
     """Load a saved policy and roll it out ``episodes`` times in the env (seeds seed, seed+1...)."""
     from h2r_pipeline.robot_imitation.evaluation import evaluation_env_factory, rollout_episodes
-    from h2r_pipeline.robot_imitation.training import load_policy
+    from h2r_pipeline.robot_imitation.policy import load_policy
 
     policy = load_policy(policy_path)
     tau_cm = evaluation_threshold_cm(env_kwargs)
     kw = dict(env_kwargs)
     kw.pop("tau_d", None)
     # success as Table 7 counts it: held for the authors' 10 steps within tau
-    make = evaluation_env_factory(action, n_objects=int(kw.pop("n_objects", 19)),
+    make = evaluation_env_factory(action, n_objects=int(kw.pop("n_objects", N_OBJECTS)),
                                   tau_d=tau_cm / 100.0, **kw)
     rows = rollout_episodes(policy, make, episodes, seed, thresholds_cm=(tau_cm,))
     return {

@@ -6,15 +6,16 @@ import pandas as pd
 
 from h2r_pipeline.defs import robot
 from h2r_pipeline.defs.common import H2RPaths, H2RProfile
-from h2r_pipeline.robot_imitation import training
+from h2r_pipeline.model_store import committed_policy_dir
+from h2r_pipeline.robot_imitation.policy import load_policy
 
 
 def _cards() -> pd.DataFrame:
     rows = []
     for action in ("pick", "move"):
-        d = training.committed_policy_dir(action)
+        d = committed_policy_dir(action)
         rows.append({"action": action, "algorithm": "td3", "policy_path": str(d),
-                     "policy_sha256": training.load_policy(d).sha256})
+                     "policy_sha256": load_policy(d).sha256})
     return pd.DataFrame(rows, columns=robot.POLICY_COLUMNS)
 
 

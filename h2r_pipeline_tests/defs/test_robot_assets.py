@@ -39,7 +39,7 @@ def trained(tmp_path_factory):
 
 
 def test_td3_policy_card_points_at_a_loadable_policy(trained):
-    from h2r_pipeline.robot_imitation.training import load_policy
+    from h2r_pipeline.robot_imitation.policy import load_policy
 
     root, _, _ = trained
     card = pd.read_parquet(partition_file(root / "warehouse", "td3_policies", "reach"))

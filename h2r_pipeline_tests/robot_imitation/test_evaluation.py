@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 from h2r_pipeline.robot_imitation import evaluation as E
+from h2r_pipeline.robot_imitation.env_factory import make_env
 from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
-from h2r_pipeline.robot_imitation.training import make_env
 
 
 def test_wilson_interval_matches_known_values():

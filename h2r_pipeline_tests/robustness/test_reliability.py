@@ -415,9 +415,9 @@ SMALL_ENV = {"n_objects": 19, "max_steps": 40}
 def _rl_config():
     from dataclasses import replace
 
-    from h2r_pipeline.robot_imitation import training as T
+    from h2r_pipeline.robot_imitation.rl_configs import default_config
 
-    return replace(T.default_config("td3"), net_arch=(16, 16), checkpoint_every=40,
+    return replace(default_config("td3"), net_arch=(16, 16), checkpoint_every=40,
                    log_every=50, learning_starts=50, buffer_size=2_000, batch_size=16,
                    demo_episodes=4, demo_noise=0.1, bc_updates=40, critic_warmup_updates=10,
                    checkpoint_seconds=0.0)
@@ -448,10 +448,10 @@ def _killed_run(out, phase, nth):
     import subprocess
     import sys
 
-    from h2r_pipeline.robot_imitation import training as T
+    from h2r_pipeline.robot_imitation.rl_configs import config_to_dict
 
     proc = subprocess.run(
-        [sys.executable, str(TRAIN_KILLED), str(out), json.dumps(T.config_to_dict(_rl_config())),
+        [sys.executable, str(TRAIN_KILLED), str(out), json.dumps(config_to_dict(_rl_config())),
          phase, str(nth)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == -9, f"not killed (exit {proc.returncode}):\n{proc.stderr[-3000:]}"
 
@@ -496,10 +496,10 @@ def test_training_killed_in_a_pre_td3_phase_resumes_mid_phase_and_matches(
 def test_training_killed_in_the_td3_phase_resumes_from_its_step_checkpoint(tmp_path):
     import json
 
-    from h2r_pipeline.robot_imitation import training as T
+    from h2r_pipeline.robot_imitation.checkpoints import latest_checkpoint
 
     _killed_run(tmp_path, "td3", 1)
-    ckpt = T.latest_checkpoint(tmp_path)
+    ckpt = latest_checkpoint(tmp_path)
     assert ckpt is not None
     at_kill = json.loads((ckpt / "state.json").read_text())["steps"]
     assert 0 < at_kill < 120  # a short run checkpoints before its end (4 per run at least)
@@ -508,13 +508,12 @@ def test_training_killed_in_the_td3_phase_resumes_from_its_step_checkpoint(tmp_p
 
 
 def test_td3_policies_trains_the_smoke_configuration_under_the_smoke_profile():
-    from h2r_pipeline.defs.robot import _training_config
-    from h2r_pipeline.robot_imitation import training as T
+    from h2r_pipeline.robot_imitation import rl_configs as T
 
-    config, name = _training_config(T, "smoke", "td3", "fast")
+    config, name = T.asset_config("smoke", "td3", "fast")
     assert name == "smoke" and config == T.profile_config("smoke", "td3")
     assert config.demo_episodes <= 3 and config.bc_updates <= 200
-    config, name = _training_config(T, "quick", "td3", "fast")
+    config, name = T.asset_config("quick", "td3", "fast")
     assert name == "fast" and config == T.TD3Config.fast()
 
 

@@ -13,6 +13,7 @@ import sys
 
 from h2r_pipeline.robot_imitation import checkpoints
 from h2r_pipeline.robot_imitation import training as T
+from h2r_pipeline.robot_imitation.rl_configs import config_from_dict
 
 SMALL_ENV = {"n_objects": 19, "max_steps": 40}
 
@@ -31,11 +32,11 @@ def main(out: str, config_json: str, phase: str, nth: int) -> None:
         return wrapped
 
     if phase == "td3":
-        T._save_checkpoint = kill_after(T._save_checkpoint, lambda *a: True)
+        checkpoints.save_checkpoint = kill_after(checkpoints.save_checkpoint, lambda *a: True)
     else:
         checkpoints.PhaseStore.save = kill_after(checkpoints.PhaseStore.save,
                                                  lambda store, name, state: name == phase)
-    config = T.config_from_dict(json.loads(config_json))
+    config = config_from_dict(json.loads(config_json))
     T.train_policy("reach", "td3", config, out, seed=0, total_steps=120, env_kwargs=SMALL_ENV)
     print("finished without being killed", flush=True)
 

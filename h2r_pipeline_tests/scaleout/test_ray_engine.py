@@ -74,7 +74,7 @@ def test_policy_trained_through_pipes_on_ray_is_saved_and_evaluates_in_the_env(
         tmp_path, ray_ports, scaleout_instance):
     import dagster as dg
 
-    from h2r_pipeline.robot_imitation.training import load_policy
+    from h2r_pipeline.robot_imitation.policy import load_policy
     from h2r_pipeline.scaleout.rl_job import evaluate
 
     root = tmp_path / "data"

@@ -11,11 +11,10 @@ Run ``python h2r_pipeline/robot_imitation/robots/make_urdf.py`` after changing t
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 from h2r_pipeline.robot_imitation import robot as ur
+from h2r_pipeline.storage.atomic import atomic_write_text
 
 OUT = Path(__file__).resolve().parent / "ur5e.urdf"
 
@@ -154,12 +153,8 @@ def build_urdf() -> str:
 
 
 def write_urdf(path: Path = OUT) -> Path:
-    """Write the URDF atomically (temp file in the same folder, then rename)."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".urdf.tmp")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(build_urdf())
-    os.replace(tmp, path)
-    return path
+    """Write the URDF atomically (``storage.atomic``: temp file beside it, then rename)."""
+    return atomic_write_text(path, build_urdf())
 
 
 if __name__ == "__main__":

@@ -14,15 +14,17 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.logger import Logger
 
-from h2r_pipeline.robot_imitation import training as T
+from h2r_pipeline.robot_imitation.env_factory import build_vec_env
+from h2r_pipeline.robot_imitation.paper_td3 import build_model
+from h2r_pipeline.robot_imitation.rl_configs import default_config
 
 
 def _model():
-    cfg = replace(T.default_config("td3"), net_arch=(8, 8), batch_size=4, buffer_size=64,
+    cfg = replace(default_config("td3"), net_arch=(8, 8), batch_size=4, buffer_size=64,
                   learning_starts=0, policy_delay=1, target_noise=0.0, bc_weight=3.0,
                   bc_alpha=2.5, tau=0.1, gamma=0.9, normalize=False)
-    venv = T._build_vec_env("reach", "td3", cfg, 0, {"n_objects": 1}, None)
-    return T._build_model("td3", cfg, venv, 0), venv
+    venv = build_vec_env("reach", "td3", cfg, 0, {"n_objects": 1}, None)
+    return build_model("td3", cfg, venv, 0), venv
 
 
 def test_one_td3_bc_update_equals_the_formula():

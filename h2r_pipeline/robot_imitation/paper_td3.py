@@ -1,0 +1,183 @@
+"""TD3 as the paper trains it (Sec. 3.3, Eqs. 9-11, Table 4), and DDPG beside it.
+
+Both are stable-baselines3's algorithms with the paper's options added:
+
+* separate actor and critic learning rates (Table 4: 4e-4 both; the authors' DDPG 1e-4 / 1e-3);
+* uniform random actions for ``random_steps`` steps, apart from ``learning_starts``;
+* an actor frozen for ``critic_warmup_updates`` updates after a behaviour-cloning warm start;
+* for TD3, an optional behaviour-cloning term in the actor loss (TD3+BC, Fujimoto & Gu 2021).
+
+TD3 (Fujimoto et al. 2018) as the paper writes it: the critic target is the clipped double-Q
+estimate with target policy smoothing, y = r + gamma (1 - d) min_i Q'_i(s', clip(pi'(s') + eps,
+-1, 1)) with eps ~ clip(N(0, sigma~), -c, c) (Eqs. 9-10); the actor follows grad Q_1(s, pi(s))
+every d-th update (Eq. 11), and the targets move by Polyak averaging with rate rho.
+``build_model`` makes the SB3 model of any of the five algorithms from its configuration.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3 import DDPG, PPO, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.noise import NormalActionNoise
+from stable_baselines3.common.utils import polyak_update, update_learning_rate
+from stable_baselines3.common.vec_env import VecEnv
+
+from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy
+from h2r_pipeline.robot_imitation.rl_configs import AnyConfig, PPOConfig, SACConfig, TD3Config
+
+
+class _PaperOffPolicyMixin:
+    """Separate actor/critic learning rates, random steps apart from learning starts, an actor
+    frozen for ``critic_warmup_updates`` updates after a BC warm start."""
+
+    actor_lr: float
+    critic_lr: float
+    random_steps: int | None
+    actor_frozen_until: int = 0
+
+    def _update_learning_rate(self, optimizers: Any) -> None:  # SB3 hook
+        frozen = self._n_updates < self.actor_frozen_until  # type: ignore[attr-defined]
+        update_learning_rate(self.actor.optimizer, 0.0 if frozen else self.actor_lr)  # type: ignore
+        update_learning_rate(self.critic.optimizer, self.critic_lr)  # type: ignore
+        self.logger.record("train/learning_rate", self.critic_lr)  # type: ignore
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1):
+        steps = learning_starts if self.random_steps is None else self.random_steps
+        return super()._sample_action(steps, action_noise, n_envs)  # type: ignore[misc]
+
+
+class PaperTD3(_PaperOffPolicyMixin, TD3):
+    """SB3's TD3 with the paper's options (see ``_PaperOffPolicyMixin``) and an optional
+    behaviour-cloning term in the actor loss (TD3+BC) on expert-labelled states."""
+
+    bc_weight: float = 0.0
+    bc_alpha: float = 2.5
+    bc_obs: th.Tensor | None = None
+    bc_actions: th.Tensor | None = None
+
+    def set_bc_data(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        self.bc_obs = th.as_tensor(obs, dtype=th.float32, device=self.device)
+        self.bc_actions = th.as_tensor(actions, dtype=th.float32, device=self.device)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "bc_obs", "bc_actions"]
+
+    def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+        """SB3's TD3 update, or with ``bc_weight`` the TD3+BC one: the critic step of Eqs.
+        9-10 every update and, every ``policy_delay``-th, the actor step of Eq. 11
+        regularised towards the expert labels, then the Polyak target updates."""
+        if not self.bc_weight or self.bc_obs is None:
+            return super().train(gradient_steps, batch_size)
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        actor_losses, critic_losses, bc_losses = [], [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            critic_losses.append(self._critic_step(data))
+            if self._n_updates % self.policy_delay == 0:
+                actor_loss, bc_loss = self._actor_step(data, batch_size)
+                actor_losses.append(actor_loss)
+                bc_losses.append(bc_loss)
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/critic_loss", float(np.mean(critic_losses)))
+        if actor_losses:
+            self.logger.record("train/actor_loss", float(np.mean(actor_losses)))
+            self.logger.record("train/bc_loss", float(np.mean(bc_losses)))
+
+    def _critic_step(self, data: Any) -> float:
+        """Eqs. 9-10: the clipped double-Q target with target policy smoothing,
+        y = r + gamma (1 - d) min_i Q'_i(s', clip(pi'(s') + eps, -1, 1)), and one Adam step
+        on sum_i MSE(Q_i(s, a), y); returns the critic loss."""
+        with th.no_grad():
+            noise = data.actions.clone().data.normal_(0, self.target_policy_noise)
+            noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+            next_actions = (self.actor_target(data.next_observations) + noise).clamp(-1, 1)
+            next_q = th.cat(self.critic_target(data.next_observations, next_actions), dim=1)
+            min_next_q, _ = th.min(next_q, dim=1, keepdim=True)
+            y = data.rewards + (1 - data.dones) * self.gamma * min_next_q
+        critic_loss = sum(th.nn.functional.mse_loss(q, y)
+                          for q in self.critic(data.observations, data.actions))
+        self.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic.optimizer.step()
+        return float(critic_loss.item())
+
+    def _actor_step(self, data: Any, batch_size: int) -> tuple[float, float]:
+        """Eq. 11 with the TD3+BC term: one Adam step on -lambda mean Q_1(s, pi(s)) +
+        bc_weight MSE(pi(s_e), a_e), lambda = bc_alpha / mean |Q_1|; returns (actor loss, BC
+        loss)."""
+        q = self.critic.q1_forward(data.observations, self.actor(data.observations))
+        lam = self.bc_alpha / q.abs().mean().detach().clamp_min(1e-6)
+        idx = th.randint(0, len(self.bc_obs), (batch_size,), device=self.device)
+        bc = th.nn.functional.mse_loss(self.actor(self.bc_obs[idx]), self.bc_actions[idx])
+        actor_loss = -lam * q.mean() + self.bc_weight * bc
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+        return float(actor_loss.item()), float(bc.item())
+
+
+class PaperDDPG(_PaperOffPolicyMixin, DDPG):
+    """SB3's DDPG with separate actor and critic learning rates (authors: 1e-4 / 1e-3)."""
+
+
+def build_model(algorithm: str, config: AnyConfig, venv: VecEnv, seed: int) -> BaseAlgorithm:
+    """A new SB3 model of ``algorithm`` with ``config``'s hyperparameters on ``venv``."""
+    common = {"env": venv, "seed": seed, "device": config.device, "verbose": 0}
+    net = list(config.net_arch)
+    n_actions = venv.action_space.shape[0]
+    if algorithm in ("td3", "ddpg"):
+        assert isinstance(config, TD3Config)
+        cls = PaperTD3 if algorithm == "td3" else PaperDDPG
+        noise = NormalActionNoise(np.zeros(n_actions), config.exploration_noise * np.ones(n_actions))
+        kwargs: dict[str, Any] = dict(
+            learning_rate=config.learning_rate_critic, buffer_size=config.buffer_size,
+            learning_starts=config.learning_starts, batch_size=config.batch_size,
+            tau=config.tau, gamma=config.gamma, train_freq=config.train_freq,
+            gradient_steps=config.gradient_steps, action_noise=noise,
+            policy_kwargs={"net_arch": net})
+        if algorithm == "td3":
+            kwargs.update(policy_delay=config.policy_delay, target_policy_noise=config.target_noise,
+                          target_noise_clip=config.noise_clip)
+        model = cls("MlpPolicy", **kwargs, **common)
+        restore_paper_options(model, algorithm, config)
+        return model
+    if algorithm == "sac":
+        assert isinstance(config, SACConfig)
+        return SAC("MlpPolicy", learning_rate=config.learning_rate, buffer_size=config.buffer_size,
+                   learning_starts=config.learning_starts, batch_size=config.batch_size,
+                   tau=config.tau, gamma=config.gamma, train_freq=config.train_freq,
+                   gradient_steps=config.gradient_steps, ent_coef=config.ent_coef,
+                   policy_kwargs={"net_arch": net}, **common)
+    assert isinstance(config, PPOConfig)
+    policy: Any = AsymmetricActorCriticPolicy if algorithm == "asym_ppo" else "MlpPolicy"
+    return PPO(policy, learning_rate=config.learning_rate, n_steps=config.n_steps,
+               batch_size=config.batch_size, n_epochs=config.n_epochs, gamma=config.gamma,
+               gae_lambda=config.gae_lambda, clip_range=config.clip_range,
+               ent_coef=config.ent_coef, policy_kwargs={"net_arch": {"pi": net, "vf": net}},
+               **common)
+
+
+def algorithm_class(algorithm: str) -> type[BaseAlgorithm]:
+    """The SB3 class that loads a checkpoint of ``algorithm``."""
+    return {"td3": PaperTD3, "ddpg": PaperDDPG, "sac": SAC, "ppo": PPO, "asym_ppo": PPO}[algorithm]
+
+
+def restore_paper_options(model: BaseAlgorithm, algorithm: str, config: AnyConfig) -> None:
+    """Set the paper's options (not saved by SB3) on a new or reloaded TD3/DDPG model."""
+    if algorithm in ("td3", "ddpg"):
+        assert isinstance(config, TD3Config)
+        model.actor_lr = config.learning_rate_actor  # type: ignore[attr-defined]
+        model.critic_lr = config.learning_rate_critic  # type: ignore[attr-defined]
+        model.random_steps = config.random_steps  # type: ignore[attr-defined]
+        if algorithm == "td3":
+            model.bc_weight, model.bc_alpha = config.bc_weight, config.bc_alpha  # type: ignore
+
+

@@ -1,0 +1,52 @@
+"""The store of committed models and policies: where they are found and their manifests."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch as th
+
+from h2r_pipeline import model_store
+from h2r_pipeline.robot_imitation.policy import Policy, load_policy
+
+
+def test_committed_policy_is_found_with_its_manifest(tmp_path):
+    actor = th.nn.Sequential(th.nn.Linear(37, 4), th.nn.ReLU(), th.nn.Linear(4, 7), th.nn.Tanh())
+    assert model_store.committed_policy_dir("reach", root=tmp_path) is None
+    Policy(actor, None, {"algorithm": "td3", "action": "reach", "steps": 5}).save(
+        tmp_path / "reach")
+    found = model_store.committed_policy_dir("reach", root=tmp_path)
+    assert found == tmp_path / "reach"
+    rows = [{"threshold_cm": 2.0, "success_rate": 1.0}]
+    doc = json.loads(model_store.write_manifest(found, command="make it", evaluation=rows).read_text())
+    assert doc["command"] == "make it" and doc["steps"] == 5 and doc["evaluation"] == rows
+    assert model_store.committed_policy_dir("reach", "sac", root=tmp_path) is None
+
+
+def test_committed_policies_load_match_their_manifest_and_act():
+    from h2r_pipeline.settings import REPO_ROOT
+
+    root = REPO_ROOT / "data" / "policies"
+    dirs = [d for d in sorted(root.glob("*")) if (d / "manifest.json").exists()]
+    if not dirs:
+        pytest.skip("no committed policies")
+    for d in dirs:
+        policy = load_policy(d)
+        manifest = json.loads((d / "manifest.json").read_text())
+        assert manifest["sha256"] == policy.sha256 and manifest["action"] == d.name
+        assert (d / "actor.pt").stat().st_size < 5 * 2 ** 20
+        assert policy.act(np.zeros(37, dtype=np.float32)).shape == (7,)
+
+
+def test_trained_with_names_the_phases_that_ran():
+    meta = {"algorithm": "td3", "steps": 6_000, "rl_updates": 2_000,
+            "config": {"bc_updates": 20_000, "demo_episodes": 500, "dagger_rounds": 0,
+                       "critic_warmup_updates": 1_000, "policy_delay": 2, "bc_weight": 100.0}}
+    assert model_store.trained_with(meta) == ("bc (20k updates) + td3 (2k updates, 500 actor, "
+                                              "+bc weight 100)")
+    # older policies without rl_updates: SB3's rule from learning_starts and train_freq
+    old = {"algorithm": "sac", "steps": 3_000,
+           "config": {"learning_starts": 1_000, "train_freq": 2, "gradient_steps": 1}}
+    assert model_store.rl_updates(old) == 1_000
