@@ -100,22 +100,32 @@ def execute_command(command: str, policy_for_primitive: PolicyLookup, seed: int 
     base.update(grounded_command=grounded.command, grounding="; ".join(
         f"{g.phrase} -> {g.catalogue_phrase} ({g.how})"
         for g in (grounded.object, grounded.target) if g is not None))
+    return {**base, **_run_in_simulation(grounded.command, parsed.primitive, policy_for_primitive,
+                                         seed, record_video_path, n_objects=n_objects,
+                                         tau_d=tau_d, max_steps=max_steps,
+                                         video_size=video_size, video_fps=video_fps)}
 
+
+def _run_in_simulation(command: str, primitive: str, policy_for_primitive: PolicyLookup,
+                       seed: int, record_video_path: str | Path | None, *, n_objects: int,
+                       tau_d: float, max_steps: int, video_size: tuple[int, int],
+                       video_fps: int) -> dict[str, Any]:
+    """Run a grounded command's primitive in a scene built for it, by its policy or (none
+    available) the scripted planner, optionally recording the rollout; the outcome fields."""
     from h2r_pipeline.robot_imitation.env import EnvConfig
     from h2r_pipeline.robot_imitation.env_factory import make_env
     from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
 
     record = record_video_path is not None
-    env_kwargs: dict[str, Any] = {"command": grounded.command, "tau_d": tau_d,
-                                  "max_steps": max_steps}
+    env_kwargs: dict[str, Any] = {"command": command, "tau_d": tau_d, "max_steps": max_steps}
     if record:
         env_kwargs.update(render_mode="rgb_array",
                           config=replace(EnvConfig(), render_width=video_size[0],
                                          render_height=video_size[1]))
-    env = make_env(parsed.primitive, n_objects=n_objects, **env_kwargs)
+    env = make_env(primitive, n_objects=n_objects, **env_kwargs)
     try:
         obs, info = env.reset(seed=seed)
-        policy = policy_for_primitive(parsed.primitive)
+        policy = policy_for_primitive(primitive)
         if policy is None:
             planner = ScriptedPlanner(env)
             act: Callable[[np.ndarray], np.ndarray] = lambda _obs: planner.act()  # noqa: E731
@@ -136,12 +146,11 @@ def execute_command(command: str, policy_for_primitive: PolicyLookup, seed: int 
     finally:
         env.close()
     success = bool(info["is_success"])
-    return {**base, "outcome": "executed_success" if success else "executed_failure",
+    return {"outcome": "executed_success" if success else "executed_failure",
             "success": success,
             "final_error": float(info["final_distance"]), "steps": steps, "used": used,
             "reason": info["termination_reason"], "video": None if video is None else str(video),
             "placed_target": info.get("target"), "placed_place": info.get("place")}
-
 
 EXECUTION_COLUMNS = ["video_id", "command", "outcome", "primitive", "grounded_command",
                      "grounding", "used", "success", "final_error", "steps", "reason",
