@@ -237,6 +237,22 @@ class Scene:
         a task object's colour and category, so phrases stay unambiguous. Objects that find
         no free spot in ``max_tries`` draws are left out.
         """
+        chosen, extras, place = self._choose_kinds(rng, task, target, place, draw_place)
+        self.park_all()
+        layout = self._place_objects(rng, chosen, extras)
+        layout.target = 0
+        layout.place = 1 if place else None
+        self.layout = layout
+        return layout
+
+    def _choose_kinds(self, rng: np.random.Generator, task: str,
+                      target: tuple[str, str] | None, place: tuple[str, str] | None,
+                      draw_place: bool | None
+                      ) -> tuple[list[tuple[str, str]], list[tuple[str, str]],
+                                 tuple[str, str] | None]:
+        """(task objects, other objects, place) as (colour, category) pairs: the task
+        objects first (target, then the place if any), the others filling the scene up to
+        ``n_objects`` without repeating a task object's kind."""
         cfg = self.config
         needs_place = task in ("move", "put") if draw_place is None else draw_place
         n_place = cfg.placeables
@@ -264,7 +280,12 @@ class Scene:
                         extras.append(kind)
                         used[kind[1]] += 1
                         break
-        self.park_all()
+        return chosen, extras, place
+
+    def _place_objects(self, rng: np.random.Generator, chosen: list[tuple[str, str]],
+                       extras: list[tuple[str, str]]) -> Layout:
+        """Pose each object at a free spot with a random yaw and its colour; an object other
+        than a task object that finds no spot is left out."""
         layout = Layout()
         taken: dict[str, int] = {cat: 0 for cat in self.pool}
         placed: list[tuple[np.ndarray, float]] = []
@@ -292,9 +313,6 @@ class Scene:
                                 physicsClientId=self.client)
             placed.append((xy, radius))
             layout.objects.append(SceneObject(cat, colour, body, radius))
-        layout.target = 0
-        layout.place = 1 if place else None
-        self.layout = layout
         return layout
 
     def settle(self, steps: int = 1) -> None:
