@@ -32,7 +32,7 @@ BAR = {"reach": 0.95, "pick": 0.90, "move": 0.90, "put": 0.90}
 BUDGET_S = {"reach": 20 * 60, "pick": 2 * 3600, "move": 2 * 3600, "put": 2 * 3600}
 
 
-def main() -> None:
+def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--action", default="reach", choices=list(BAR))
     ap.add_argument("--algorithm", default="td3", choices=list(rl_configs.ALGORITHMS))
@@ -50,41 +50,56 @@ def main() -> None:
     ap.add_argument("--made-by", default=None)
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a configuration field, e.g. --set dagger_rounds=1 (repeatable)")
-    args = ap.parse_args()
+    return ap.parse_args()
+
+
+def main() -> None:
+    args = parse_args()
     if args.evaluate_policy:
         evaluate_and_commit(args)
         return
-
     config = (rl_configs.default_config(args.algorithm, args.config) if args.algorithm == "td3"
               else rl_configs.default_config(args.algorithm))
     config = with_overrides(config, args.set)
     out = Path(args.out)
-    stages = [int(s) for s in args.stages.split(",")]
-    rows = []
-    table = None
-    for steps in stages:
+    rows, table, res = [], None, None
+    for steps in [int(s) for s in args.stages.split(",")]:
         res = training.train_policy(args.action, args.algorithm, config, out, seed=args.seed,
-                             total_steps=steps,
-                             progress=lambda d: print("  progress", json.dumps(d), flush=True))
-        meta = json.loads((res.policy_path / "policy.json").read_text())
-        t0 = time.perf_counter()
-        policy = load_policy(res.policy_path)
-        table, episodes = E.evaluate_policy_thresholds(
-            policy, E.evaluation_env_factory(args.action), n_episodes=args.episodes,
-            seed=args.eval_seed, return_episodes=True)
-        row = {"steps": res.steps, "train_wall_s": round(meta["seconds"], 1),
-               "train_cpu_s": round(meta["cpu_seconds"], 1),
-               "eval_wall_s": round(time.perf_counter() - t0, 1),
-               "load_1min": round(os.getloadavg()[0], 2),
-               **{f"success_{int(r.threshold_cm)}cm": r.success_rate for r in table.itertuples()},
-               "wilson_2cm": [round(table.iloc[1].wilson_low, 3),
-                              round(table.iloc[1].wilson_high, 3)],
-               "avg_return_2cm": round(table.iloc[1].avg_discounted_return, 3),
-               **failure_summary(episodes)}
+                                    total_steps=steps,
+                                    progress=lambda d: print("  progress", json.dumps(d),
+                                                             flush=True))
+        row, table = evaluate_stage(args, res)
         rows.append(row)
         print(json.dumps(row), flush=True)
         table.to_csv(out / f"evaluation_{steps}.csv", index=False)
+    print_summary(args, rows)
+    (out / "time_to_success.json").write_text(json.dumps(rows, indent=2))
+    if args.commit_to and table is not None:
+        commit_policy(args, res, table, rows)
 
+
+def evaluate_stage(args: argparse.Namespace, res: training.TrainResult):
+    """(row, Table-7 table) of one training stage: its times and success per threshold."""
+    meta = json.loads((res.policy_path / "policy.json").read_text())
+    t0 = time.perf_counter()
+    policy = load_policy(res.policy_path)
+    table, episodes = E.evaluate_policy_thresholds(
+        policy, E.evaluation_env_factory(args.action), n_episodes=args.episodes,
+        seed=args.eval_seed, return_episodes=True)
+    row = {"steps": res.steps, "train_wall_s": round(meta["seconds"], 1),
+           "train_cpu_s": round(meta["cpu_seconds"], 1),
+           "eval_wall_s": round(time.perf_counter() - t0, 1),
+           "load_1min": round(os.getloadavg()[0], 2),
+           **{f"success_{int(r.threshold_cm)}cm": r.success_rate for r in table.itertuples()},
+           "wilson_2cm": [round(table.iloc[1].wilson_low, 3),
+                          round(table.iloc[1].wilson_high, 3)],
+           "avg_return_2cm": round(table.iloc[1].avg_discounted_return, 3),
+           **failure_summary(episodes)}
+    return row, table
+
+
+def print_summary(args: argparse.Namespace, rows: list[dict]) -> None:
+    """Success per threshold per stage, and the time to the bar at each threshold."""
     bar, budget = BAR[args.action], BUDGET_S[args.action]
     print(f"\n{args.action} {args.algorithm}/{args.config}: bar {bar:.0%} within {budget} s")
     print(f"{'steps':>8} {'wall s':>8} {'cpu s':>8} {'load':>5} "
@@ -97,21 +112,24 @@ def main() -> None:
         what = (f"{hit['steps']} steps, {hit['train_wall_s']} s wall, {hit['train_cpu_s']} s CPU"
                 if hit else "not reached")
         print(f"time to {bar:.0%} at {t} cm: {what}")
-    (out / "time_to_success.json").write_text(json.dumps(rows, indent=2))
-    if args.commit_to and table is not None:
-        dest = Path(args.commit_to)
-        dest.mkdir(parents=True, exist_ok=True)
-        for name in ("actor.pt", "policy.json"):
-            shutil.copyfile(res.policy_path / name, dest / name)
-        curve = read_curve(res.curve_path)
-        E.plot_training_curves({args.algorithm: curve}, dest / "training_curve.png",
-                               title=f"{args.action} ({args.config})")
-        command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
-        model_store.write_manifest(dest, command=command, evaluation=table,
-                         extra={"stages": rows, "eval_seed": args.eval_seed,
-                                "eval_episodes": args.episodes, "n_objects": N_OBJECTS,
-                                "machine": f"{os.cpu_count()} CPUs, shared; load in stages"})
-        print(f"committed policy to {dest}")
+
+
+def commit_policy(args: argparse.Namespace, res: training.TrainResult, table, rows) -> None:
+    """Copy the final policy to ``--commit-to`` with its curve picture and manifest."""
+    dest = Path(args.commit_to)
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("actor.pt", "policy.json"):
+        shutil.copyfile(res.policy_path / name, dest / name)
+    curve = read_curve(res.curve_path)
+    E.plot_training_curves({args.algorithm: curve}, dest / "training_curve.png",
+                           title=f"{args.action} ({args.config})")
+    command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
+    model_store.write_manifest(dest, command=command, evaluation=table,
+                               extra={"stages": rows, "eval_seed": args.eval_seed,
+                                      "eval_episodes": args.episodes, "n_objects": N_OBJECTS,
+                                      "machine": f"{os.cpu_count()} CPUs, shared; load in "
+                                                 "stages"})
+    print(f"committed policy to {dest}")
 
 
 def with_overrides(config, items: list[str]):
@@ -161,14 +179,14 @@ def evaluate_and_commit(args: argparse.Namespace) -> None:
     if (src / "curve.csv").exists():
         E.plot_training_curves({policy.algorithm: read_curve(src / "curve.csv")},
                                dest / "training_curve.png", title=f"{args.action}")
-    model_store.write_manifest(dest, command=args.made_by or "unknown", evaluation=table,
-                     extra={"evaluation_command": "python " + " ".join(
-                         shlex.quote(a) for a in sys.argv),
-                            "eval_seed": args.eval_seed, "eval_episodes": args.episodes,
-                            "n_objects": N_OBJECTS, "success_definition": (
-                                "all sub-goals done (reach: cup touches the target; others: "
-                                "target held by suction) and task error <= threshold"),
-                            "machine": f"{os.cpu_count()} CPUs shared with other jobs"})
+    model_store.write_manifest(
+        dest, command=args.made_by or "unknown", evaluation=table,
+        extra={"evaluation_command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
+               "eval_seed": args.eval_seed, "eval_episodes": args.episodes,
+               "n_objects": N_OBJECTS, "success_definition": (
+                   "all sub-goals done (reach: cup touches the target; others: "
+                   "target held by suction) and task error <= threshold"),
+               "machine": f"{os.cpu_count()} CPUs shared with other jobs"})
     print(f"committed policy to {dest}")
 
 
