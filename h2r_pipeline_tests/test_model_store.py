@@ -50,3 +50,31 @@ def test_trained_with_names_the_phases_that_ran():
     old = {"algorithm": "sac", "steps": 3_000,
            "config": {"learning_starts": 1_000, "train_freq": 2, "gradient_steps": 1}}
     assert model_store.rl_updates(old) == 1_000
+
+
+def test_exported_model_is_copied_whole_with_its_manifest(tmp_path):
+    import pandas as pd
+
+    from h2r_pipeline.settings import DataPaths
+    from h2r_pipeline.storage.atomic import sha256_file
+
+    source = tmp_path / "warehouse" / "namer.pt"
+    source.parent.mkdir(parents=True)
+    source.write_bytes(b"weights" * 1000)
+    paths = DataPaths(tmp_path)
+    card = pd.Series({"profile": "quick", "checkpoint": str(source),
+                      "checkpoint_sha256": "ignored", "seed": 11})
+    target = model_store.export_model(paths, "object_namer_model", card, "make it",
+                                      {"accuracy": 0.5})
+    assert target == tmp_path / "models" / "namer_quick" / "model.pt"
+    assert target.read_bytes() == source.read_bytes()
+    assert model_store.committed_dir(paths, "object_namer_model", "quick") == target.parent
+    manifest = json.loads((target.parent / "manifest.json").read_text())
+    assert manifest["sha256"] == sha256_file(target) and manifest["made_by"] == "make it"
+    assert manifest["card"] == {"profile": "quick", "seed": 11}
+    assert manifest["evaluation"] == {"accuracy": 0.5}
+    assert sorted(p.name for p in target.parent.iterdir()) == ["manifest.json", "model.pt"]
+    with pytest.raises(FileNotFoundError, match="checkpoint of object_namer_model not found"):
+        model_store.export_model(paths, "object_namer_model",
+                                 card.copy().replace({str(source): str(tmp_path / "gone.pt")}),
+                                 "make it")
