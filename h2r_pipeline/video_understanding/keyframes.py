@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.signal import find_peaks
 
 from h2r_pipeline.video_understanding.frames import resize_max_side
 
@@ -141,9 +142,9 @@ def select_keyframes(scores: np.ndarray, config: KeyframeConfig | None = None) -
         measured = residual[1:] if n > 1 else residual
         lo, hi = float(measured.min()), float(measured.max())
         level = lo + config.peak_fraction * (hi - lo)
-        padded = np.concatenate(([-np.inf], residual, [-np.inf]))
-        is_peak = (padded[1:-1] >= padded[:-2]) & (padded[1:-1] > padded[2:])
-        candidates = np.flatnonzero(is_peak & (residual >= level) & (scores > 0))
+        # local maxima at or above the level; the last position may be one (-inf beyond it)
+        peaks, _ = find_peaks(np.append(residual, -np.inf), height=level)
+        candidates = peaks[scores[peaks] > 0]
         # highest first; ties go to the earlier frame
         for pos in sorted(candidates.tolist(), key=lambda p: (-residual[p], p)):
             if all(abs(pos - q) >= config.min_gap for q in chosen):

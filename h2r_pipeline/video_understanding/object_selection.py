@@ -17,8 +17,16 @@ from typing import Literal
 
 import cv2
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
-from h2r_pipeline.video_understanding.hoi import Box, FrameDetections, box_area, box_iou, crop
+from h2r_pipeline.video_understanding.hoi import (
+    Box,
+    FrameDetections,
+    box_area,
+    box_iou,
+    box_iou_matrix,
+    crop,
+)
 
 RoleLabel = Literal["pickable", "placeable", "other"]
 
@@ -117,48 +125,63 @@ class Track:
 
 @dataclass(frozen=True)
 class TrackerConfig:
-    """Greedy IoU + centroid association."""
+    """IoU + centroid association, solved as one assignment per keyframe."""
 
-    #: pairs with at least this IoU are matched first, by decreasing IoU
+    #: pairs with at least this IoU match at an IoU cost, below every centroid-only pair
     iou_threshold: float = 0.3
-    #: remaining pairs match when the centroid moved at most this many box diagonals
+    #: other pairs may match when the centroid moved at most this many box diagonals
     max_centroid_jump: float = 2.0
-    #: remaining pairs must also have areas within this ratio
+    #: such pairs must also have areas within this ratio
     max_area_ratio: float = 3.0
     #: a track not seen for more than this many keyframes ends
     max_gap: int = 4
 
 
+#: cost of a pair that may not match (any allowed cost is below 3)
+_FORBIDDEN = 1e6
+
+
+def association_costs(tracks: Sequence[Track], fd: FrameDetections,
+                      cfg: TrackerConfig) -> np.ndarray:
+    """(tracks, detections) matching cost: ``1 - IoU`` (< 1) for overlapping pairs, ``1 +``
+    the centroid jump in box diagonals (>= 1) for nearby pairs of similar area, else forbidden."""
+    cost = np.full((len(tracks), len(fd.objects)), _FORBIDDEN)
+    if not len(tracks) or not fd.objects:
+        return cost
+    last = np.array([t.boxes[-1] for t in tracks], float)
+    boxes = np.array([d.box for d in fd.objects], float)
+    iou = box_iou_matrix(last, boxes)
+    centre = lambda b: np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], axis=1)  # noqa: E731
+    jump = np.linalg.norm(centre(last)[:, None, :] - centre(boxes)[None, :, :], axis=2)
+    diag = np.maximum(1.0, np.hypot(last[:, 2] - last[:, 0], last[:, 3] - last[:, 1]))[:, None]
+    area = lambda b: np.maximum(np.clip(b[:, 2] - b[:, 0], 0, None)  # noqa: E731
+                                * np.clip(b[:, 3] - b[:, 1], 0, None), 1e-6)
+    ratio = area(last)[:, None] / area(boxes)[None, :]
+    ratio = np.maximum(ratio, 1 / ratio)
+    near = (jump / diag <= cfg.max_centroid_jump) & (ratio <= cfg.max_area_ratio)
+    cost[near] = 1.0 + (jump / diag)[near]
+    overlapping = iou >= cfg.iou_threshold
+    cost[overlapping] = 1.0 - iou[overlapping]
+    return cost
+
+
 def track_objects(dets: Sequence[FrameDetections],
                   config: TrackerConfig | None = None) -> list[Track]:
-    """Associate object boxes of consecutive keyframes into tracks (greedy IoU, then centroid)."""
+    """Associate object boxes of consecutive keyframes into tracks: per keyframe the assignment
+    of least total cost (``scipy.optimize.linear_sum_assignment`` over
+    :func:`association_costs`); unmatched detections start new tracks."""
     cfg = config or TrackerConfig()
     tracks: list[Track] = []
     last_seen: dict[int, int] = {}
     for step, fd in enumerate(dets):
         active = [t for t in tracks if step - last_seen[t.track_id] <= cfg.max_gap]
-        pairs = []
-        for ti, t in enumerate(active):
-            tb = t.boxes[-1]
-            tc = t.centroids[-1]
-            for di, d in enumerate(fd.objects):
-                iou = box_iou(tb, d.box)
-                dc = np.hypot((d.box[0] + d.box[2]) / 2 - tc[0], (d.box[1] + d.box[3]) / 2 - tc[1])
-                diag = max(1.0, np.hypot(tb[2] - tb[0], tb[3] - tb[1]))
-                ar = max(box_area(tb), 1e-6) / max(box_area(d.box), 1e-6)
-                ar = max(ar, 1 / ar)
-                if iou >= cfg.iou_threshold:
-                    pairs.append((0, -iou, ti, di))
-                elif dc / diag <= cfg.max_centroid_jump and ar <= cfg.max_area_ratio:
-                    pairs.append((1, dc / diag, ti, di))
-        pairs.sort()
-        used_t, used_d = set(), set()
-        for _, _, ti, di in pairs:
-            if ti in used_t or di in used_d:
+        cost = association_costs(active, fd, cfg)
+        used_d = set()
+        for ti, di in zip(*linear_sum_assignment(cost), strict=True):
+            if cost[ti, di] >= _FORBIDDEN:
                 continue
-            used_t.add(ti)
-            used_d.add(di)
-            _append(active[ti], fd, di)
+            used_d.add(int(di))
+            _append(active[ti], fd, int(di))
             last_seen[active[ti].track_id] = step
         for di in range(len(fd.objects)):
             if di not in used_d:

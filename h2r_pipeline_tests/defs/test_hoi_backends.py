@@ -7,7 +7,7 @@ import dagster as dg
 import pytest
 
 from h2r_pipeline.defs.objects import HOIParams, make_detector
-from h2r_pipeline.video_understanding.hoi import ClassicalHOIDetector
+from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIDetector
 from h2r_pipeline.video_understanding.landmark_hoi import LandmarkHOIDetector
 
 

@@ -15,7 +15,7 @@ from h2r_pipeline.defs.common import H2RPaths, H2RProfile, video_batches
 from h2r_pipeline.storage.catalog import Catalog
 from h2r_pipeline.storage.io_manager import ParquetIOManager
 from h2r_pipeline.synthetic import SynthConfig, generate_batch
-from h2r_pipeline.video_understanding import hoi
+from h2r_pipeline.video_understanding import detection_metrics, hoi_learned
 from h2r_pipeline.video_understanding.clips import read_frame
 from h2r_pipeline.video_understanding.object_naming import LlavaNamer, parse_answer
 from h2r_pipeline.vocabulary import categories
@@ -85,9 +85,9 @@ def test_torchvision_crops_need_then_use_the_trained_hoi_detector(prepared):
     clips = {}
     for key, fi, p in test:
         clips.setdefault(key, []).append((fi, read_frame(p)))
-    det = hoi.TorchvisionHOIDetector.load(checkpoint, hand_threshold=objects.AP_SCORE_THRESHOLD,
+    det = hoi_learned.TorchvisionHOIDetector.load(checkpoint, hand_threshold=objects.AP_SCORE_THRESHOLD,
                                           object_threshold=objects.AP_SCORE_THRESHOLD)
-    ap = hoi.evaluate_frames(det, clips, truth)
+    ap = detection_metrics.evaluate_frames(det, clips, truth)
     for kind in ("hand", "object"):
         assert not math.isnan(ap[f"ap50_{kind}"])
         assert meta[f"ap50_{kind}"].value == pytest.approx(ap[f"ap50_{kind}"], abs=1e-9)

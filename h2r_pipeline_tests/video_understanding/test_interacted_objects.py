@@ -2,11 +2,8 @@ import numpy as np
 import pytest
 from ioum_scene import pick_and_place_clip
 
-from h2r_pipeline.video_understanding.hoi import (
-    ClassicalHOIConfig,
-    ClassicalHOIDetector,
-    average_precision,
-)
+from h2r_pipeline.video_understanding.detection_metrics import average_precision
+from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIConfig, ClassicalHOIDetector
 from h2r_pipeline.video_understanding.interacted_objects import LazyFrames, detect_interactions
 
 

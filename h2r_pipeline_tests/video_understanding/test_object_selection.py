@@ -4,11 +4,11 @@ import pytest
 from ioum_scene import pick_and_place_clip
 
 from h2r_pipeline.video_understanding.hoi import (
-    ClassicalHOIDetector,
     Detection,
     FrameDetections,
     box_iou,
 )
+from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIDetector
 from h2r_pipeline.video_understanding.object_selection import (
     LAPLACIAN_KERNEL,
     SelectionConfig,
