@@ -29,8 +29,9 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from h2r_pipeline.defs.objects import HOIParams, NamerParams, make_detector
+from h2r_pipeline.defs.object_backends import HOIParams, NamerParams, make_detector
 from h2r_pipeline.video_understanding import interacted_objects as ioum
+from h2r_pipeline.video_understanding.algorithm1 import fuse_steps
 from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
 from h2r_pipeline.video_understanding.hands import draw_hands
 from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
@@ -160,7 +161,7 @@ def run_clip(path: Path, detector, namer, tsm, tsm_config) -> dict:
     selected = select_objects(key_frames, dets)
     names = ioum.name_selected(namer, selected, 3)
     probs = action_probabilities(tsm, tsm_config, frames)
-    result = ioum.describe(probs, ioum.VideoObjects(dets, selected, names))
+    result = fuse_steps(probs, names, any(d.hands for d in dets))
     return {"probs": probs, "dets": dets, "hands": hands, "frames": key_frames,
             "selected": selected, "names": names, "command": result.command,
             "keyframes": len(positions)}

@@ -43,7 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from h2r_pipeline.defs.objects import HOIParams, make_detector
+from h2r_pipeline.defs.object_backends import HOIParams, make_detector
 from h2r_pipeline.video_understanding import interacted_objects as ioum
 from h2r_pipeline.video_understanding.algorithm1 import fuse_steps
 from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample

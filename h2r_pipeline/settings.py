@@ -105,3 +105,27 @@ def default_profile() -> str:
     if p not in PROFILES:
         raise ValueError(f"H2R_PROFILE={p!r}: expected one of {', '.join(PROFILES)}")
     return p
+
+
+# --------------------------------------------------------------------------------------------
+# object chain run profiles (defs/objects.py)
+
+
+@dataclass(frozen=True)
+class ObjectProfile:
+    """How long the object chain's models train under one run profile."""
+
+    #: epochs of the embedded attribute namer (``object_namer_model``)
+    namer_epochs: int
+    #: training steps of the Video2Command baseline (``video2command_model``)
+    v2c_steps: int
+    #: training steps of the torchvision hand-object detector (``hoi_detector_model``;
+    #: quick: ~3 min on 2 cores)
+    hoi_detector_steps: int
+
+
+OBJECT_PROFILES: dict[str, ObjectProfile] = {
+    "smoke": ObjectProfile(namer_epochs=1, v2c_steps=5, hoi_detector_steps=2),
+    "quick": ObjectProfile(namer_epochs=15, v2c_steps=600, hoi_detector_steps=60),
+    "paper": ObjectProfile(namer_epochs=40, v2c_steps=5000, hoi_detector_steps=5000),
+}

@@ -4,7 +4,6 @@
 import dataclasses
 import shutil
 
-import cv2
 import dagster as dg
 import pandas as pd
 
@@ -17,17 +16,14 @@ from h2r_pipeline.defs.common import (
     reuse_stored,
     video_batches,
 )
-from h2r_pipeline.storage.artifacts import (
-    atomic_dir,
-    cache_key,
-    content_digest,
-    is_cached,
-    read_records,
-    write_records,
-)
+from h2r_pipeline.storage.artifacts import cache_key, content_digests, per_video_records
 from h2r_pipeline.video_understanding import clips
 from h2r_pipeline.video_understanding.frames import DownsampleConfig
-from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
+from h2r_pipeline.video_understanding.keyframes import (
+    KEYFRAME_COLUMNS,
+    KeyframeConfig,
+    write_keyframes,
+)
 
 CLIPS_VERSION = code_version(
     "h2r_pipeline.video_understanding.frames",
@@ -98,9 +94,23 @@ def downsampled_clips(
             **hit.metadata, "reused_from_cache": int(hit.value["video_id"].nunique())})
         yield _frame_order_check(hit.value)
         return
-    batch = context.partition_key
     ds = config.to_domain()
-    root = paths.data.artifact_dir("downsampled_clips", batch)
+    root = paths.data.artifact_dir("downsampled_clips", context.partition_key)
+    rows, folders, failed, reused = _downsample_videos(context, paths, raw_videos, ds)
+    df = pd.DataFrame(rows, columns=clips.FRAME_COLUMNS)
+    yield dg.Output(df, metadata={
+        "clips": len(folders), "frames": len(df), "reused_from_cache": reused,
+        "failed": dg.MetadataValue.json(failed), "target_fps": ds.target_fps,
+        "artifacts_dir": dg.MetadataValue.path(str(root)), "preview": markdown_preview(df),
+        **artifact_metadata(folders)})
+    yield _frame_order_check(df)
+
+
+def _downsample_videos(context: dg.AssetExecutionContext, paths: H2RPaths,
+                       raw_videos: pd.DataFrame, ds: DownsampleConfig):
+    """Each video's reduced clip (``clips.write_clip`` caches its folder): (frame rows, clip
+    folders, failed video -> error, clips reused). One bad video never loses the rest."""
+    batch = context.partition_key
     rows, folders, failed, reused = [], [], {}, 0
     for i, video in enumerate(raw_videos.itertuples(), start=1):
         key = cache_key(sha256=video.sha256, config=dataclasses.asdict(ds), code=CLIPS_VERSION)
@@ -118,21 +128,7 @@ def downsampled_clips(
             f"[{i}/{len(raw_videos)}] {video.video_id}: {video.frame_count} -> {len(frames)} frames"
             + (" (cached)" if hit else "")
         )
-    df = pd.DataFrame(rows, columns=clips.FRAME_COLUMNS)
-    yield dg.Output(
-        df,
-        metadata={
-            "clips": len(folders),
-            "frames": len(df),
-            "reused_from_cache": reused,
-            "failed": dg.MetadataValue.json(failed),
-            "target_fps": ds.target_fps,
-            "artifacts_dir": dg.MetadataValue.path(str(root)),
-            "preview": markdown_preview(df),
-            **artifact_metadata(folders),
-        },
-    )
-    yield _frame_order_check(df)
+    return rows, folders, failed, reused
 
 
 def _frame_order_check(df: pd.DataFrame) -> dg.AssetCheckResult:
@@ -161,73 +157,29 @@ def keyframes(
     downsampled_clips: pd.DataFrame,
 ):
     """Each row is one keyframe of a video, F^ = T_G(f_s(f_t(F~))) (Eq. 1), with its change score."""
-    # the clip frames' contents, not only their paths: a video replaced by another of the same
-    # length gives the same frame paths and table, but other frames
-    contents = {str(v): content_digest(g.sort_values("frame_index")["path"])
-                for v, g in downsampled_clips.groupby("video_id", sort=True)}
+    contents = content_digests(downsampled_clips)  # a replaced video keeps its frame paths
     if (hit := reuse_stored(context, sources={"downsampled_clips frames": cache_key(
             **contents)})) is not None:
         yield hit
         yield _keyframes_check(downsampled_clips, hit.value)
         return
-    batch = context.partition_key
-    kf = config.to_domain()
-    rows, folders = [], []
-    root = paths.data.artifact_dir("keyframes", batch)
-    for video_id, group in downsampled_clips.groupby("video_id", sort=True):
-        group = group.sort_values("frame_index")
-        out_dir = paths.data.video_dir("keyframes", batch, str(video_id))
-        key = cache_key(
-            frames=list(group["path"]), contents=contents[str(video_id)],
-            config=dataclasses.asdict(kf), code=KEYFRAMES_VERSION,
-        )
-        if is_cached(out_dir, key):
-            rows.extend(read_records(out_dir / KEYFRAMES_JSON))
-            folders.append(out_dir)
-            continue
-        seq = [
-            (int(r.frame_index), float(r.timestamp), clips.read_frame(r.path))
-            for r in group.itertuples()
-        ]
-        selected = extract_keyframes(seq, kf)
-        video_rows = []
-        with atomic_dir(out_dir, key) as tmp:
-            for k in selected:
-                name = f"{k.frame_index:06d}.png"
-                cv2.imwrite(str(tmp / name), seq[k.position][2])
-                video_rows.append(
-                    {
-                        "video_id": str(video_id),
-                        "position": int(k.position),
-                        "frame_index": int(k.frame_index),
-                        "timestamp": float(k.timestamp),
-                        "score": float(k.score),
-                        "path": str(out_dir / name),
-                        "clip_frame_path": str(group.iloc[k.position]["path"]),
-                    }
-                )
-            write_records(tmp / KEYFRAMES_JSON, video_rows)
-        rows.extend(video_rows)
-        folders.append(out_dir)
-        context.log.info(f"{video_id}: {len(selected)} keyframes of {len(seq)} frames")
-    _remove_stale(root, {f.name for f in folders})
-    df = pd.DataFrame(
-        rows,
-        columns=["video_id", "position", "frame_index", "timestamp", "score", "path",
-                 "clip_frame_path"],
-    )
+    batch, kf = context.partition_key, config.to_domain()
+    clip_of = {str(v): g for v, g in downsampled_clips.groupby("video_id", sort=True)}
+    items = {v: (paths.data.video_dir("keyframes", batch, v), cache_key(
+        frames=list(g.sort_values("frame_index")["path"]), contents=contents[v],
+        config=dataclasses.asdict(kf), code=KEYFRAMES_VERSION)) for v, g in clip_of.items()}
+    made = per_video_records(
+        items, lambda v, tmp, folder: write_keyframes(v, clip_of[v], kf, tmp, folder,
+                                                      clips.read_frame),
+        KEYFRAMES_JSON, context.log.info)
+    _remove_stale(paths.data.artifact_dir("keyframes", batch), {f.name for f in made.folders})
+    df = pd.DataFrame(made.rows, columns=KEYFRAME_COLUMNS)
     per_video = df.groupby("video_id").size() if len(df) else pd.Series(dtype=int)
-    yield dg.Output(
-        df,
-        metadata={
-            "keyframes": len(df),
-            "videos": int(per_video.size),
-            "mean_keyframes_per_video": float(per_video.mean()) if len(per_video) else 0.0,
-            "enabled": kf.enabled,
-            "preview": markdown_preview(df.drop(columns=["clip_frame_path"])),
-            **artifact_metadata(folders),
-        },
-    )
+    yield dg.Output(df, metadata={
+        "keyframes": len(df), "videos": int(per_video.size),
+        "mean_keyframes_per_video": float(per_video.mean()) if len(per_video) else 0.0,
+        "enabled": kf.enabled, "preview": markdown_preview(df.drop(columns=["clip_frame_path"])),
+        **artifact_metadata(made.folders)})
     yield _keyframes_check(downsampled_clips, df)
 
 

@@ -13,8 +13,9 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +24,7 @@ from filelock import FileLock
 from h2r_pipeline.storage.atomic import (
     TMP_PREFIX,
     atomic_write_bytes,
+    publish_file,
     remove_stale_temporaries,
     sha256_file,
 )
@@ -89,8 +91,8 @@ def atomic_dir(target: Path, key: str, extra: Mapping[str, Any] | None = None) -
             old = None
             if target.exists():
                 old = target.parent / f"{TMP_PREFIX}old-{target.name}-{os.getpid()}"
-                os.replace(target, old)
-            os.replace(tmp, target)
+                publish_file(target, old)
+            publish_file(tmp, target)
             if old is not None:
                 shutil.rmtree(old, ignore_errors=True)
     except BaseException:
@@ -121,6 +123,14 @@ def content_digest(paths: Iterable[str | os.PathLike[str]]) -> str:
     return h.hexdigest()
 
 
+def content_digests(table: Any, by: str = "video_id", order: str = "frame_index",
+                    column: str = "path") -> dict[str, str]:
+    """:func:`content_digest` of each group's files (a clip table's frames per video, in frame
+    order): a video replaced by another of the same length keeps its frame paths, not these."""
+    return {str(v): content_digest(g.sort_values(order)[column])
+            for v, g in table.groupby(by, sort=True)}
+
+
 def write_records(path: Path, rows: list[dict]) -> None:
     """Write table rows as JSON with every float exact (``repr`` round-trips; pandas' ``to_json``
     keeps 10 digits, so a cached copy read back would differ from a freshly computed one)."""
@@ -136,3 +146,48 @@ def _plain(value: Any) -> Any:
     if hasattr(value, "item"):  # numpy scalars
         return value.item()
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+#: the rows of one item folder, stored beside its files by :func:`per_video_records`
+RECORDS = "records.json"
+
+
+@dataclass
+class PerVideoResult:
+    """What :func:`per_video_records` produced: every item's rows (in item order), the item
+    folders and how many of them were reused."""
+
+    rows: list[dict] = field(default_factory=list)
+    folders: list[Path] = field(default_factory=list)
+    reused: int = 0
+
+
+def per_video_records(
+    items: Mapping[str, tuple[Path, str]],
+    make: Callable[[str, Path, Path], list[dict]],
+    records: str = RECORDS,
+    log: Callable[[str], object] | None = None,
+) -> PerVideoResult:
+    """One cached, crash-safe folder per item (video), and the table rows each item made.
+
+    ``items`` maps an item id to ``(folder, cache key)``. A folder that is complete and was
+    made from its key is reused (its rows read back from ``records``); otherwise
+    ``make(item_id, tmp, folder)`` writes the item's files into the temporary folder ``tmp``
+    and returns its rows (which name files by their final path under ``folder``); the rows are
+    stored beside them and the folder swapped into place (:func:`atomic_dir`), so a crash
+    leaves the previous complete folder or none. ``log`` gets one line per item made.
+    """
+    out = PerVideoResult()
+    for i, (item, (folder, key)) in enumerate(items.items(), start=1):
+        if is_cached(folder, key):
+            rows = read_records(folder / records)
+            out.reused += 1
+        else:
+            with atomic_dir(folder, key) as tmp:
+                rows = make(item, tmp, folder)
+                write_records(tmp / records, rows)
+            if log is not None:
+                log(f"[{i}/{len(items)}] {item}: {len(rows)} rows")
+        out.rows.extend(rows)
+        out.folders.append(folder)
+    return out

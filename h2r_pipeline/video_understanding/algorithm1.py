@@ -6,10 +6,10 @@
 
 The per-batch assets materialise each step (``keyframes``, ``hand_object_crops``,
 ``selected_objects``, ``object_names``, ``action_labels``) and ``commands`` applies the last
-one, :func:`fuse_steps`, to their outputs. :class:`Algorithm1` composes the same steps in
-memory for one clip, with the detector and namer the batch was run with; the BLEU ablations
-("w/o key frame", "w/o object sel.") run it with another ``IOUMConfig``. Both end in
-:func:`fuse_steps`, so "ours" and its ablations differ only in the switch being ablated.
+one, :func:`fuse_steps`, to their outputs (:func:`command_table`). :class:`Algorithm1` composes
+the same steps in memory for one clip, with the detector and namer the batch was run with; the
+BLEU ablations ("w/o key frame", "w/o object sel.") run it with another ``IOUMConfig``. Both
+end in :func:`fuse_steps`, so "ours" and its ablations differ only in the switch being ablated.
 The action distribution enters as the TSM's output (``action_labels``): it does not depend on
 the IOUM switches, so it is computed once per video.
 """
@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from h2r_pipeline.video_understanding.captioning import CommandResult, fuse_command
 from h2r_pipeline.video_understanding.hoi import HandObjectDetector
@@ -28,9 +29,13 @@ from h2r_pipeline.video_understanding.interacted_objects import (
     Candidates,
     IOUMConfig,
     VideoObjects,
-    understand_objects,
+    by_role,
+    detect_interactions,
+    name_selected,
 )
 from h2r_pipeline.video_understanding.object_naming import ObjectNamer
+from h2r_pipeline.video_understanding.object_selection import select_objects
+from h2r_pipeline.vocabulary import ACTION_NAMES
 
 NO_HAND = "no hand detected in the keyframes"
 
@@ -58,9 +63,14 @@ class Algorithm1:
 
     def objects(self, clip_frames: Sequence[np.ndarray], clip_indices: Sequence[int],
                 keyframe_positions: Sequence[int]) -> VideoObjects:
-        """Keyframes -> crops -> selection -> names of one clip."""
-        return understand_objects(clip_frames, clip_indices, keyframe_positions, self.detector,
-                                  self.namer, self.config)
+        """Keyframes -> crops -> selection -> names of one clip (every frame of the clip
+        without keyframes)."""
+        cfg = self.config
+        positions = list(keyframe_positions) if cfg.use_keyframes else list(range(len(clip_frames)))
+        detections = detect_interactions(self.detector, clip_frames, clip_indices, positions)
+        selected = select_objects([clip_frames[p] for p in positions], detections, cfg.selection)
+        return VideoObjects(detections, selected,
+                            name_selected(self.namer, selected, cfg.name_candidates))
 
     def command(self, clip_frames: Sequence[np.ndarray], clip_indices: Sequence[int],
                 keyframe_positions: Sequence[int],
@@ -68,3 +78,40 @@ class Algorithm1:
         """The fused command of one clip given its TSM action distribution."""
         objs = self.objects(clip_frames, clip_indices, keyframe_positions)
         return fuse_steps(action_probs, objs.names, any(d.hands for d in objs.detections))
+
+
+#: the columns of :func:`command_table`
+COMMAND_COLUMNS = ["video_id", "command", "score", "alternatives", "reason", "action",
+                   "pickable", "placeable"]
+
+
+def command_table(video_ids: Sequence[str], action_labels: pd.DataFrame,
+                  object_names: pd.DataFrame, detections: pd.DataFrame) -> pd.DataFrame:
+    """The last step of Algorithm 1 over a batch's materialised steps: one row per video.
+
+    ``action_labels`` has ``video_id``, ``action`` and ``p_<action>`` per action (the TSM);
+    ``object_names`` ``video_id``, ``role``, ``phrase`` and JSON ``candidates``; ``detections``
+    the hand-object boxes (``video_id``, ``kind``). A video without an action label (its clip
+    is missing) gets ``none`` with that reason.
+    """
+    import json
+
+    probs_by_video = action_labels.set_index("video_id")
+    columns = [f"p_{a}" for a in ACTION_NAMES]
+    rows = []
+    for vid in sorted(video_ids):
+        names = object_names[object_names["video_id"] == vid]
+        if vid not in probs_by_video.index:
+            res, action = CommandResult.none("no action label (clip missing)"), None
+        else:
+            action = str(probs_by_video.loc[vid, "action"])
+            cands = by_role(list(names["role"]), [json.loads(c) for c in names["candidates"]])
+            hand = ((detections["video_id"] == vid) & (detections["kind"] == "hand")).any()
+            res = fuse_steps(probs_by_video.loc[vid, columns].to_numpy(dtype=float), cands,
+                             bool(hand))
+        phrase = {r: names.loc[names["role"] == r, "phrase"] for r in ("pickable", "placeable")}
+        rows.append({"video_id": vid, "command": res.command, "score": res.score,
+                     "alternatives": json.dumps(res.alternatives), "reason": res.reason,
+                     "action": action,
+                     **{r: p.iloc[0] if len(p) else None for r, p in phrase.items()}})
+    return pd.DataFrame(rows, columns=COMMAND_COLUMNS)

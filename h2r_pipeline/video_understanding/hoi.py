@@ -88,6 +88,20 @@ def detections_from_records(rows: pd.DataFrame) -> list[FrameDetections]:
     return out
 
 
+def keyframe_detections(rows: pd.DataFrame, keyframes: pd.DataFrame
+                        ) -> dict[str, list[FrameDetections]]:
+    """Per video of ``keyframes`` (``video_id``, ``position``, ``frame_index``): its keyframes'
+    detections from the record ``rows`` (with ``video_id``) in keyframe order; a keyframe
+    without any row gets an empty :class:`FrameDetections`."""
+    out = {}
+    for video_id, kf in keyframes.groupby("video_id", sort=True):
+        found = {d.frame_index: d for d in detections_from_records(
+            rows[rows["video_id"] == video_id])}
+        out[str(video_id)] = [found.get(int(i), FrameDetections(int(i)))
+                              for i in kf.sort_values("position")["frame_index"]]
+    return out
+
+
 class HandObjectDetector(Protocol):
     """What the pipeline needs from a hand-object detector (100DOH or any replacement)."""
 

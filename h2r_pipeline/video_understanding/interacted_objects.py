@@ -1,26 +1,25 @@
-"""The Interacted-Objects Understanding Module (IOUM, Sec. 3.4.1) of one video, end to end.
+"""The steps of the Interacted-Objects Understanding Module (IOUM, Sec. 3.4.1) of one video.
 
-keyframes F^ -> hand-object detection -> object selection (tracker, roles, blur, overlap) ->
-object naming. The per-batch assets run the steps one by one so each is materialised; the BLEU
-ablations ("w/o keyframes", "w/o object selection") rerun the whole module with another
-``IOUMConfig`` through :func:`understand_objects`, composed with the fusion in ``algorithm1``.
+keyframes F^ -> hand-object detection (:func:`detect_interactions`, with the crops the assets
+store: :func:`detect_and_crop`) -> object selection (``object_selection``) -> object naming
+(:func:`name_selected`). ``algorithm1`` composes them; the per-batch assets run them one by one
+so each is materialised, and the BLEU ablations rerun the composition with another
+:class:`IOUMConfig`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Generic, TypeVar, overload
 
+import cv2
 import numpy as np
 
-from h2r_pipeline.video_understanding.hoi import FrameDetections, HandObjectDetector
-from h2r_pipeline.video_understanding.object_naming import ObjectNamer
-from h2r_pipeline.video_understanding.object_selection import (
-    SelectedObject,
-    SelectionConfig,
-    select_objects,
-)
+from h2r_pipeline.video_understanding.hoi import FrameDetections, HandObjectDetector, crop
+from h2r_pipeline.video_understanding.object_naming import ObjectNamer, name_candidates
+from h2r_pipeline.video_understanding.object_selection import SelectedObject, SelectionConfig
 
 Candidates = dict[str, list[tuple[str, float]]]
 T = TypeVar("T")
@@ -104,37 +103,36 @@ def detect_interactions(
     return detector.detect(frames, [int(clip_indices[p]) for p in positions])
 
 
-def name_selected(namer: ObjectNamer, selected: Sequence[SelectedObject], k: int) -> Candidates:
-    """Top-``k`` phrases per role for the selected crops (a single phrase if the namer has no
-    ``candidates`` method)."""
-    if not selected:
-        return {}
-    crops = [s.crop for s in selected]
-    roles = [s.role for s in selected]
-    top_k = getattr(namer, "candidates", None)
-    if callable(top_k):
-        per_crop = top_k(crops, k=k, roles=roles)
-    else:
-        per_crop = [[p] for p in namer.name(crops, roles=roles)]
+def detect_and_crop(detector: HandObjectDetector, clip_frames: Sequence[np.ndarray],
+                    clip_indices: Sequence[int], positions: Sequence[int], video_id: str,
+                    tmp: Path, folder: Path) -> list[dict]:
+    """Detect on the keyframes at ``positions`` and write each box's crop as a PNG into ``tmp``.
+
+    Returns one row per box (``video_id``, ``FrameDetections.to_records`` fields and
+    ``crop_path``, the crop's path once ``tmp`` has become ``folder``).
+    """
+    dets = detect_interactions(detector, clip_frames, clip_indices, positions)
+    rows = []
+    for det, pos in zip(dets, positions, strict=True):
+        for k, rec in enumerate(det.to_records()):
+            name = f"{det.frame_index:06d}_{k}_{rec['kind']}.png"
+            box = (rec["x1"], rec["y1"], rec["x2"], rec["y2"])
+            cv2.imwrite(str(tmp / name), crop(clip_frames[pos], box))
+            rows.append({"video_id": video_id, **rec, "crop_path": str(folder / name)})
+    return rows
+
+
+def by_role(roles: Sequence[str], per_crop: Sequence[Sequence[tuple[str, float]]]) -> Candidates:
+    """Candidates of each crop gathered under its role (unnamed crops add nothing)."""
     names: Candidates = {}
     for role, cands in zip(roles, per_crop, strict=True):
         names.setdefault(role, []).extend((str(p), float(s)) for p, s in cands if p)
     return names
 
 
-def understand_objects(
-    clip_frames: Sequence[np.ndarray],
-    clip_indices: Sequence[int],
-    keyframe_positions: Sequence[int],
-    detector: HandObjectDetector,
-    namer: ObjectNamer,
-    config: IOUMConfig | None = None,
-) -> VideoObjects:
-    """Detect, select and name the interacted objects of one clip."""
-    cfg = config or IOUMConfig()
-    positions = list(keyframe_positions) if cfg.use_keyframes else list(range(len(clip_frames)))
-    detections = detect_interactions(detector, clip_frames, clip_indices, positions)
-    frames = [clip_frames[p] for p in positions]
-    selected = select_objects(frames, detections, cfg.selection)
-    return VideoObjects(detections, selected, name_selected(namer, selected, cfg.name_candidates))
-
+def name_selected(namer: ObjectNamer, selected: Sequence[SelectedObject], k: int) -> Candidates:
+    """Top-``k`` phrases per role for the selected crops (``object_naming.name_candidates``)."""
+    if not selected:
+        return {}
+    roles = [s.role for s in selected]
+    return by_role(roles, name_candidates(namer, [s.crop for s in selected], k=k, roles=roles))

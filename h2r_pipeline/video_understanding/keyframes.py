@@ -10,11 +10,13 @@ describes them: grey, subtract, threshold.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
+import pandas as pd
 from scipy.signal import find_peaks
 
 from h2r_pipeline.video_understanding.frames import resize_max_side
@@ -194,3 +196,28 @@ def pick_frames(frames: Iterable[tuple[int, float, np.ndarray]],
             yield wanted[position], frame
         if position >= last:
             return
+
+
+#: the columns of :func:`write_keyframes`' rows (the ``keyframes`` asset's table)
+KEYFRAME_COLUMNS = ["video_id", "position", "frame_index", "timestamp", "score", "path",
+                    "clip_frame_path"]
+
+
+def write_keyframes(video_id: str, clip: pd.DataFrame, config: KeyframeConfig, tmp: Path,
+                    folder: Path, read: Callable[[str], np.ndarray]) -> list[dict]:
+    """Extract one video's keyframes F^ from its clip F~ and write each as a PNG into ``tmp``.
+
+    ``clip`` has ``frame_index``, ``timestamp`` and ``path`` (a frame image ``read`` loads);
+    the rows name each keyframe's PNG by its path once ``tmp`` has become ``folder``.
+    """
+    clip = clip.sort_values("frame_index")
+    seq = [(int(r.frame_index), float(r.timestamp), read(r.path)) for r in clip.itertuples()]
+    rows = []
+    for k in extract_keyframes(seq, config):
+        name = f"{k.frame_index:06d}.png"
+        cv2.imwrite(str(tmp / name), seq[k.position][2])
+        rows.append({"video_id": video_id, "position": int(k.position),
+                     "frame_index": int(k.frame_index), "timestamp": float(k.timestamp),
+                     "score": float(k.score), "path": str(folder / name),
+                     "clip_frame_path": str(clip.iloc[k.position]["path"])})
+    return rows

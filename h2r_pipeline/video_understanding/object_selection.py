@@ -11,12 +11,14 @@ Image coordinates: x to the right, y down, so "up" in the image is a decreasing 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal
 
 import cv2
 import numpy as np
+import pandas as pd
 from scipy.optimize import linear_sum_assignment
 
 from h2r_pipeline.video_understanding.hoi import (
@@ -341,6 +343,31 @@ def select_objects(frames: Sequence[np.ndarray], detections: Sequence[FrameDetec
             if roles[t.track_id] == role:
                 out.append(_best_instance(t, role, by_frame, cfg))
     return out
+
+
+#: the columns of :func:`selection_table`
+SELECTED_COLUMNS = ["video_id", "role", "track_id", "frame_index", "x1", "y1", "x2", "y2", "blur",
+                    "overlap", "score", "crop_path"]
+
+
+def selection_table(detections: Mapping[str, Sequence[FrameDetections]], keyframes: pd.DataFrame,
+                    read: Callable[[str], np.ndarray], config: SelectionConfig,
+                    out_dir: Path) -> pd.DataFrame:
+    """:func:`select_objects` for every video of a batch: one row per chosen object, its crop
+    written to ``out_dir/<video>_<role>.png``. ``detections`` are each video's keyframe
+    detections in keyframe order, ``keyframes`` the rows (``video_id``, ``position``,
+    ``path``) whose images ``read`` loads."""
+    rows = []
+    for video_id, kf in keyframes.groupby("video_id", sort=True):
+        frames = [read(p) for p in kf.sort_values("position")["path"]]
+        for s in select_objects(frames, detections[str(video_id)], config):
+            out = out_dir / f"{video_id}_{s.role}.png"
+            cv2.imwrite(str(out), s.crop)
+            rows.append({"video_id": str(video_id), "role": s.role, "track_id": s.track_id,
+                         "frame_index": s.frame_index, "x1": s.box[0], "y1": s.box[1],
+                         "x2": s.box[2], "y2": s.box[3], "blur": s.blur, "overlap": s.overlap,
+                         "score": s.score, "crop_path": str(out)})
+    return pd.DataFrame(rows, columns=SELECTED_COLUMNS)
 
 
 def _best_instance(t: Track, role, by_frame, cfg: SelectionConfig) -> SelectedObject:

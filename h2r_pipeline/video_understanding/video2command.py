@@ -10,8 +10,6 @@ of the comparison.
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -19,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from h2r_pipeline.storage.atomic import atomic_torch_save
 from h2r_pipeline.vocabulary import MAX_COMMAND_WORDS
 
 PAD, BOS, EOS, UNK = "<pad>", "<bos>", "<eos>", "<unk>"
@@ -119,20 +118,8 @@ class Video2Command:
         self.config = config
 
     def save(self, path: str | Path) -> Path:
-        import torch
-
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        os.close(fd)
-        try:
-            torch.save({"state_dict": self.model.state_dict(), "vocab": self.vocab,
-                        "config": asdict(self.config)}, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        return path
+        return atomic_torch_save({"state_dict": self.model.state_dict(), "vocab": self.vocab,
+                                  "config": asdict(self.config)}, path)
 
     @classmethod
     def load(cls, path: str | Path) -> Video2Command:

@@ -5,7 +5,7 @@ from types import SimpleNamespace
 import dagster as dg
 import pandas as pd
 
-from h2r_pipeline.defs import objects
+from h2r_pipeline.defs import object_backends
 from h2r_pipeline.defs.common import video_batches
 
 
@@ -20,12 +20,12 @@ def test_recorded_backend_that_differs_from_the_ablations_config_is_named():
         instance.add_dynamic_partitions(video_batches.name, ["b"])
         assert dg.materialize([fake_crops], partition_key="b", instance=instance,
                               resources={"io_manager": dg.mem_io_manager}).success
-        recorded = objects._recorded_backends(SimpleNamespace(instance=instance), ["b"])
+        recorded = object_backends.recorded_backends(SimpleNamespace(instance=instance), ["b"])
     assert recorded == [("b", "hand_object_crops", "backend", "torchvision")]
-    why = objects.backend_mismatch(recorded, objects.BLEUParams())
+    why = object_backends.backend_mismatch(recorded, object_backends.BLEUParams())
     assert why == ("command_bleu: batch 'b' ran hand_object_crops with backend 'torchvision', "
                    "but the ablations are configured with 'landmarks'; set command_bleu's config "
                    "hoi.backend to 'torchvision' so that ours and its ablations use the same "
                    "backends")
-    same = objects.BLEUParams(hoi=objects.HOIParams(backend="torchvision"))
-    assert objects.backend_mismatch(recorded, same) is None
+    same = object_backends.BLEUParams(hoi=object_backends.HOIParams(backend="torchvision"))
+    assert object_backends.backend_mismatch(recorded, same) is None

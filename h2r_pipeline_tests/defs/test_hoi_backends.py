@@ -6,7 +6,7 @@ from pathlib import Path
 import dagster as dg
 import pytest
 
-from h2r_pipeline.defs.objects import HOIParams, make_detector
+from h2r_pipeline.defs.object_backends import HOIParams, make_detector
 from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIDetector
 from h2r_pipeline.video_understanding.landmark_hoi import LandmarkHOIDetector
 
@@ -19,7 +19,7 @@ def test_default_backend_is_the_pretrained_landmarks_detector_for_recorded_foota
 
 
 def test_auto_backend_gives_a_rendered_batch_the_detector_made_for_its_renders(tmp_path):
-    from h2r_pipeline.defs.objects import RENDERED_BATCH_MARKER, resolve_backend
+    from h2r_pipeline.defs.object_backends import RENDERED_BATCH_MARKER, resolve_backend
     from h2r_pipeline.synthetic import SynthConfig, generate_batch
 
     generate_batch(tmp_path / "synth", SynthConfig(n_videos=1, seed=3, size=(64, 48), fps=5))
@@ -43,7 +43,7 @@ def test_unknown_backend_is_refused_with_the_choices():
 def test_default_namer_is_the_pretrained_one_and_others_stay_by_name():
     import pandas as pd
 
-    from h2r_pipeline.defs.objects import NamerParams, make_namer
+    from h2r_pipeline.defs.object_backends import NamerParams, make_namer
     from h2r_pipeline.video_understanding.object_naming import AttributeNamer
     from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
 

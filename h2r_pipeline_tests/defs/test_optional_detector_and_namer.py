@@ -7,11 +7,14 @@ import math
 from pathlib import Path
 
 import dagster as dg
+import pandas as pd
 import pytest
 from tiny_llava import save_tiny_llava
 
-from h2r_pipeline.defs import actions, ingest, objects, video
+from h2r_pipeline import splits
+from h2r_pipeline.defs import actions, ingest, object_backends, objects, video
 from h2r_pipeline.defs.common import H2RPaths, H2RProfile, video_batches
+from h2r_pipeline.defs.held_out import held_out_rows
 from h2r_pipeline.storage.catalog import Catalog
 from h2r_pipeline.storage.io_manager import ParquetIOManager
 from h2r_pipeline.synthetic import SynthConfig, generate_batch
@@ -54,8 +57,8 @@ def prepared(tmp_path_factory):
                                                      test_fraction=0.5))
     instance = dg.DagsterInstance.ephemeral()
     instance.add_dynamic_partitions(video_batches.name, [BATCH])
-    res = _materialise(root, instance, ["raw_videos", "rejected_videos", "downsampled_clips",
-                                        "keyframes"], BATCH)
+    res = _materialise(root, instance, ["raw_videos", "rejected_videos", "annotations",
+                                        "downsampled_clips", "keyframes"], BATCH)
     assert res.success
     return root, instance
 
@@ -85,14 +88,15 @@ def test_torchvision_crops_need_then_use_the_trained_hoi_detector(prepared):
     clips = {}
     for key, fi, p in test:
         clips.setdefault(key, []).append((fi, read_frame(p)))
-    det = hoi_learned.TorchvisionHOIDetector.load(checkpoint, hand_threshold=objects.AP_SCORE_THRESHOLD,
-                                          object_threshold=objects.AP_SCORE_THRESHOLD)
+    det = hoi_learned.TorchvisionHOIDetector.load(checkpoint,
+                                                  hand_threshold=objects.AP_SCORE_THRESHOLD,
+                                                  object_threshold=objects.AP_SCORE_THRESHOLD)
     ap = detection_metrics.evaluate_frames(det, clips, truth)
     for kind in ("hand", "object"):
         assert not math.isnan(ap[f"ap50_{kind}"])
         assert meta[f"ap50_{kind}"].value == pytest.approx(ap[f"ap50_{kind}"], abs=1e-9)
     assert checkpoint.is_file() and "artifacts" in checkpoint.parts
-    pointer = json.loads(objects.hoi_detector_pointer(H2RPaths(root=str(root))).read_text())
+    pointer = json.loads(object_backends.hoi_detector_pointer(H2RPaths(root=str(root))).read_text())
     assert pointer["checkpoint"] == str(checkpoint)
 
     res = _materialise(root, instance, ["hand_object_crops"], BATCH, tv)
@@ -153,3 +157,25 @@ def test_object_names_with_a_local_llava(prepared, tmp_path):
     res = _materialise(root, instance, ["object_names"], BATCH,
                        {"object_names": {"config": {"namer": "gpt"}}})
     assert not res.success and "unknown namer" in _failure_text(res)
+
+
+def test_a_namer_trained_in_a_run_records_its_batches_and_generator_seeds(prepared):
+    """The held-out check of command_bleu refuses a batch rendered with a seed the namer was
+    trained on; it can only if the namer's trained_on.json carries those seeds (they live in
+    the annotations asset, not in raw_videos)."""
+    root, instance = prepared
+    res = _materialise(root, instance, ["object_namer_model"],
+                       ops={"object_namer_model": {"config": {"reuse_committed": False}}})
+    assert res.success
+    checkpoint = res.output_for_node("object_namer_model").iloc[0]["checkpoint"]
+    labels = Catalog(root / "h2r.duckdb", root / "warehouse").query("SELECT * FROM annotations")
+    train = labels[labels["split"] == "train"]
+    assert len(train)
+    record = splits.read_trained_on(checkpoint)["batches"][BATCH]
+    assert record["splits"] == ["train"]
+    assert record["seeds"] == sorted({int(x) for x in train["seed"]})
+    # another batch rendered with a training video's seed is not held out from the namer
+    again = pd.DataFrame([{"partition": "again", "video_id": "x", "split": "test",
+                           "seed": int(train["seed"].iloc[0])}])
+    kept, overlaps = held_out_rows(again, again, checkpoint, "the object namer")
+    assert kept.empty and "generator seed" in overlaps[0]
