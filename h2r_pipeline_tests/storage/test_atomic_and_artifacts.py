@@ -93,3 +93,29 @@ def test_two_processes_writing_one_folder_never_fail(tmp_path):
         assert p.returncode == 0, err.decode()[-2000:]
     manifest = read_manifest(tmp_path / "clip")
     assert manifest is not None and (tmp_path / "clip" / "a.txt").is_file()
+
+
+def test_per_video_records_makes_each_folder_once_and_reads_it_back(tmp_path):
+    from h2r_pipeline.storage.artifacts import per_video_records
+
+    made = []
+
+    def make(video, tmp, folder):
+        made.append(video)
+        (tmp / "a.txt").write_text(video)
+        return [{"video_id": video, "path": str(folder / "a.txt"), "x": 1 / 3}]
+
+    items = {v: (tmp_path / v, cache_key(v=v)) for v in ("v1", "v2")}
+    first = per_video_records(items, make, "rows.json")
+    assert made == ["v1", "v2"] and first.reused == 0
+    assert first.folders == [tmp_path / "v1", tmp_path / "v2"]
+    assert (tmp_path / "v2" / "a.txt").read_text() == "v2"
+    again = per_video_records(items, make, "rows.json")
+    assert made == ["v1", "v2"] and again.reused == 2 and again.rows == first.rows
+    # a changed key remakes only that video; a failing make leaves its old folder whole
+    items["v1"] = (tmp_path / "v1", cache_key(v="v1", changed=True))
+    with pytest.raises(RuntimeError, match="boom"):
+        per_video_records(items, lambda v, tmp, f: (_ for _ in ()).throw(RuntimeError("boom")))
+    assert is_cached(tmp_path / "v1", cache_key(v="v1"))
+    third = per_video_records(items, make, "rows.json")
+    assert made == ["v1", "v2", "v1"] and third.reused == 1
