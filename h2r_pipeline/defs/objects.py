@@ -4,7 +4,6 @@ Each asset runs one step of Algorithm 1 (``video_understanding/algorithm1.py``) 
 model of it; which detector and namer run is chosen in ``object_backends``.
 """
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -38,6 +37,16 @@ from h2r_pipeline.defs.object_backends import (
     recorded_backends,
     resolve_backend,
 )
+from h2r_pipeline.defs.object_models import (
+    AP_SCORE_THRESHOLD,
+    FRAME_TRUTH,
+    ap_on_test_split,
+    frame_truth,
+    namer_crops,
+    train_detector,
+    train_videos,
+    with_seeds,
+)
 from h2r_pipeline.defs.reports import named_crops_metadata
 from h2r_pipeline.ground_truth import with_ground_truth
 from h2r_pipeline.model_store import committed_dir
@@ -48,7 +57,6 @@ from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
 from h2r_pipeline.video_understanding import (
     command_evaluation,
     detection_metrics,
-    hoi_learned,
     object_naming,
     object_selection,
     video2command,
@@ -83,7 +91,6 @@ BLEU_VERSION = code_version(
     "h2r_pipeline.video_understanding.algorithm1",
     "h2r_pipeline.video_understanding.command_evaluation", "h2r_pipeline.ground_truth",
 )
-FRAME_TRUTH = "frame_truth.parquet"
 DETECTION_COLUMNS = ["video_id", "frame_index", "kind", "x1", "y1", "x2", "y2", "score",
                      "contact", "crop_path"]
 #: the rows of one video's detections, beside its crops
@@ -99,11 +106,6 @@ def _lazy_clip(clips: pd.DataFrame, video_id: str) -> tuple[ioum.LazyFrames, lis
     """A clip's frames read from disk only where they are used (detection samples a few)."""
     g = clips[clips["video_id"] == video_id].sort_values("frame_index")
     return ioum.LazyFrames(list(g["path"]), read_frame), [int(i) for i in g["frame_index"]]
-
-
-def _frame_truth(paths: H2RPaths, batch: str) -> pd.DataFrame | None:
-    f = paths.data.batch_dir(batch) / FRAME_TRUTH
-    return pd.read_parquet(f) if f.is_file() else None
 
 
 @dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=HOI_VERSION)
@@ -165,7 +167,7 @@ def detection_ap(
     """Each row is AP@0.5 of the batch's hand or object boxes on its keyframes, against the
     per-frame ground truth (frame_truth.parquet, which synthetic batches carry); no rows for a
     batch without it. Keyframes without a detection count as misses."""
-    truth = _frame_truth(paths, context.partition_key)
+    truth = frame_truth(paths, context.partition_key)
     rows = []
     if truth is not None and len(keyframes):
         per_video = keyframe_detections(hand_object_crops, keyframes)
@@ -230,36 +232,6 @@ class ModelParams(dg.Config):
     train_batches: list[str] = []
 
 
-def _train_videos(videos: pd.DataFrame, batches: list[str]) -> pd.DataFrame:
-    rv = videos[videos["split"] == "train"]
-    if batches:
-        rv = rv[rv["partition"].isin(batches)]
-    return rv
-
-
-def with_seeds(raw_videos: pd.DataFrame, annotations: pd.DataFrame) -> pd.DataFrame:
-    """``raw_videos`` with each video's generator ``seed`` from ``annotations`` (the held-out
-    check needs the seeds a model was trained on; raw_videos carries no labels)."""
-    rv = raw_videos.drop(columns=["seed"], errors="ignore")
-    if "seed" not in annotations or annotations.empty:
-        return rv.assign(seed=pd.NA)
-    seeds = annotations[["partition", "video_id", "seed"]].drop_duplicates(
-        ["partition", "video_id"])
-    return rv.merge(seeds, on=["partition", "video_id"], how="left")
-
-
-def _namer_crops(paths: H2RPaths, train: pd.DataFrame) -> object_naming.LabelledCrops:
-    """Labelled object crops of the training videos, from their batches' frame truth."""
-    data = object_naming.LabelledCrops()
-    for batch, group in train.groupby("partition"):
-        truth = _frame_truth(paths, str(batch))
-        if truth is None:
-            continue
-        for v in group.itertuples():
-            data.extend(object_naming.crops_from_truth(v.path, truth[truth["video_id"] == v.video_id]))
-    return data
-
-
 @dg.asset(
     group_name=GROUP_VIDEO,
     code_version=NAMING_VERSION,
@@ -277,8 +249,8 @@ def object_namer_model(
     if config.reuse_committed and committed.is_file():
         checkpoint, source, n = committed, "committed", 0
     else:
-        train = with_seeds(_train_videos(raw_videos, list(config.train_batches)), annotations)
-        data = _namer_crops(paths, train)
+        train = with_seeds(train_videos(raw_videos, list(config.train_batches)), annotations)
+        data = namer_crops(paths, train)
         if not len(data):
             raise dg.Failure("object_namer_model: no training crops: needs a synthetic batch with "
                              f"a 'train' split and {FRAME_TRUTH}")
@@ -296,10 +268,6 @@ def object_namer_model(
                                      **file_artifact_metadata([Path(checkpoint)])})
 
 
-#: lowest box score that enters the AP of hoi_detector_model
-AP_SCORE_THRESHOLD = 0.05
-
-
 class HOIDetectorParams(dg.Config):
     """Train the torchvision hand-object detector on keyframes and their synthetic ground-truth
     boxes, or register a local checkpoint in ``hoi_learned.train_hoi_detector``'s format (no
@@ -314,68 +282,6 @@ class HOIDetectorParams(dg.Config):
     max_frames: int = 240
     #: training needs this (``hoi_detector_job`` sets it), so "Materialize all" does not train
     allow_training: bool = False
-
-
-def _labelled_keyframes(paths: H2RPaths, raw_videos: pd.DataFrame, keyframes: pd.DataFrame,
-                        split: str, limit: int) -> tuple[list[tuple[str, int, str]], pd.DataFrame]:
-    """(clip key, frame index, keyframe image path) of a split's keyframes that have ground
-    truth, evenly thinned to ``limit``, and that truth with the clip key in ``video_id``."""
-    items, truths = [], []
-    for batch, group in raw_videos[raw_videos["split"] == split].groupby("partition"):
-        truth = _frame_truth(paths, str(batch))
-        if truth is None:
-            continue
-        kf = keyframes[(keyframes["partition"] == batch)
-                       & keyframes["video_id"].isin(set(group["video_id"]))]
-        for r in kf.sort_values(["video_id", "frame_index"]).itertuples():
-            items.append((f"{batch}/{r.video_id}", int(r.frame_index), str(r.path)))
-        t = truth[truth["video_id"].isin(set(group["video_id"]))]
-        truths.append(t.assign(video_id=str(batch) + "/" + t["video_id"].astype(str)))
-    if len(items) > limit:
-        items = [items[i] for i in np.linspace(0, len(items) - 1, limit).round().astype(int)]
-    return items, (pd.concat(truths, ignore_index=True) if truths else pd.DataFrame())
-
-
-def _train_detector(context: dg.AssetExecutionContext, config: HOIDetectorParams,
-                    paths: H2RPaths, rv: pd.DataFrame, keyframes: pd.DataFrame, steps: int):
-    """(detector, checkpoint, source, training frames): the registered checkpoint, or one
-    trained on the train split's keyframes and their ground-truth boxes."""
-    if config.checkpoint:
-        return (hoi_learned.TorchvisionHOIDetector.load(config.checkpoint),
-                Path(config.checkpoint).resolve(), "local", 0)
-    if not config.allow_training:
-        raise dg.Failure("hoi_detector_model: training the detector needs allow_training: true "
-                         "(hoi_detector_job sets it), or a checkpoint to register")
-    train, truth = _labelled_keyframes(paths, rv, keyframes, "train", config.max_frames)
-    if not train:
-        raise dg.Failure(f"hoi_detector_model: no training keyframes: needs a batch with a "
-                         f"'train' split, its keyframes and {FRAME_TRUTH}")
-    by_key = {k: g for k, g in truth.groupby("video_id")}
-    images = [read_frame(p) for _, _, p in train]
-    targets = [hoi_learned.detection_targets(by_key.get(k, truth.iloc[:0]), fi)
-               for k, fi, _ in train]
-    checkpoint = paths.data.artifact_dir("hoi_detector_model") / "hoi_detector.pt"
-    detector = hoi_learned.train_hoi_detector(
-        images, targets, steps, checkpoint, seed=0,
-        progress=lambda s, loss: (s % 10 == 0 or s == steps - 1) and context.log.info(
-            f"HOI detector step {s + 1}/{steps}: loss {loss:.3f}"))
-    return detector, checkpoint, "trained", len(images)
-
-
-def _test_ap(detector, paths: H2RPaths, rv: pd.DataFrame, keyframes: pd.DataFrame,
-             limit: int) -> tuple[dict[str, float], int]:
-    """AP@0.5 of hands and objects on the test split's keyframes, and how many there were.
-    AP ranks all boxes down to a low score (VOC practice), not only those above the
-    detector's operating thresholds."""
-    test, test_truth = _labelled_keyframes(paths, rv, keyframes, "test", limit)
-    clips: dict[str, list[tuple[int, np.ndarray]]] = {}
-    for key, fi, p in test:
-        clips.setdefault(key, []).append((fi, read_frame(p)))
-    scoring = hoi_learned.TorchvisionHOIDetector(detector.model, dataclasses.replace(
-        detector.config, hand_threshold=AP_SCORE_THRESHOLD, object_threshold=AP_SCORE_THRESHOLD))
-    ap = detection_metrics.evaluate_frames(scoring, clips, test_truth) if clips else {
-        "ap50_hand": float("nan"), "ap50_object": float("nan")}
-    return ap, len(test)
 
 
 @dg.asset(
@@ -395,8 +301,8 @@ def hoi_detector_model(
     rv = raw_videos[raw_videos["partition"].isin(config.train_batches)] \
         if config.train_batches else raw_videos
     steps = config.steps or OBJECT_PROFILES[prof].hoi_detector_steps
-    detector, checkpoint, source, n = _train_detector(context, config, paths, rv, keyframes, steps)
-    ap, n_test = _test_ap(detector, paths, rv, keyframes, config.max_frames)
+    detector, checkpoint, source, n = train_detector(context, config, paths, rv, keyframes, steps)
+    ap, n_test = ap_on_test_split(detector, paths, rv, keyframes, config.max_frames)
     context.log.info(f"HOI detector AP@0.5 on {n_test} test keyframes: hand "
                      f"{ap['ap50_hand']:.3f}, object {ap['ap50_object']:.3f}")
     sha = sha256_file(checkpoint)
@@ -482,7 +388,7 @@ def video2command_model(
     if config.reuse_committed and committed.is_file():
         checkpoint, source, n = committed, "committed", 0
     else:
-        train = _train_videos(annotations, list(config.train_batches)) \
+        train = train_videos(annotations, list(config.train_batches)) \
             if len(annotations) else annotations
         train = train[train["command"] != ""] if len(train) else train
         if not len(train):

@@ -12,7 +12,7 @@ import pytest
 from tiny_llava import save_tiny_llava
 
 from h2r_pipeline import splits
-from h2r_pipeline.defs import actions, ingest, object_backends, objects, video
+from h2r_pipeline.defs import actions, ingest, object_backends, object_models, objects, video
 from h2r_pipeline.defs.common import H2RPaths, H2RProfile, video_batches
 from h2r_pipeline.defs.held_out import held_out_rows
 from h2r_pipeline.storage.catalog import Catalog
@@ -83,14 +83,14 @@ def test_torchvision_crops_need_then_use_the_trained_hoi_detector(prepared):
     paths = H2RPaths(root=str(root))
     kf = Catalog(root / "h2r.duckdb", root / "warehouse").query("SELECT * FROM keyframes")
     rv = Catalog(root / "h2r.duckdb", root / "warehouse").query("SELECT * FROM raw_videos")
-    test, truth = objects._labelled_keyframes(paths, rv, kf, "test", 240)
+    test, truth = object_models.labelled_keyframes(paths, rv, kf, "test", 240)
     assert len(test) == meta["test_frames"].value
     clips = {}
     for key, fi, p in test:
         clips.setdefault(key, []).append((fi, read_frame(p)))
     det = hoi_learned.TorchvisionHOIDetector.load(checkpoint,
-                                                  hand_threshold=objects.AP_SCORE_THRESHOLD,
-                                                  object_threshold=objects.AP_SCORE_THRESHOLD)
+                                                  hand_threshold=object_models.AP_SCORE_THRESHOLD,
+                                                  object_threshold=object_models.AP_SCORE_THRESHOLD)
     ap = detection_metrics.evaluate_frames(det, clips, truth)
     for kind in ("hand", "object"):
         assert not math.isnan(ap[f"ap50_{kind}"])
