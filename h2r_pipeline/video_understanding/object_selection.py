@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
 
+from h2r_pipeline.storage.atomic import atomic_write_with
 from h2r_pipeline.video_understanding.hoi import (
     Box,
     FrameDetections,
@@ -354,7 +355,7 @@ def selection_table(detections: Mapping[str, Sequence[FrameDetections]], keyfram
                     read: Callable[[str], np.ndarray], config: SelectionConfig,
                     out_dir: Path) -> pd.DataFrame:
     """:func:`select_objects` for every video of a batch: one row per chosen object, its crop
-    written to ``out_dir/<video>_<role>.png``. ``detections`` are each video's keyframe
+    written atomically to ``out_dir/<video>_<role>.png``. ``detections`` are each video's keyframe
     detections in keyframe order, ``keyframes`` the rows (``video_id``, ``position``,
     ``path``) whose images ``read`` loads."""
     rows = []
@@ -362,7 +363,7 @@ def selection_table(detections: Mapping[str, Sequence[FrameDetections]], keyfram
         frames = [read(p) for p in kf.sort_values("position")["path"]]
         for s in select_objects(frames, detections[str(video_id)], config):
             out = out_dir / f"{video_id}_{s.role}.png"
-            cv2.imwrite(str(out), s.crop)
+            atomic_write_with(out, lambda tmp, img=s.crop: cv2.imwrite(str(tmp), img))
             rows.append({"video_id": str(video_id), "role": s.role, "track_id": s.track_id,
                          "frame_index": s.frame_index, "x1": s.box[0], "y1": s.box[1],
                          "x2": s.box[2], "y2": s.box[3], "blur": s.blur, "overlap": s.overlap,
