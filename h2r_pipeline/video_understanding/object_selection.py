@@ -144,6 +144,16 @@ class TrackerConfig:
 _FORBIDDEN = 1e6
 
 
+def _centres(b: np.ndarray) -> np.ndarray:
+    return np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], axis=1)
+
+
+def _areas(b: np.ndarray) -> np.ndarray:
+    """Box areas, at least 1e-6 so that ratios stay finite."""
+    return np.maximum(np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None),
+                      1e-6)
+
+
 def association_costs(tracks: Sequence[Track], fd: FrameDetections,
                       cfg: TrackerConfig) -> np.ndarray:
     """(tracks, detections) matching cost: ``1 - IoU`` (< 1) for overlapping pairs, ``1 +``
@@ -154,12 +164,9 @@ def association_costs(tracks: Sequence[Track], fd: FrameDetections,
     last = np.array([t.boxes[-1] for t in tracks], float)
     boxes = np.array([d.box for d in fd.objects], float)
     iou = box_iou_matrix(last, boxes)
-    centre = lambda b: np.stack([(b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2], axis=1)  # noqa: E731
-    jump = np.linalg.norm(centre(last)[:, None, :] - centre(boxes)[None, :, :], axis=2)
+    jump = np.linalg.norm(_centres(last)[:, None, :] - _centres(boxes)[None, :, :], axis=2)
     diag = np.maximum(1.0, np.hypot(last[:, 2] - last[:, 0], last[:, 3] - last[:, 1]))[:, None]
-    area = lambda b: np.maximum(np.clip(b[:, 2] - b[:, 0], 0, None)  # noqa: E731
-                                * np.clip(b[:, 3] - b[:, 1], 0, None), 1e-6)
-    ratio = area(last)[:, None] / area(boxes)[None, :]
+    ratio = _areas(last)[:, None] / _areas(boxes)[None, :]
     ratio = np.maximum(ratio, 1 / ratio)
     near = (jump / diag <= cfg.max_centroid_jump) & (ratio <= cfg.max_area_ratio)
     cost[near] = 1.0 + (jump / diag)[near]

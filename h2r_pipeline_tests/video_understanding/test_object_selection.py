@@ -137,3 +137,19 @@ def test_select_objects_on_clip_and_ablation_takes_first_detections(clip):
     assert ab[0].box == dets[0].objects[0].box and ab[1].box == dets[0].objects[1].box
     with pytest.raises(ValueError, match="frames but"):
         select_objects(frames[:2], dets)
+
+
+def test_tracker_solves_the_assignment_instead_of_taking_the_best_pair_first():
+    """Two side-by-side boxes shift right by 4 px. Taking the highest IoU first would give the
+    right track the left box (IoU 0.82) and leave the left track the far one; the assignment
+    of least total cost keeps each track on its own object."""
+    from h2r_pipeline.video_understanding.object_selection import track_objects
+
+    def frame(i, boxes):
+        return FrameDetections(i, [], [Detection("object", b, 0.9) for b in boxes],
+                               [False] * len(boxes))
+
+    tracks = track_objects([frame(0, [(0, 0, 10, 10), (5, 0, 15, 10)]),
+                            frame(1, [(4, 0, 14, 10), (8, 0, 18, 10)])])
+    assert [t.boxes for t in tracks] == [[(0, 0, 10, 10), (4, 0, 14, 10)],
+                                         [(5, 0, 15, 10), (8, 0, 18, 10)]]
