@@ -48,7 +48,7 @@ def export_model(paths: DataPaths, asset: str, card: pd.Series, command: str,
     """Copy the model a card row points at into ``data/models/`` with its manifest.
 
     TSM training checkpoints carry optimiser state; they are exported as fp16 weights with
-    their training metadata (``action_understanding.export_compact``).
+    their training metadata (``tsm_inference.export_compact``).
     """
     profile = str(card["profile"])
     # always into this data root's own models/ (a custom root never writes into the repo)
