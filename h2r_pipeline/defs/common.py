@@ -10,7 +10,11 @@ import pandas as pd
 
 from h2r_pipeline.settings import DataPaths, data_root, default_profile
 from h2r_pipeline.storage.artifacts import manifest_digest
-from h2r_pipeline.storage.io_manager import ARTIFACTS_METADATA_KEY, json_config
+from h2r_pipeline.storage.io_manager import (
+    ARTIFACTS_METADATA_KEY,
+    LINEAGE_METADATA_KEY,
+    json_config,
+)
 from h2r_pipeline.vocabulary import PRIMITIVES
 
 #: One dynamic partition per batch folder in data/raw/ (the sensor adds new ones).
@@ -169,47 +173,38 @@ def reuse_stored(
     and its run config. On a hit (equal to the latest lineage row of the partition, table and
     artifacts intact) the stored table is returned with the previous materialisation's metadata
     and ``reused_from_run``; the IO manager records lineage without rewriting it and sets
-    ``reused: True``. ``files`` and ``sources`` are recorded as inputs either way.
-    ``$H2R_RECOMPUTE`` or the run tag ``h2r/recompute`` (``1`` or asset names) forces a recompute.
+    ``reused: True``. ``files``, ``sources`` and the config reach the lineage row either way,
+    as the output's ``lineage`` metadata. The IO manager's ``recompute`` setting
+    (``$H2R_RECOMPUTE`` by default) or the run tag ``h2r/recompute`` (``1`` or asset names)
+    forces a recompute.
     """
-    import os
-
     from h2r_pipeline.storage import reuse
-    from h2r_pipeline.storage.io_manager import (
-        ParquetIOManager,
-        add_consumed,
-        consumed_inputs,
-        read_table,
-    )
 
-    step = context.get_step_execution_context()
-    run_id, step_key = context.run.run_id, step.step.key
-    extra = [{"asset": "file", "partition": str(Path(f).resolve()), "sha256": reuse.file_sha256(f)}
-             for f in files]
-    extra += [{"asset": "source", "partition": name, "sha256": digest}
-              for name, digest in (sources or {}).items()]
-    add_consumed(run_id, step_key, extra)
-
-    key = (context.assets_def.keys_by_output_name[output_name] if output_name
-           else context.asset_key)
+    outputs = context.assets_def.keys_by_output_name
+    if output_name is None:  # the asset's own output (an asset check has another)
+        output_name = next(n for n, k in outputs.items() if k == context.asset_key)
+    key = outputs[output_name]
     asset = key.to_python_identifier()
-    io_manager = getattr(context.resources, "io_manager", None)
-    if not isinstance(io_manager, ParquetIOManager):
-        return None
-    if reuse.force_recompute(asset, os.environ.get(reuse.RECOMPUTE_ENV)) or reuse.force_recompute(
+    extra = reuse.extra_inputs(files, sources)
+    config = json_config(context.op_config)
+    context.add_output_metadata(
+        {LINEAGE_METADATA_KEY: dg.MetadataValue.json({"config": config, "inputs": extra})},
+        output_name=output_name)
+    store = getattr(context.resources, "io_manager", None)
+    if not isinstance(store, reuse.OutputStore):
+        return None  # an IO manager that keeps no lineage: nothing to reuse
+    if store.forces_recompute(asset) or reuse.force_recompute(
             asset, context.run.tags.get(reuse.RECOMPUTE_TAG)):
         context.log.info(f"{asset}: recompute forced")
         return None
     partition = context.partition_key if context.has_partition_key else None
-    config = json_config(step.op_config)
-    stored = reuse.latest_stored(io_manager.catalog, asset, partition)
+    stored = store.stored_output(asset, partition)
+    inputs = reuse.merge_inputs(store.loaded_inputs(context.op_def.name), extra)
     why = reuse.miss_reason(stored, context.assets_def.code_versions_by_key.get(key), config,
-                            consumed_inputs(run_id, step_key))
+                            inputs)
     if why is not None:
         context.log.info(f"{asset}: computing ({why})")
         return None
-    df = read_table(stored.path)
-    df.attrs[reuse.REUSED_ATTR] = stored.sha256
     meta = _previous_metadata(context, key, partition)
     origin = meta.pop("reused_from_run", None)
     origin = getattr(origin, "value", origin) or stored.run_id
@@ -219,24 +214,21 @@ def reuse_stored(
     })
     context.log.info(f"{asset}: inputs, code version, config and model files unchanged; "
                      f"reusing {stored.path} from run {origin[:8]}")
-    return dg.Output(df, output_name=output_name or "result", metadata=meta)
+    return dg.Output(store.read_stored(stored), output_name=output_name, metadata=meta)
 
 
-#: metadata the IO manager adds itself on every write
+#: metadata the IO manager adds itself on every write, and the lineage key set above
 _IO_MANAGER_KEYS = {"path", "sha256", "dagster/row_count", "dagster/column_schema", "duckdb_view",
-                    "reused"}
+                    "reused", LINEAGE_METADATA_KEY}
 
 
 def _previous_metadata(context: dg.AssetExecutionContext, key: dg.AssetKey,
                        partition: str | None) -> dict:
     """The asset's own metadata of the partition's latest materialisation (empty if unknown)."""
-    try:
-        records = context.instance.fetch_materializations(
-            dg.AssetRecordsFilter(asset_key=key, asset_partitions=[partition] if partition else None),
-            limit=1,
-        ).records
-    except Exception:  # noqa: BLE001 - metadata is a courtesy; reuse does not depend on it
-        return {}
+    records = context.instance.fetch_materializations(
+        dg.AssetRecordsFilter(asset_key=key, asset_partitions=[partition] if partition else None),
+        limit=1,
+    ).records
     if not records or records[0].asset_materialization is None:
         return {}
     meta = dict(records[0].asset_materialization.metadata)

@@ -11,6 +11,7 @@ import json
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -18,21 +19,38 @@ import dagster as dg
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+from pydantic import PrivateAttr
 
 from h2r_pipeline.settings import DataPaths, data_root
-from h2r_pipeline.storage.atomic import atomic_write_text, publish_file, sha256_file, stage_file
+from h2r_pipeline.storage.atomic import (
+    publish_file,
+    remove_stale_temporaries,
+    sha256_file,
+    stage_file,
+)
 from h2r_pipeline.storage.catalog import Catalog, LineageRecord
 from h2r_pipeline.storage.column_schema import table_schema
-from h2r_pipeline.storage.names import UnsafeNameError, check_asset_name, check_partition_key
+from h2r_pipeline.storage.names import (
+    UNPARTITIONED,
+    UnsafeNameError,
+    check_asset_name,
+    check_partition_key,
+)
+from h2r_pipeline.storage.reuse import (
+    RECOMPUTE_ENV,
+    REUSED_ATTR,
+    StoredOutput,
+    force_recompute,
+    latest_stored,
+    merge_inputs,
+    write_latest,
+)
 
-UNPARTITIONED = "_all"
-# inputs consumed per (run, step), so the output's lineage row can name them (kept for every
-# output of the step, a multi-asset's included; the oldest steps are dropped past _CONSUMED_MAX)
-_CONSUMED: dict[tuple[str, str], list[dict]] = {}
-_CONSUMED_LOCK = threading.Lock()
-_CONSUMED_MAX = 512
 #: Output metadata key an asset may set to list binary artifacts for lineage: [{path, sha256}]
 ARTIFACTS_METADATA_KEY = "artifacts"
+#: Output metadata key the asset side (``defs.common.reuse_stored``) sets for lineage: the
+#: op config and the inputs besides upstream tables (model files, source folders)
+LINEAGE_METADATA_KEY = "lineage"
 
 
 def partition_file(warehouse: Path, asset: str, partition: str | None) -> Path:
@@ -61,49 +79,30 @@ def read_table(path: Path) -> pd.DataFrame:
     return pq.read_table(path).to_pandas()
 
 
-def latest_file(warehouse: Path, asset: str, partition: str | None) -> Path:
-    """The hidden file beside a partition's Parquet holding its latest lineage rows (JSON)."""
-    name = check_partition_key(partition) if partition is not None else UNPARTITIONED
-    return warehouse / check_asset_name(asset) / f".{name}.lineage.json"
+@dataclass
+class _StepInputs:
+    """The upstream partitions one step loaded, and when it loaded the first of them."""
 
-
-def write_latest(warehouse: Path, asset: str, partition: str | None,
-                 records: list[LineageRecord]) -> None:
-    """Keep the lineage rows of the partition's latest write beside it, so deciding whether it
-    can be reused needs no DuckDB connection (``storage.reuse.latest_stored``)."""
-    from dataclasses import asdict
-
-    atomic_write_text(latest_file(warehouse, asset, partition),
-                      json.dumps([asdict(r) for r in records], default=str))
-
-
-def consumed_inputs(run_id: str, step_key: str) -> list[dict]:
-    """The inputs recorded so far for one step of a run: [{asset, partition, sha256}]."""
-    with _CONSUMED_LOCK:
-        return list(_CONSUMED.get((run_id, step_key), []))
-
-
-def add_consumed(run_id: str, step_key: str, records: list[dict]) -> None:
-    """Add inputs a step used besides its upstream assets (model files, source folders) to its
-    lineage; a record naming the same (asset, partition) as an earlier one replaces it."""
-    with _CONSUMED_LOCK:
-        current = _CONSUMED.setdefault((run_id, step_key), [])
-        for rec in records:
-            current[:] = [c for c in current
-                          if (c["asset"], c["partition"]) != (rec["asset"], rec["partition"])]
-            current.append(dict(rec))
-        _trim_consumed()
-
-
-def _trim_consumed() -> None:
-    while len(_CONSUMED) > _CONSUMED_MAX:
-        _CONSUMED.pop(next(iter(_CONSUMED)))
+    first_load: float
+    records: list[dict] = field(default_factory=list)
 
 
 class ParquetIOManager(dg.ConfigurableIOManager):
-    """Stores DataFrame outputs as Parquet partitions and records lineage in DuckDB."""
+    """Stores DataFrame outputs as Parquet partitions and records lineage in DuckDB.
+
+    Dagster makes a fresh copy of this resource for every run it sets up, so what it notes
+    while loading a step's inputs (for the lineage row of that step's outputs) lives as long
+    as the run and is held by this object only.
+    """
 
     root: str = ""
+    #: force recomputing: ``1``/``all`` or comma-separated asset names; None reads
+    #: ``$H2R_RECOMPUTE`` when the run sets the resource up
+    recompute: str | None = None
+
+    _recompute: str = PrivateAttr(default="")
+    _loaded: dict[str, _StepInputs] = PrivateAttr(default_factory=dict)
+    _lock: threading.Lock = PrivateAttr(default_factory=threading.Lock)
 
     @property
     def paths(self) -> DataPaths:
@@ -113,8 +112,38 @@ class ParquetIOManager(dg.ConfigurableIOManager):
     def catalog(self) -> Catalog:
         return Catalog(self.paths.duckdb, self.paths.warehouse)
 
-    def _asset_name(self, context: dg.InputContext | dg.OutputContext) -> str:
-        return context.asset_key.to_python_identifier()
+    def setup_for_execution(self, context: dg.InitResourceContext) -> None:
+        """Resolve ``recompute`` and clear a killed writer's leftovers from the warehouse."""
+        import os
+
+        self._recompute = (os.environ.get(RECOMPUTE_ENV, "") if self.recompute is None
+                           else self.recompute)
+        remove_stale_temporaries(self.paths.warehouse)
+
+    # --- what the asset side (defs.common.reuse_stored) asks of the store ----------------
+
+    def forces_recompute(self, asset: str) -> bool:
+        """True when this run's ``recompute`` setting names ``asset`` (or all assets)."""
+        return force_recompute(asset, self._recompute)
+
+    def loaded_inputs(self, op_name: str) -> list[dict]:
+        """The upstream partitions this run loaded so far for op ``op_name``:
+        [{asset, partition, sha256}]."""
+        with self._lock:
+            step = self._loaded.get(op_name)
+            return [dict(r) for r in step.records] if step else []
+
+    def stored_output(self, asset: str, partition: str | None) -> StoredOutput | None:
+        """The output the latest lineage rows of ``asset``/``partition`` describe."""
+        return latest_stored(self.catalog, asset, partition)
+
+    def read_stored(self, stored: StoredOutput) -> pd.DataFrame:
+        """The stored table, marked so that :meth:`handle_output` does not rewrite it."""
+        df = read_table(stored.path)
+        df.attrs[REUSED_ATTR] = stored.sha256
+        return df
+
+    # --- Dagster's IO manager interface ---------------------------------------------------
 
     def handle_output(self, context: dg.OutputContext, obj: Any) -> None:
         if obj is None:
@@ -124,7 +153,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                 f"asset {context.asset_key.to_user_string()} returned {type(obj).__name__}; "
                 "the Parquet IO manager stores pandas DataFrames"
             )
-        asset = self._asset_name(context)
+        asset = context.asset_key.to_python_identifier()
         partition = context.partition_key if context.has_partition_key else None
         path = partition_file(self.paths.warehouse, asset, partition)
         digest = _reused_digest(obj, path)
@@ -157,29 +186,19 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         """Commit the output's lineage rows (the table's and its artifacts'); ``publish`` renames
         a newly written table into place once they are committed (None: a reused table)."""
         finished = time.time()
-
-        inputs = consumed_inputs(context.run_id, context.step_key)
-        started = _step_start_time(context) or finished
-        code_version = _code_version(context)
-        config = _run_config_for(context)
-
-        records = [
-            LineageRecord(
-                run_id=context.run_id, asset=asset, partition=partition, kind="table",
-                code_version=code_version, output_path=str(path), sha256=digest,
-                row_count=row_count, started_at=started, finished_at=finished,
-                inputs=inputs, config=config,
-            )
-        ]
-        for art in _artifacts_from_metadata(context):
-            records.append(
-                LineageRecord(
-                    run_id=context.run_id, asset=asset, partition=partition, kind="artifact",
-                    code_version=code_version, output_path=art["path"], sha256=art["sha256"],
-                    row_count=None, started_at=started, finished_at=finished, inputs=inputs,
-                    config=config,
-                )
-            )
+        lineage = _metadata_json(context, LINEAGE_METADATA_KEY) or {}
+        with self._lock:
+            step = self._loaded.get(context.op_def.name)
+        inputs = merge_inputs(step.records if step else [], lineage.get("inputs") or [])
+        common = dict(
+            run_id=context.run_id, asset=asset, partition=partition,
+            code_version=context.asset_spec.code_version, started_at=step.first_load if step
+            else finished, finished_at=finished, inputs=inputs, config=lineage.get("config"))
+        records = [LineageRecord(kind="table", output_path=str(path), sha256=digest,
+                                 row_count=row_count, **common)]
+        records += [LineageRecord(kind="artifact", output_path=a["path"], sha256=a["sha256"],
+                                  row_count=None, **common)
+                    for a in _artifacts_from_metadata(context)]
         # a reused table is the file already there: no view to refresh, and its lineage rows
         # are journalled rather than paying for a DuckDB connection
         if publish is None:  # a reused table keeps the latest rows of the run that computed it
@@ -193,22 +212,32 @@ class ParquetIOManager(dg.ConfigurableIOManager):
         self.catalog.record(records, refresh=[asset], publish=publish_with_latest)
 
     def load_input(self, context: dg.InputContext) -> pd.DataFrame:
-        asset = self._asset_name(context)
-        warehouse = self.paths.warehouse
-        if context.has_asset_partitions:
-            keys = list(context.asset_partition_keys)
-        else:
-            keys = [None]
+        asset = context.asset_key.to_python_identifier()
+        keys = list(context.asset_partition_keys) if context.has_asset_partitions else [None]
         # fan-in (an unpartitioned asset reading every batch) skips batches not materialised
         # yet; a single partition that is missing is an error naming the file
         same_partition = (
             len(keys) == 1 and context.has_partition_key and keys[0] == context.partition_key
         )
         fan_in = context.has_asset_partitions and not same_partition
+        frames, consumed = self._read_partitions(context, asset, keys, fan_in)
+        self._note_loaded(context.op_def.name, consumed)
+        if fan_in and not frames:
+            # e.g. no baseline trained yet: the consumer gets an empty table and decides
+            context.log.warning(f"{self.paths.warehouse / asset}: no partition materialised yet")
+            return pd.DataFrame()
+        if len(frames) == 1:
+            return frames[0]
+        return pd.concat(frames, ignore_index=True)
+
+    def _read_partitions(self, context: dg.InputContext, asset: str, keys: list[str | None],
+                         fan_in: bool) -> tuple[list[pd.DataFrame], list[dict]]:
+        """Read the partitions ``keys`` of ``asset``; a fan-in skips (and warns about) missing
+        ones and ones whose names no path may have, a single partition raises."""
         frames, consumed, missing, unsafe = [], [], [], []
         for key in keys:
             try:
-                path = partition_file(warehouse, asset, key)
+                path = partition_file(self.paths.warehouse, asset, key)
             except UnsafeNameError:
                 if not fan_in:
                     raise
@@ -224,9 +253,6 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                 )
             frames.append(read_table(path))
             consumed.append({"asset": asset, "partition": key, "sha256": sha256_file(path)})
-        step_key = context.step_context.step.key if context.step_context is not None else ""
-        run_id = context.step_context.run_id if context.step_context is not None else ""
-        add_consumed(run_id, step_key, consumed)
         if unsafe:
             context.log.warning(f"{asset}: skipping {len(unsafe)} partition(s) whose names are "
                                 "refused as paths: " + ", ".join(map(repr, unsafe[:10])))
@@ -235,63 +261,21 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                 f"{asset}: skipping {len(missing)} partition(s) not materialised yet: "
                 + ", ".join(missing[:10])
             )
-        if fan_in and not frames:
-            # e.g. no baseline trained yet: the consumer gets an empty table and decides
-            context.log.warning(f"{warehouse / asset}: no partition materialised yet")
-            return pd.DataFrame()
-        if len(frames) == 1:
-            return frames[0]
-        return pd.concat(frames, ignore_index=True)
+        return frames, consumed
+
+    def _note_loaded(self, op_name: str, records: list[dict]) -> None:
+        with self._lock:
+            step = self._loaded.setdefault(op_name, _StepInputs(first_load=time.time()))
+            step.records[:] = merge_inputs(step.records, records)
 
 
 def _reused_digest(obj: pd.DataFrame, path: Path) -> str | None:
     """The file's sha256 when ``obj`` is the table already stored at ``path`` (a reused output,
     marked by ``reuse.REUSED_ATTR``) and the file still has it; None means write it."""
-    from h2r_pipeline.storage.reuse import REUSED_ATTR
-
     expected = obj.attrs.get(REUSED_ATTR)
     if not expected or not path.is_file():
         return None
     return expected if sha256_file(path) == expected else None
-
-
-def _code_version(context: dg.OutputContext) -> str | None:
-    """The asset's code version (set on every asset from its domain modules' source hash)."""
-    step_context = context.step_context
-    if step_context is None:
-        return None
-    try:
-        return step_context.job_def.asset_layer.get(context.asset_key).code_version
-    except Exception:  # noqa: BLE001 - best effort, lineage still records the rest
-        return None
-
-
-def _step_start_time(context: dg.OutputContext) -> float | None:
-    """When this step started, from the instance's event log (None outside a real run)."""
-    step_context = context.step_context
-    if step_context is None:
-        return None
-    try:
-        records = step_context.instance.all_logs(
-            context.run_id, of_type=dg.DagsterEventType.STEP_START
-        )
-    except Exception:  # noqa: BLE001
-        return None
-    for rec in records:
-        if rec.step_key == context.step_key:
-            return rec.timestamp
-    return None
-
-
-def _run_config_for(context: dg.OutputContext) -> dict | None:
-    step_context = context.step_context
-    if step_context is None:
-        return None
-    try:
-        op_config = step_context.op_config
-    except Exception:  # noqa: BLE001
-        return None
-    return json_config(op_config)
 
 
 def json_config(op_config) -> dict | None:
@@ -305,21 +289,20 @@ def json_config(op_config) -> dict | None:
         return None
 
 
+def _metadata_json(context: dg.OutputContext, key: str):
+    """The plain value of output metadata ``key`` (set by the asset, or logged by this IO
+    manager), JSON text decoded; None when absent."""
+    meta = {**context.output_metadata, **context.get_logged_metadata()}
+    value = meta.get(key)
+    raw = getattr(value, "value", value)
+    return json.loads(raw) if isinstance(raw, str) else raw
+
+
 def _artifacts_from_metadata(context: dg.OutputContext) -> list[dict]:
     """The artifacts the asset listed in its ``Output`` metadata (or the IO manager logged)."""
-    meta: dict = {}
-    try:
-        meta.update(context.output_metadata or {})
-    except Exception:  # noqa: BLE001 - contexts built by hand in tests may lack it
-        pass
-    if hasattr(context, "get_logged_metadata"):
-        meta.update(context.get_logged_metadata() or {})
-    value = meta.get(ARTIFACTS_METADATA_KEY)
-    if value is None:
+    raw = _metadata_json(context, ARTIFACTS_METADATA_KEY)
+    if raw is None:
         return []
-    raw = getattr(value, "value", value)
-    if isinstance(raw, str):
-        raw = json.loads(raw)
     if isinstance(raw, dict):
         raw = raw.get("files", [])
     return [a for a in raw if isinstance(a, dict) and "path" in a and "sha256" in a]

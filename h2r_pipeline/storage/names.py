@@ -22,6 +22,8 @@ VIDEO_ID = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")
 ASSET_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,127}$")
 #: multi-dimensional partition keys join one key per dimension with this character
 MULTI_KEY_SEPARATOR = "|"
+#: the partition folder/file name of an unpartitioned asset
+UNPARTITIONED = "_all"
 
 RULES = {
     "batch name": "1-64 ASCII letters, digits, '_' or '-', starting with a letter or digit",

@@ -9,7 +9,8 @@ every artifact recorded beside it (crop folders, rollout videos) is still intact
 is a miss with a reason, and the asset recomputes. The IO manager keeps a copy of those latest
 rows beside the Parquet file, so the decision costs no DuckDB connection.
 
-Nothing here knows Dagster; ``h2r_pipeline.defs.common.reuse_stored`` is the asset-side adapter.
+Nothing here knows Dagster; ``h2r_pipeline.defs.common.reuse_stored`` is the asset-side adapter,
+and the IO manager (``storage.io_manager``) writes the copy of the latest rows this module reads.
 """
 
 from __future__ import annotations
@@ -19,10 +20,12 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 from h2r_pipeline.storage.artifacts import MANIFEST, read_manifest
-from h2r_pipeline.storage.atomic import sha256_file
-from h2r_pipeline.storage.catalog import Catalog
+from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
+from h2r_pipeline.storage.catalog import Catalog, LineageRecord
+from h2r_pipeline.storage.names import UNPARTITIONED, check_asset_name, check_partition_key
 
 #: environment variable forcing a recompute: ``1``/``all``/``true``, or comma-separated asset names
 RECOMPUTE_ENV = "H2R_RECOMPUTE"
@@ -43,6 +46,23 @@ class StoredOutput:
     config: dict | None
     inputs: list[dict]
     artifacts: list[dict] = field(default_factory=list)
+
+
+@runtime_checkable
+class OutputStore(Protocol):
+    """What the reuse decision asks of the store that keeps the outputs (the IO manager)."""
+
+    def forces_recompute(self, asset: str) -> bool:
+        """True when the store's settings ask to recompute ``asset``."""
+
+    def loaded_inputs(self, op_name: str) -> list[dict]:
+        """The upstream partitions the store loaded for this run's op: [{asset, partition, sha256}]."""
+
+    def stored_output(self, asset: str, partition: str | None) -> StoredOutput | None:
+        """The latest stored output of ``asset``/``partition``."""
+
+    def read_stored(self, stored: StoredOutput):
+        """The stored table, marked as reused so that the store does not rewrite it."""
 
 
 def force_recompute(asset: str, value: str | None) -> bool:
@@ -81,6 +101,40 @@ def folder_fingerprint(folder: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
+def extra_inputs(files: list | tuple = (), sources: dict[str, str] | None = None) -> list[dict]:
+    """Lineage input records of model/policy files (hashed now) and source fingerprints."""
+    records = [{"asset": "file", "partition": str(Path(f).resolve()), "sha256": file_sha256(f)}
+               for f in files]
+    return records + [{"asset": "source", "partition": name, "sha256": digest}
+                      for name, digest in (sources or {}).items()]
+
+
+def merge_inputs(inputs: list[dict], more: list[dict]) -> list[dict]:
+    """``inputs`` with ``more`` added; a record naming the same (asset, partition) as an
+    earlier one replaces it."""
+    merged = {(r["asset"], r["partition"]): dict(r) for r in inputs}
+    for rec in more:
+        merged.pop((rec["asset"], rec["partition"]), None)
+        merged[(rec["asset"], rec["partition"])] = dict(rec)
+    return list(merged.values())
+
+
+def latest_file(warehouse: Path, asset: str, partition: str | None) -> Path:
+    """The hidden file beside a partition's Parquet holding its latest lineage rows (JSON)."""
+    name = check_partition_key(partition) if partition is not None else UNPARTITIONED
+    return warehouse / check_asset_name(asset) / f".{name}.lineage.json"
+
+
+def write_latest(warehouse: Path, asset: str, partition: str | None,
+                 records: list[LineageRecord]) -> None:
+    """Keep the lineage rows of the partition's latest write beside it, so deciding whether it
+    can be reused needs no DuckDB connection (:func:`latest_stored`)."""
+    from dataclasses import asdict
+
+    atomic_write_text(latest_file(warehouse, asset, partition),
+                      json.dumps([asdict(r) for r in records], default=str))
+
+
 def _canonical_inputs(inputs: list[dict]) -> list[tuple]:
     return sorted((str(i.get("asset")), str(i.get("partition")), str(i.get("sha256")))
                   for i in inputs)
@@ -96,8 +150,6 @@ def latest_stored(catalog: Catalog, asset: str, partition: str | None) -> Stored
     Read from the copy the IO manager keeps beside the Parquet file (no DuckDB connection);
     the lineage table is asked only when that copy is missing (a warehouse written before it).
     """
-    from h2r_pipeline.storage.io_manager import latest_file
-
     copy = latest_file(catalog.warehouse, asset, partition)
     if copy.is_file():
         try:

@@ -5,13 +5,14 @@ from pathlib import Path
 import pandas as pd
 
 from h2r_pipeline.storage.catalog import Catalog, LineageRecord
-from h2r_pipeline.storage.io_manager import partition_file, write_latest, write_table
+from h2r_pipeline.storage.io_manager import partition_file, write_table
 from h2r_pipeline.storage.reuse import (
     file_sha256,
     folder_fingerprint,
     force_recompute,
     latest_stored,
     miss_reason,
+    write_latest,
 )
 
 
