@@ -15,10 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-# Dagster has no public API that validates a dagster.yaml without instantiating its classes
-# (which would connect to the cluster); these private helpers are what it uses internally.
-from dagster._config import convert_potential_field, process_config
-from dagster._core.instance.config import dagster_instance_config
+import dagster as dg
 
 from h2r_pipeline.scaleout.engines import load_executor_yaml
 
@@ -43,8 +40,28 @@ class DeployConfigError(ValueError):
     """A deployment file does not match the schema of what it configures."""
 
 
-def _errors(result) -> str:
-    return "; ".join(e.message for e in (result.errors or []))
+def _check_run_config(job: dg.JobDefinition, run_config: dict, where: str) -> dict[str, Any]:
+    """``dg.validate_run_config`` with its error turned into a :class:`DeployConfigError`."""
+    try:
+        return dg.validate_run_config(job, run_config)
+    except dg.DagsterInvalidConfigError as e:
+        messages = "; ".join(err.message for err in e.errors)
+        raise DeployConfigError(f"{where}: config is invalid: {messages}") from e
+
+
+@dg.op
+def _nothing() -> None:
+    """The op of the throwaway jobs below (never executed)."""
+
+
+def _processed_against(schema: Any, config: Any, where: str) -> dict[str, Any]:
+    """Validate ``config`` against a config schema with Dagster's public API: the schema
+    becomes the config of an op in a throwaway job, which ``validate_run_config`` checks
+    (``{env: NAME}`` values are resolved from the environment, as at run time)."""
+    check_op = dg.op(name="check", config_schema=schema)(lambda: None)
+    job = dg.GraphDefinition(name="validate_config", node_defs=[check_op]).to_job()
+    processed = _check_run_config(job, {"ops": {"check": {"config": config}}}, where)
+    return dict(processed["ops"]["check"].get("config") or {})
 
 
 def validate_class_config(module: str, cls: str, config: Any, where: str) -> dict[str, Any]:
@@ -54,11 +71,21 @@ def validate_class_config(module: str, cls: str, config: Any, where: str) -> dic
     except (ImportError, AttributeError) as e:
         raise DeployConfigError(f"{where}: cannot import {module}.{cls} ({e}); is its extra "
                                 "installed?") from e
-    schema = convert_potential_field(klass.config_type()).config_type
-    result = process_config(schema, config if config is not None else {})
-    if not result.success:
-        raise DeployConfigError(f"{where}: {module}.{cls} config is invalid: {_errors(result)}")
-    return dict(result.value or {})
+    return _processed_against(klass.config_type(), config if config is not None else {},
+                              f"{where}: {module}.{cls}")
+
+
+def _instance_config(path: Path) -> dict[str, Any]:
+    """A dagster.yaml parsed and checked against Dagster's instance schema.
+
+    The one private import of this module: Dagster has no public API that checks an instance
+    file without instantiating the classes it names (``DagsterInstance.from_config`` would
+    connect to Postgres or Kubernetes), and the instance schema itself is not exported.
+    """
+    from dagster._core.instance.config import dagster_instance_config
+
+    cfg, _ = dagster_instance_config(str(path.parent), path.name)
+    return dict(cfg)
 
 
 def validate_instance_yaml(path: str | Path) -> dict[str, Any]:
@@ -67,7 +94,7 @@ def validate_instance_yaml(path: str | Path) -> dict[str, Any]:
     if not p.is_file():
         raise DeployConfigError(f"{p}: no such file")
     try:
-        cfg, _ = dagster_instance_config(str(p.parent), p.name)
+        cfg = _instance_config(p)
     except Exception as e:  # noqa: BLE001 - Dagster raises several types; all mean "invalid"
         raise DeployConfigError(f"{p}: not a valid Dagster instance config ({e})") from e
     for section in CLASS_SECTIONS:
@@ -96,11 +123,12 @@ def validate_executor_yaml(path: str | Path, executor: str) -> dict[str, Any]:
     except ImportError as e:
         raise DeployConfigError(f"{path}: cannot import {module} ({e}); is its extra "
                                 "installed?") from e
-    result = process_config(executor_def.config_schema.config_type, block)
-    if not result.success:
-        raise DeployConfigError(f"{path}: {executor} executor config is invalid: "
-                                f"{_errors(result)}")
-    return dict(result.value or {})
+    job = dg.GraphDefinition(name="validate_executor", node_defs=[_nothing]).to_job(
+        executor_def=executor_def)
+    processed = _check_run_config(job, {"execution": {"config": block}},
+                                  f"{path}: {executor} executor")
+    # the processed run config names the executor: {"execution": {<executor name>: config}}
+    return dict(processed["execution"].get(executor_def.name) or {})
 
 
 def main(argv: list[str] | None = None) -> int:
