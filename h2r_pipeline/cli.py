@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from h2r_pipeline.console import print_frame, progress_bar
 from h2r_pipeline.settings import DataPaths, data_root
 
 SAMPLE_BATCH = "sample"
@@ -76,7 +77,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
         n_videos=args.videos, seed=args.seed, object_set=args.objects, size=(w, h), fps=args.fps
     )
     t0 = time.time()
-    df = generate_batch(out, config, progress=_progress_bar(f"synth {args.batch}"))
+    df = generate_batch(out, config, progress=progress_bar(f"synth {args.batch}"))
     print(f"\nwrote {len(df)} videos to {out} in {time.time() - t0:.1f} s")
     return 0
 
@@ -95,7 +96,7 @@ def cmd_query(args: argparse.Namespace) -> int:
     except Exception as exc:  # duckdb raises many error types; show the message, not a trace
         print(f"query failed: {exc}", file=sys.stderr)
         return 1
-    _print_frame(df, args.format)
+    print_frame(df, args.format)
     return 0
 
 
@@ -258,7 +259,7 @@ def _run_batch(paths: DataPaths, instance, batch: str, detector: str = "") -> in
     import pandas as pd
 
     done = pd.read_parquet(partition_file(paths.warehouse, "command_execution", batch))
-    _print_frame(done[["video_id", "command", "outcome", "reason"]])
+    print_frame(done[["video_id", "command", "outcome", "reason"]])
     counts = done["outcome"].value_counts().to_dict()
     print(f"batch {batch}: {len(done)} commands, success rate {done['success'].mean():.2f} "
           f"over all of them; outcomes {counts}")
@@ -270,33 +271,6 @@ def _failure_messages(result) -> str:
     msgs = [ev.step_failure_data.error.message.strip()
             for ev in result.all_events if ev.is_step_failure and ev.step_failure_data.error]
     return "; ".join(msgs) or "see the run's logs"
-
-
-def _print_frame(df, fmt: str = "table") -> None:
-    import pandas as pd
-
-    if fmt == "csv":
-        df.to_csv(sys.stdout, index=False)
-        return
-    with pd.option_context("display.max_rows", 200, "display.max_columns", 50,
-                           "display.width", 160):
-        print(df.to_string(index=False) if len(df) else "(no rows)")
-
-
-def _progress_bar(label: str):
-    from tqdm import tqdm
-
-    bar: dict = {}
-
-    def update(done: int, total: int) -> None:
-        if "bar" not in bar:
-            bar["bar"] = tqdm(total=total, desc=label, unit="video")
-        bar["bar"].n = done
-        bar["bar"].refresh()
-        if done >= total:
-            bar["bar"].close()
-
-    return update
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -55,10 +55,10 @@ DEMO_TSM_EPOCHS = 2
 
 def _render_batch(folder: Path, config: object, label: str) -> None:
     """Child-process body of :func:`ensure_batch` (module level, so that spawn can import it)."""
-    from h2r_pipeline.cli import _progress_bar
+    from h2r_pipeline.console import progress_bar
     from h2r_pipeline.synthetic import generate_batch
 
-    generate_batch(folder, config, progress=_progress_bar(label))
+    generate_batch(folder, config, progress=progress_bar(label))
 
 
 def ensure_batch(paths: DataPaths, name: str, spec: DemoBatch) -> None:
@@ -179,7 +179,7 @@ def demo_steps(batch: str, profile: str, train: bool = True) -> list[dict]:
 
 
 def print_summary(paths: DataPaths, summary: list[tuple[str, str]]) -> None:
-    from h2r_pipeline.cli import _print_frame
+    from h2r_pipeline.console import print_frame
     from h2r_pipeline.storage.catalog import Catalog
 
     cat = Catalog(paths.duckdb, paths.warehouse)
@@ -189,4 +189,4 @@ def print_summary(paths: DataPaths, summary: list[tuple[str, str]]) -> None:
         except Exception:  # noqa: BLE001 - a view of a stage not materialised yet
             continue
         print(f"\n== {title}")
-        _print_frame(df)
+        print_frame(df)
