@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
+from h2r_pipeline.storage.atomic import atomic_write_text
 from h2r_pipeline.vocabulary import Category
 
 #: The shapes the builders know, as used in ``Category.shape``.
@@ -166,13 +167,9 @@ def ellipsoid_obj_path() -> str:
     text = "\n".join(lines) + "\n"
     digest = hashlib.sha1(text.encode()).hexdigest()[:12]
     cache = Path(os.environ.get("XDG_CACHE_HOME", tempfile.gettempdir())) / "h2r_pipeline"
-    cache.mkdir(parents=True, exist_ok=True)
     path = cache / f"ellipsoid_{digest}.obj"
     if not path.exists():
-        fd, tmp = tempfile.mkstemp(dir=cache, suffix=".obj.tmp")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
+        atomic_write_text(path, text)
     return str(path)
 
 

@@ -17,15 +17,17 @@ TMP_PREFIX = ".tmp-"
 
 
 @contextmanager
-def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
+def atomic_path(target: str | os.PathLike[str], suffix: str | None = None) -> Iterator[Path]:
     """Yield a temporary path in the target's folder; on success rename it onto the target.
 
-    The temporary name keeps the target's suffix so that writers which infer a format from the
-    extension (OpenCV, PyArrow, PNG writers) behave the same.
+    The temporary name keeps the target's suffix (or ``suffix``, for a target without one) so
+    that writers which infer a format from the extension (OpenCV, PyArrow, PNG writers) behave
+    the same.
     """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, suffix=target.suffix, dir=target.parent)
+    fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, suffix=target.suffix if suffix is None
+                               else suffix, dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -94,10 +96,6 @@ def sha256_file(path: str | os.PathLike[str], chunk_size: int = 1 << 20) -> str:
         while block := fh.read(chunk_size):
             h.update(block)
     return h.hexdigest()
-
-
-def sha256_bytes(data: bytes) -> str:
-    return hashlib.sha256(data).hexdigest()
 
 
 #: a temporary untouched this long belongs to a killed writer (a live writer keeps touching

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,6 +22,7 @@ import pandas as pd
 import pybullet as p
 
 from h2r_pipeline import shapes
+from h2r_pipeline.storage.atomic import atomic_path, atomic_write_with
 from h2r_pipeline.synthetic import motion
 from h2r_pipeline.synthetic.hand import SKIN_TONES, SLEEVES, HandProxy
 from h2r_pipeline.synthetic.render import boxes_from_mask, choose_renderer, load_egl, render
@@ -377,18 +376,12 @@ def _build_scene(r: _Renderer, rng: np.random.Generator, spec: VideoSpec,
     return _Scene(task, objects, camera, sample_light(rng))
 
 
-def _atomic_path(path: Path) -> Path:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    return Path(tmp)
-
-
 def render_video(r: _Renderer, spec: VideoSpec, config: SynthConfig, out_dir: Path,
                  duration_s: float) -> tuple[dict, list[dict]]:
     """Render one demonstration to ``out_dir/<video_id>.mp4``: its annotation and truth rows."""
     rng = _video_rng(config, spec.index)
     scene = _build_scene(r, rng, spec, config)
-    task, cam = scene.task, scene.camera
+    task = scene.task
     c = r.client
     p.changeVisualShape(r.table, -1, rgbaColor=[*jitter_colour(
         rng, TABLE_TONES[rng.integers(len(TABLE_TONES))], 0.06), 1.0], physicsClientId=c)
@@ -407,39 +400,20 @@ def render_video(r: _Renderer, spec: VideoSpec, config: SynthConfig, out_dir: Pa
     track = motion.object_track(script, times, tuple(man.pos), man.orn)
 
     path = out_dir / f"{spec.video_id}.mp4"
-    tmp = _atomic_path(path)
     w, h = config.size
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(config.fps), (w, h))
-    if not writer.isOpened():
-        tmp.unlink(missing_ok=True)
-        raise RuntimeError(f"{path}: OpenCV cannot open an mp4v writer")
     rows: list[dict] = []
     bodies = [r.hand.body] + [o.body for o in scene.objects]
-    try:
-        for k, t in enumerate(times):
-            hp = script.sample(float(t))
-            r.hand.set_pose(hp.pos, hp.orientation(), hp.closure, hp.roll)
-            p.resetBasePositionAndOrientation(man.body, track[k][0], track[k][1],
-                                              physicsClientId=c)
-            rgb, seg = render(c, cam, scene.light, r.egl)
-            writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-            boxes = boxes_from_mask(seg, bodies)
-            contacts = {o.body: r.touching(o.body) for o in scene.objects}
-            for body, kind, label, role in (
-                    [(r.hand.body, "hand", "hand", "hand")]
-                    + [(o.body, "object", o.phrase, o.role) for o in scene.objects]):
-                box = boxes[body]
-                contact = contacts[man.body] if kind == "hand" else contacts[body]
-                x1, y1, x2, y2 = box if box is not None else (np.nan,) * 4
-                rows.append({"video_id": spec.video_id, "frame_index": k, "kind": kind,
-                             "label": label, "x1": x1, "y1": y1, "x2": x2, "y2": y2,
-                             "visible": box is not None, "contact": bool(contact),
-                             "role": role})
-    finally:
-        writer.release()
-        for o in scene.objects:
-            p.removeBody(o.body, physicsClientId=c)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(config.fps),
+                                 (w, h))
+        if not writer.isOpened():
+            raise RuntimeError(f"{path}: OpenCV cannot open an mp4v writer")
+        try:
+            _render_frames(r, scene, script, track, times, writer, rows, spec.video_id, bodies)
+        finally:
+            writer.release()
+            for o in scene.objects:
+                p.removeBody(o.body, physicsClientId=c)
     tgt = task.target.phrase if task.target is not None else None
     ann = {"video_id": spec.video_id, "file": path.name, "action": spec.action,
            "object": man.phrase, "target": tgt or "",
@@ -447,13 +421,31 @@ def render_video(r: _Renderer, spec: VideoSpec, config: SynthConfig, out_dir: Pa
     return ann, rows
 
 
-def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = _atomic_path(path)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+def _render_frames(r: _Renderer, scene: _Scene, script, track, times: np.ndarray,
+                   writer: cv2.VideoWriter, rows: list[dict], video_id: str,
+                   bodies: list[int]) -> None:
+    """Pose the hand and the manipulated object at each time, write the frame and append
+    one truth row per body (its box, visibility and contact) to ``rows``."""
+    c, man = r.client, scene.task.obj
+    for k, t in enumerate(times):
+        hp = script.sample(float(t))
+        r.hand.set_pose(hp.pos, hp.orientation(), hp.closure, hp.roll)
+        p.resetBasePositionAndOrientation(man.body, track[k][0], track[k][1],
+                                          physicsClientId=c)
+        rgb, seg = render(c, scene.camera, scene.light, r.egl)
+        writer.write(cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        boxes = boxes_from_mask(seg, bodies)
+        contacts = {o.body: r.touching(o.body) for o in scene.objects}
+        for body, kind, label, role in (
+                [(r.hand.body, "hand", "hand", "hand")]
+                + [(o.body, "object", o.phrase, o.role) for o in scene.objects]):
+            box = boxes[body]
+            contact = contacts[man.body] if kind == "hand" else contacts[body]
+            x1, y1, x2, y2 = box if box is not None else (np.nan,) * 4
+            rows.append({"video_id": video_id, "frame_index": k, "kind": kind,
+                         "label": label, "x1": x1, "y1": y1, "x2": x2, "y2": y2,
+                         "visible": box is not None, "contact": bool(contact),
+                         "role": role})
 
 
 def generate_batch(out_dir: Path, config: SynthConfig,
@@ -488,9 +480,9 @@ def generate_batch(out_dir: Path, config: SynthConfig,
     tf = pd.DataFrame(truth, columns=list(TRUTH_COLUMNS))
     tf = tf.astype({"frame_index": "int32", "x1": "float32", "y1": "float32", "x2": "float32",
                     "y2": "float32", "visible": bool, "contact": bool})
-    _write_atomic(out_dir / "frame_truth.parquet", lambda t: tf.to_parquet(t, index=False))
+    atomic_write_with(out_dir / "frame_truth.parquet", lambda t: tf.to_parquet(t, index=False))
     meta = {"config": asdict(config), "renderer": renderer, "n_videos": len(frame)}
-    _write_atomic(out_dir / "batch.json",
+    atomic_write_with(out_dir / "batch.json",
                   lambda t: t.write_text(json.dumps(meta, indent=2, sort_keys=True)))
-    _write_atomic(out_dir / "annotations.csv", lambda t: frame.to_csv(t, index=False))
+    atomic_write_with(out_dir / "annotations.csv", lambda t: frame.to_csv(t, index=False))
     return frame

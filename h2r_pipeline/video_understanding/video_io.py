@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 import os
 import struct
-import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from h2r_pipeline.storage.atomic import sha256_file  # noqa: F401  (re-exported)
+from h2r_pipeline.storage.atomic import (
+    atomic_path,
+    sha256_file,  # noqa: F401  (re-exported)
+)
 
 #: Extensions the pipeline accepts as videos (all read by OpenCV's FFmpeg backend).
 VIDEO_EXTENSIONS: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".webm")
@@ -362,39 +364,41 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
     if not fps > 0:
         raise ValueError(f"{path}: fps must be positive, got {fps}")
     suffix = path.suffix or ".mp4"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
-    os.close(fd)
-    writer: cv2.VideoWriter | None = None
-    count = 0
-    try:
-        size: tuple[int, int] | None = None
-        for frame in frames:
-            frame = np.asarray(frame)
-            if frame.dtype != np.uint8:
-                raise ValueError(f"{path}: frame {count} has dtype {frame.dtype}, expected uint8")
-            if frame.ndim == 2:
-                frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-            if frame.ndim != 3 or frame.shape[2] != 3:
-                raise ValueError(f"{path}: frame {count} has shape {frame.shape}, expected HxWx3")
-            h, w = frame.shape[:2]
+    with atomic_path(path, suffix=suffix) as tmp:
+        writer: cv2.VideoWriter | None = None
+        count = 0
+        try:
+            size: tuple[int, int] | None = None
+            for frame in frames:
+                frame = _bgr_frame(frame, count, path)
+                h, w = frame.shape[:2]
+                if writer is None:
+                    size = (w, h)
+                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc),
+                                             float(fps), size)
+                    if not writer.isOpened():
+                        raise ValueError(f"{path}: OpenCV cannot encode {fourcc!r} into {suffix}")
+                elif (w, h) != size:
+                    raise ValueError(f"{path}: frame {count} is {w}x{h}, the video is "
+                                     f"{size[0]}x{size[1]}")
+                writer.write(np.ascontiguousarray(frame))
+                count += 1
             if writer is None:
-                size = (w, h)
-                writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*fourcc), float(fps), size)
-                if not writer.isOpened():
-                    raise ValueError(f"{path}: OpenCV cannot encode {fourcc!r} into {suffix}")
-            elif (w, h) != size:
-                raise ValueError(f"{path}: frame {count} is {w}x{h}, the video is "
-                                 f"{size[0]}x{size[1]}")
-            writer.write(np.ascontiguousarray(frame))
-            count += 1
-        if writer is None:
-            raise ValueError(f"{path}: no frames to write")
-        writer.release()
-        writer = None
-        os.replace(tmp, path)
-        return count
-    finally:
-        if writer is not None:
-            writer.release()
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+                raise ValueError(f"{path}: no frames to write")
+        finally:
+            if writer is not None:
+                writer.release()
+    return count
+
+
+def _bgr_frame(frame: np.ndarray, index: int, path: Path) -> np.ndarray:
+    """``frame`` as an HxWx3 uint8 array (grey expanded to BGR); ValueError naming the file
+    and the frame otherwise."""
+    frame = np.asarray(frame)
+    if frame.dtype != np.uint8:
+        raise ValueError(f"{path}: frame {index} has dtype {frame.dtype}, expected uint8")
+    if frame.ndim == 2:
+        frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise ValueError(f"{path}: frame {index} has shape {frame.shape}, expected HxWx3")
+    return frame

@@ -59,3 +59,41 @@ def test_missing_upstream_partition_names_the_file(tmp_path):
     with pytest.raises(Exception, match="has not been materialised"):
         dg.materialize([upstream, downstream], selection=[downstream], partition_key="b1",
                        resources={"io_manager": io})
+
+
+def test_a_run_clears_stale_temporaries_anywhere_in_the_warehouse(tmp_path):
+    import os
+    import time
+
+    other = tmp_path / "warehouse" / "other_asset"
+    other.mkdir(parents=True)
+    stale, fresh = other / ".tmp-killed.parquet", other / ".tmp-live.parquet"
+    stale.write_bytes(b"half")
+    fresh.write_bytes(b"in progress")
+    old = time.time() - 2 * 3600
+    os.utime(stale, (old, old))
+    assert dg.materialize([upstream], partition_key="b1",
+                          resources={"io_manager": ParquetIOManager(root=str(tmp_path))}).success
+    assert not stale.exists() and fresh.exists()
+
+
+def test_recompute_setting_of_the_io_manager_forces_a_recompute(tmp_path, monkeypatch):
+    from h2r_pipeline.defs.common import reuse_stored
+    from h2r_pipeline.storage.reuse import RECOMPUTE_ENV
+
+    @dg.asset
+    def counted(context: dg.AssetExecutionContext) -> dg.Output[pd.DataFrame]:
+        if (hit := reuse_stored(context)) is not None:
+            return hit
+        return dg.Output(pd.DataFrame({"x": [1]}))
+
+    def reused(**io) -> bool:
+        res = dg.materialize([counted], resources={
+            "io_manager": ParquetIOManager(root=str(tmp_path), **io)})
+        return res.asset_materializations_for_node("counted")[0].metadata["reused"].value
+
+    monkeypatch.delenv(RECOMPUTE_ENV, raising=False)
+    assert reused() is False and reused() is True
+    assert reused(recompute="counted") is False
+    monkeypatch.setenv(RECOMPUTE_ENV, "all")
+    assert reused() is False and reused(recompute="") is True
