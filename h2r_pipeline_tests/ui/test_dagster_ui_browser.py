@@ -8,15 +8,7 @@ Every step saves a screenshot under ``test-artifacts/ui/``.
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
-import signal
-import socket
-import subprocess
-import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import cv2
@@ -25,6 +17,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from plot_location import PLOT_ASSET, PLOT_METADATA_KEY, keyframe_score_plot
+from ui_site import REPO, Site, SiteSpec, needs_chromium
 
 from h2r_pipeline import definitions
 from h2r_pipeline.definitions import defs
@@ -33,20 +26,13 @@ from h2r_pipeline.storage.io_manager import ParquetIOManager
 
 sync_api = pytest.importorskip("playwright.sync_api")
 
-REPO = Path(__file__).resolve().parents[2]
-CHROMIUM = Path("/usr/bin/chromium")
 SHOTS = REPO / "test-artifacts" / "ui"
 BATCH = "tiny"
 #: how long a run launched from the UI may take (see test_materialising_one_partition_...)
 RUN_CEILING_S = 480
 PLOT_MODULE = "h2r_pipeline_tests.ui.plot_location"
-CHROMIUM_ARGS = [
-    "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--no-first-run",
-]
 
-pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
-                                "(make sysdeps installs Debian's chromium)")
+pytestmark = needs_chromium
 
 
 # --------------------------------------------------------------------------------------------
@@ -74,20 +60,18 @@ def _write_tiny_batch(raw: Path) -> None:
     pd.DataFrame(rows).to_csv(folder / "annotations.csv", index=False)
 
 
-def _add_batch_partition(home: Path):
-    """The batch's partition in the UI's instance, before the sensor could add it (and launch
-    the whole per-batch job on its own)."""
+def _prepare(home: Path, root: Path) -> dict[str, str]:
+    """The batch's videos, and its partition in the UI's instance before the sensor could add
+    it (and launch the whole per-batch job on its own)."""
+    _write_tiny_batch(root / "raw")
+    dg.DagsterInstance.from_config(str(home)).add_dynamic_partitions(video_batches.name, [BATCH])
+    return {}
 
 
+def _materialise_batch(home: Path, root: Path) -> None:
+    """Ingest, clips and keyframes of the batch, and the plot asset, into the UI's instance
+    (while the UI starts, 13-23 s)."""
     instance = dg.DagsterInstance.from_config(str(home))
-    instance.add_dynamic_partitions(video_batches.name, [BATCH])
-    return instance
-
-
-def _materialise_batch(instance, root: Path) -> None:
-    """Ingest, clips and keyframes of the batch, and the plot asset, into the UI's instance."""
-
-
     resources = {"io_manager": ParquetIOManager(root=str(root)), "paths": H2RPaths(root=str(root)),
                  "profile": H2RProfile(name="smoke")}
     prep = dg.load_assets_from_modules(definitions.BATCH_ASSET_MODULES)
@@ -97,112 +81,19 @@ def _materialise_batch(instance, root: Path) -> None:
                           resources={"paths": H2RPaths(root=str(root))}).success
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Site:
-    """A running ``dagster dev`` and how to talk to it."""
-
-    def __init__(self, url: str, root: Path, log: Path):
-        self.url, self.root, self.log = url, root, log
-
-    def graphql(self, query: str, variables: dict | None = None) -> dict:
-        body = json.dumps({"query": query, "variables": variables or {}}).encode()
-        req = urllib.request.Request(f"{self.url}/graphql", data=body,
-                                     headers={"Content-Type": "application/json"})
-        out = json.loads(urllib.request.urlopen(req, timeout=20).read())
-        if out.get("errors"):
-            raise AssertionError(f"GraphQL errors: {out['errors']}")
-        return out["data"]
-
-    def location_of(self, asset: str) -> str:
-        """The code location that serves ``asset``."""
-        nodes = self.graphql("{ assetNodes { assetKey { path } repository { location { name } } } }")
-        for n in nodes["assetNodes"]:
-            if "/".join(n["assetKey"]["path"]) == asset:
-                return n["repository"]["location"]["name"]
-        raise AssertionError(f"no code location serves {asset}")
-
-    def asset_keys(self) -> set[str]:
-        nodes = self.graphql("{ assetNodes { assetKey { path } } }")["assetNodes"]
-        return {"/".join(n["assetKey"]["path"]) for n in nodes}
-
-
-@pytest.fixture(scope="module")
-def site(tmp_path_factory) -> Site:
-
-    base = tmp_path_factory.mktemp("ui")
-    home, root = base / "dagster_home", base / "data"
-    home.mkdir()
-    # runs launched from the UI start at once (no queue for the daemon to poll)
-    (home / "dagster.yaml").write_text(
-        "telemetry:\n  enabled: false\nrun_coordinator:\n"
-        "  module: dagster._core.run_coordinator\n  class: DefaultRunCoordinator\n")
-    _write_tiny_batch(root / "raw")
-    instance = _add_batch_partition(home)
-    if SHOTS.exists():
-        shutil.rmtree(SHOTS)
-    SHOTS.mkdir(parents=True)
-
-    port = _free_port()
-    env = {**os.environ, "DAGSTER_HOME": str(home), "H2R_DATA_ROOT": str(root),
-           "H2R_PROFILE": "smoke", "DAGSTER_DISABLE_TELEMETRY": "1"}
-    log = SHOTS / "dagster_dev.log"
-    with open(log, "wb") as fh:
-        # its own process group: `dagster dev` in the background ignores SIGINT/SIGTERM
-        proc = subprocess.Popen(
-            [str(Path(sys.executable).parent / "dagster"), "dev", "-m", "h2r_pipeline.definitions",
-             "-m", PLOT_MODULE, "-h", "127.0.0.1", "-p", str(port)],
-            cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True,
-        )
-    s = Site(f"http://127.0.0.1:{port}", root, log)
+def _serves_every_asset(site: Site) -> bool:
     wanted = {k.to_user_string() for k in defs.resolve_asset_graph().get_all_asset_keys()}
-    wanted.add(PLOT_ASSET)
-    try:
-        # while the UI starts (13-23 s), materialise the batch into its instance
-        _materialise_batch(instance, root)
-        deadline, seen = time.time() + 240, set()
-        while time.time() < deadline and not wanted <= seen:
-            if proc.poll() is not None:
-                raise AssertionError(f"dagster dev exited with {proc.returncode}; see {log}")
-            try:
-                seen = s.asset_keys()
-            except (OSError, AssertionError, ValueError):
-                pass
-            time.sleep(1.0)
-        assert wanted <= seen, f"dagster dev did not serve {sorted(wanted - seen)}; see {log}"
-        yield s
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
+    return wanted | {PLOT_ASSET} <= site.asset_keys()
 
 
-@pytest.fixture(scope="module")
-def page(site):
-    with sync_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        pg = browser.new_page(viewport={"width": 1920, "height": 1200})
-        pg.set_default_timeout(60_000)
-        # assertions wait as long as actions (their 5 s default failed on a loaded machine)
-        sync_api.expect.set_options(timeout=60_000)
-        # the first-run "Join the Dagster community" pop-up of a fresh instance: skip it when
-        # it comes on the first page, and whenever it shows up again later
-        popup = pg.get_by_text("Join the Dagster community")
-        pg.goto(f"{site.url}/overview")
-        try:
-            popup.wait_for(timeout=15_000)
-            shot(pg, "00_first_run_popup")
-            pg.get_by_role("button", name="Skip").click()
-        except sync_api.TimeoutError:
-            pass
-        pg.add_locator_handler(popup, lambda _: pg.get_by_role("button", name="Skip").click())
-        try:
-            yield pg
-        finally:
-            browser.close()
+SITE = SiteSpec(
+    modules=("h2r_pipeline.definitions", PLOT_MODULE), shots=SHOTS, prepare=_prepare,
+    while_starting=_materialise_batch, ready=_serves_every_asset, fresh_shots=True,
+    viewport=(1920, 1200),
+    # runs launched from the UI start at once (no queue for the daemon to poll)
+    instance_yaml="telemetry:\n  enabled: false\nrun_coordinator:\n"
+    "  module: dagster._core.run_coordinator\n  class: DefaultRunCoordinator\n",
+)
 
 
 def shot(pg, name: str) -> None:

@@ -10,30 +10,24 @@ profile. Screenshots go to ``test-artifacts/ui/pictures/``.
 
 from __future__ import annotations
 
-import os
 import re
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import dagster as dg
 import pytest
-from test_dagster_ui_browser import CHROMIUM, CHROMIUM_ARGS, REPO, Site, _free_port
+from ui_site import REPO, Site, SiteSpec, needs_chromium
 
 from h2r_pipeline.defs.common import video_batches
 from h2r_pipeline.vocabulary import PRIMITIVES
 
 sync_api = pytest.importorskip("playwright.sync_api")
-sync_api.expect.set_options(timeout=30_000)
 
 SHOTS = REPO / "test-artifacts" / "ui" / "pictures"
 BATCH = "pics"
 LOCATION = "h2r_pipeline.definitions"
 
-pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason=f"{CHROMIUM} is not installed "
-                                "(make sysdeps installs Debian's chromium)")
+pytestmark = needs_chromium
 
 
 def _run_chain(home: Path, root: Path) -> dict[str, str]:
@@ -69,69 +63,12 @@ def _run_chain(home: Path, root: Path) -> dict[str, str]:
     return runs
 
 
-@pytest.fixture(scope="module")
-def site(tmp_path_factory):
-    base = tmp_path_factory.mktemp("ui_pictures")
-    home, root = base / "dagster_home", base / "data"
-    home.mkdir()
-    (home / "dagster.yaml").write_text("telemetry:\n  enabled: false\n")
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    env_keys = {"H2R_DATA_ROOT": str(root), "H2R_PROFILE": "smoke"}
-    old = {k: os.environ.get(k) for k in env_keys}
-    os.environ.update(env_keys)
-    try:
-        runs = _run_chain(home, root)
-    finally:
-        for k, v in old.items():
-            os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
-    port = _free_port()
-    env = {**os.environ, **env_keys, "DAGSTER_HOME": str(home),
-           "DAGSTER_DISABLE_TELEMETRY": "1"}
-    log = SHOTS / "dagster_dev.log"
-    with open(log, "wb") as fh:
-        proc = subprocess.Popen(
-            [str(Path(sys.executable).parent / "dagster"), "dev", "-m", LOCATION,
-             "-h", "127.0.0.1", "-p", str(port)],
-            cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
-    s = Site(f"http://127.0.0.1:{port}", root, log)
-    s.runs = runs
-    try:
-        deadline = time.time() + 240
-        while time.time() < deadline:
-            if proc.poll() is not None:
-                raise AssertionError(f"dagster dev exited with {proc.returncode}; see {log}")
-            try:
-                if s.graphql("{ assetNodes { id } }")["assetNodes"]:
-                    break
-            except (OSError, AssertionError, ValueError):
-                pass
-            time.sleep(1.0)
-        yield s
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait(timeout=30)
+def _serves_assets(site: Site) -> bool:
+    return bool(site.graphql("{ assetNodes { id } }")["assetNodes"])
 
 
-@pytest.fixture(scope="module")
-def page(site):
-    with sync_api.sync_playwright() as pw:
-        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        pg = browser.new_page(viewport={"width": 1600, "height": 1100})
-        pg.set_default_timeout(60_000)
-        # the first-run pop-up of a fresh instance: skip it on the first page and whenever
-        # it shows up again
-        popup = pg.get_by_text("Join the Dagster community")
-        pg.goto(f"{site.url}/overview")
-        try:
-            popup.wait_for(timeout=15_000)
-            pg.get_by_role("button", name="Skip").click()
-        except sync_api.TimeoutError:
-            pass
-        pg.add_locator_handler(popup, lambda _: pg.get_by_role("button", name="Skip").click())
-        try:
-            yield pg
-        finally:
-            browser.close()
+SITE = SiteSpec(modules=(LOCATION,), shots=SHOTS, prepare=_run_chain, ready=_serves_assets,
+                viewport=(1600, 1100), expect_timeout_ms=30_000)
 
 
 def shot(pg, name: str, at=None) -> None:
