@@ -176,7 +176,6 @@ def ellipsoid_obj_path() -> str:
 def _parts(category: Category) -> list[_Part]:
     """The primitives of a category, centred on its bounding box."""
     sx, sy, sz = category.size
-    hz = sz / 2.0
     shape = category.shape
     if shape == "box":
         return [_box((0, 0, 0), (sx / 2, sy / 2, sz / 2))]
@@ -193,6 +192,14 @@ def _parts(category: Category) -> list[_Part]:
         v, i, n = ellipsoid_mesh(category.size)
         return [_Part(p.GEOM_MESH, vertices=v, indices=i, normals=n,
                       mesh_scale=tuple(category.size))]
+    return _vessel_parts(category)
+
+
+def _vessel_parts(category: Category) -> list[_Part]:
+    """The walls and base of the open shapes (bowl, cup, plate, tray, ring), centred."""
+    sx, sy, sz = category.size
+    hz = sz / 2.0
+    shape = category.shape
     if shape == "bowl":
         # flat base disc and 14 walls leaning outward, top outer radius sx/2
         tilt = math.radians(30.0)

@@ -300,19 +300,37 @@ class _Scene:
     light: Light
 
 
+def _draw_layout(rng: np.random.Generator, spec: VideoSpec, config: SynthConfig):
+    """Objects for the action and a layout of them on the table: (manipulated, target,
+    distractors, layout); crowded draws shed distractors, and a draw that never fits raises."""
+    for attempt in range(60):
+        obj, target, distractors = _choose_objects(rng, spec.action, config.object_set)
+        if attempt >= 30:  # a crowded draw (large objects): shed distractors one by one
+            distractors = distractors[:max(0, len(distractors) - (attempt - 29))]
+        lay = _layout(rng, spec.action, obj, target, distractors)
+        if lay is not None:
+            return obj, target, distractors, lay
+    raise RuntimeError(f"video {spec.video_id}: could not lay out the scene even without "
+                       "distractors")
+
+
+def _clear_push_path(client: int, objects: list[motion.SceneObject],
+                     man: motion.SceneObject, push_dir: np.ndarray, push_len: float) -> None:
+    """Remove the distractors the pushed object would sweep into."""
+    a, b = man.pos[:2], man.pos[:2] + push_dir[:2] * push_len
+    for o in [o for o in objects if o.role == "distractor"]:
+        q = o.pos[:2]
+        t = float(np.clip((q - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0))
+        reach = footprint_radius(man.category) + footprint_radius(o.category) + 0.06
+        if np.linalg.norm(q - (a + t * (b - a))) < reach:
+            p.removeBody(o.body, physicsClientId=client)
+            objects.remove(o)
+
+
 def _build_scene(r: _Renderer, rng: np.random.Generator, spec: VideoSpec,
                  config: SynthConfig) -> _Scene:
     action = spec.action
-    for attempt in range(60):
-        obj, target, distractors = _choose_objects(rng, action, config.object_set)
-        if attempt >= 30:  # a crowded draw (large objects): shed distractors one by one
-            distractors = distractors[:max(0, len(distractors) - (attempt - 29))]
-        lay = _layout(rng, action, obj, target, distractors)
-        if lay is not None:
-            break
-    else:
-        raise RuntimeError(f"video {spec.video_id}: could not lay out the scene even without "
-                           "distractors")
+    obj, target, distractors, lay = _draw_layout(rng, spec, config)
     push_dir, push_len = None, 0.0
     c = r.client
     objects: list[motion.SceneObject] = []
@@ -353,15 +371,8 @@ def _build_scene(r: _Renderer, rng: np.random.Generator, spec: VideoSpec,
             break
         boost += 0.01 if attempt % 3 == 2 else 0.0
 
-    if push_dir is not None:  # clear the swept path of distractors
-        a, b = man.pos[:2], man.pos[:2] + push_dir[:2] * push_len
-        for o in [o for o in objects if o.role == "distractor"]:
-            q = o.pos[:2]
-            t = float(np.clip((q - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0))
-            reach = footprint_radius(man.category) + footprint_radius(o.category) + 0.06
-            if np.linalg.norm(q - (a + t * (b - a))) < reach:
-                p.removeBody(o.body, physicsClientId=c)
-                objects.remove(o)
+    if push_dir is not None:
+        _clear_push_path(c, objects, man, push_dir, push_len)
     hand_z = float(rng.uniform(0.10, 0.2))
     sides = ["bottom", "left", "right"]
     if action in ("push_left", "push_right"):

@@ -282,28 +282,7 @@ def probe_video(path: str | os.PathLike[str], limits: VideoLimits = VideoLimits(
         if width <= 0 or height <= 0:
             height, width = frame.shape[:2]
         _check_resolution(path, width, height, limits)
-        if frame_count <= 0:
-            # header without a frame count: count by grabbing (rare; costs a full decode)
-            frame_count = _count_decodable(path)
-        elif frame_count >= limits.min_frames:
-            # seek close to the end the header promises and decode one frame there
-            probe_at = max(1, math.floor(frame_count * (1.0 - limits.truncation_tolerance)) - 1)
-            cap.set(cv2.CAP_PROP_POS_FRAMES, probe_at)
-            ok, _ = cap.read()
-            if not ok:
-                decodable, last_s = _decodable_extent(path)
-                # a variable-frame-rate file: the header's count is its duration times the
-                # highest rate, so fewer frames decode, but they reach the end of the duration
-                header_s = frame_count / fps
-                reaches_end = last_s + 1.0 / fps >= header_s * (1.0 - limits.truncation_tolerance)
-                if decodable < frame_count * (1.0 - limits.truncation_tolerance) and not reaches_end:
-                    raise VideoError(path, "truncated",
-                                     f"header promises {frame_count} frames but decoding "
-                                     f"stops after {decodable} (at {last_s:.2f} s of "
-                                     f"{header_s:.2f} s)")
-                if decodable < frame_count:
-                    fps = decodable / max(last_s + 1.0 / fps, 1e-9)  # the mean rate
-                frame_count = decodable
+        fps, frame_count = _decodable_length(path, cap, fps, frame_count, limits)
         if frame_count < limits.min_frames:
             raise VideoError(path, "too_few_frames",
                              f"{frame_count} frame(s), at least {limits.min_frames} needed")
@@ -314,6 +293,35 @@ def probe_video(path: str | os.PathLike[str], limits: VideoLimits = VideoLimits(
                          width=width, height=height, duration_s=frame_count / fps)
     finally:
         cap.release()
+
+
+def _decodable_length(path: str, cap: cv2.VideoCapture, fps: float, frame_count: int,
+                      limits: VideoLimits) -> tuple[float, int]:
+    """The (fps, frame count) that actually decode: the header's, unless a frame near the end
+    it promises does not decode; then the decodable extent, a truncation raising VideoError."""
+    if frame_count <= 0:
+        # header without a frame count: count by grabbing (rare; costs a full decode)
+        return fps, _count_decodable(path)
+    if frame_count < limits.min_frames:
+        return fps, frame_count
+    # seek close to the end the header promises and decode one frame there
+    probe_at = max(1, math.floor(frame_count * (1.0 - limits.truncation_tolerance)) - 1)
+    cap.set(cv2.CAP_PROP_POS_FRAMES, probe_at)
+    ok, _ = cap.read()
+    if ok:
+        return fps, frame_count
+    decodable, last_s = _decodable_extent(path)
+    # a variable-frame-rate file: the header's count is its duration times the highest rate,
+    # so fewer frames decode, but they reach the end of the duration
+    header_s = frame_count / fps
+    reaches_end = last_s + 1.0 / fps >= header_s * (1.0 - limits.truncation_tolerance)
+    if decodable < frame_count * (1.0 - limits.truncation_tolerance) and not reaches_end:
+        raise VideoError(path, "truncated",
+                         f"header promises {frame_count} frames but decoding stops after "
+                         f"{decodable} (at {last_s:.2f} s of {header_s:.2f} s)")
+    if decodable < frame_count:
+        fps = decodable / max(last_s + 1.0 / fps, 1e-9)  # the mean rate
+    return fps, decodable
 
 
 # --------------------------------------------------------------------------------------------
