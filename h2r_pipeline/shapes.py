@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pybullet as p
 
+from h2r_pipeline.storage.atomic import atomic_write_text
 from h2r_pipeline.vocabulary import Category
 
 #: The shapes the builders know, as used in ``Category.shape``.
@@ -166,20 +167,15 @@ def ellipsoid_obj_path() -> str:
     text = "\n".join(lines) + "\n"
     digest = hashlib.sha1(text.encode()).hexdigest()[:12]
     cache = Path(os.environ.get("XDG_CACHE_HOME", tempfile.gettempdir())) / "h2r_pipeline"
-    cache.mkdir(parents=True, exist_ok=True)
     path = cache / f"ellipsoid_{digest}.obj"
     if not path.exists():
-        fd, tmp = tempfile.mkstemp(dir=cache, suffix=".obj.tmp")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
+        atomic_write_text(path, text)
     return str(path)
 
 
 def _parts(category: Category) -> list[_Part]:
     """The primitives of a category, centred on its bounding box."""
     sx, sy, sz = category.size
-    hz = sz / 2.0
     shape = category.shape
     if shape == "box":
         return [_box((0, 0, 0), (sx / 2, sy / 2, sz / 2))]
@@ -196,6 +192,14 @@ def _parts(category: Category) -> list[_Part]:
         v, i, n = ellipsoid_mesh(category.size)
         return [_Part(p.GEOM_MESH, vertices=v, indices=i, normals=n,
                       mesh_scale=tuple(category.size))]
+    return _vessel_parts(category)
+
+
+def _vessel_parts(category: Category) -> list[_Part]:
+    """The walls and base of the open shapes (bowl, cup, plate, tray, ring), centred."""
+    sx, sy, sz = category.size
+    hz = sz / 2.0
+    shape = category.shape
     if shape == "bowl":
         # flat base disc and 14 walls leaning outward, top outer radius sx/2
         tilt = math.radians(30.0)

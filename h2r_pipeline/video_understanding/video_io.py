@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 import os
 import struct
-import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from h2r_pipeline.storage.atomic import sha256_file  # noqa: F401  (re-exported)
+from h2r_pipeline.storage.atomic import (
+    atomic_path,
+    sha256_file,  # noqa: F401  (re-exported)
+)
 
 #: Extensions the pipeline accepts as videos (all read by OpenCV's FFmpeg backend).
 VIDEO_EXTENSIONS: tuple[str, ...] = (".mp4", ".avi", ".mov", ".mkv", ".webm")
@@ -280,28 +282,7 @@ def probe_video(path: str | os.PathLike[str], limits: VideoLimits = VideoLimits(
         if width <= 0 or height <= 0:
             height, width = frame.shape[:2]
         _check_resolution(path, width, height, limits)
-        if frame_count <= 0:
-            # header without a frame count: count by grabbing (rare; costs a full decode)
-            frame_count = _count_decodable(path)
-        elif frame_count >= limits.min_frames:
-            # seek close to the end the header promises and decode one frame there
-            probe_at = max(1, math.floor(frame_count * (1.0 - limits.truncation_tolerance)) - 1)
-            cap.set(cv2.CAP_PROP_POS_FRAMES, probe_at)
-            ok, _ = cap.read()
-            if not ok:
-                decodable, last_s = _decodable_extent(path)
-                # a variable-frame-rate file: the header's count is its duration times the
-                # highest rate, so fewer frames decode, but they reach the end of the duration
-                header_s = frame_count / fps
-                reaches_end = last_s + 1.0 / fps >= header_s * (1.0 - limits.truncation_tolerance)
-                if decodable < frame_count * (1.0 - limits.truncation_tolerance) and not reaches_end:
-                    raise VideoError(path, "truncated",
-                                     f"header promises {frame_count} frames but decoding "
-                                     f"stops after {decodable} (at {last_s:.2f} s of "
-                                     f"{header_s:.2f} s)")
-                if decodable < frame_count:
-                    fps = decodable / max(last_s + 1.0 / fps, 1e-9)  # the mean rate
-                frame_count = decodable
+        fps, frame_count = _decodable_length(path, cap, fps, frame_count, limits)
         if frame_count < limits.min_frames:
             raise VideoError(path, "too_few_frames",
                              f"{frame_count} frame(s), at least {limits.min_frames} needed")
@@ -312,6 +293,35 @@ def probe_video(path: str | os.PathLike[str], limits: VideoLimits = VideoLimits(
                          width=width, height=height, duration_s=frame_count / fps)
     finally:
         cap.release()
+
+
+def _decodable_length(path: str, cap: cv2.VideoCapture, fps: float, frame_count: int,
+                      limits: VideoLimits) -> tuple[float, int]:
+    """The (fps, frame count) that actually decode: the header's, unless a frame near the end
+    it promises does not decode; then the decodable extent, a truncation raising VideoError."""
+    if frame_count <= 0:
+        # header without a frame count: count by grabbing (rare; costs a full decode)
+        return fps, _count_decodable(path)
+    if frame_count < limits.min_frames:
+        return fps, frame_count
+    # seek close to the end the header promises and decode one frame there
+    probe_at = max(1, math.floor(frame_count * (1.0 - limits.truncation_tolerance)) - 1)
+    cap.set(cv2.CAP_PROP_POS_FRAMES, probe_at)
+    ok, _ = cap.read()
+    if ok:
+        return fps, frame_count
+    decodable, last_s = _decodable_extent(path)
+    # a variable-frame-rate file: the header's count is its duration times the highest rate,
+    # so fewer frames decode, but they reach the end of the duration
+    header_s = frame_count / fps
+    reaches_end = last_s + 1.0 / fps >= header_s * (1.0 - limits.truncation_tolerance)
+    if decodable < frame_count * (1.0 - limits.truncation_tolerance) and not reaches_end:
+        raise VideoError(path, "truncated",
+                         f"header promises {frame_count} frames but decoding stops after "
+                         f"{decodable} (at {last_s:.2f} s of {header_s:.2f} s)")
+    if decodable < frame_count:
+        fps = decodable / max(last_s + 1.0 / fps, 1e-9)  # the mean rate
+    return fps, decodable
 
 
 # --------------------------------------------------------------------------------------------
@@ -362,39 +372,41 @@ def write_video(path: str | os.PathLike[str], frames: Iterable[np.ndarray], fps:
     if not fps > 0:
         raise ValueError(f"{path}: fps must be positive, got {fps}")
     suffix = path.suffix or ".mp4"
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=suffix)
-    os.close(fd)
-    writer: cv2.VideoWriter | None = None
-    count = 0
-    try:
-        size: tuple[int, int] | None = None
-        for frame in frames:
-            frame = np.asarray(frame)
-            if frame.dtype != np.uint8:
-                raise ValueError(f"{path}: frame {count} has dtype {frame.dtype}, expected uint8")
-            if frame.ndim == 2:
-                frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
-            if frame.ndim != 3 or frame.shape[2] != 3:
-                raise ValueError(f"{path}: frame {count} has shape {frame.shape}, expected HxWx3")
-            h, w = frame.shape[:2]
+    with atomic_path(path, suffix=suffix) as tmp:
+        writer: cv2.VideoWriter | None = None
+        count = 0
+        try:
+            size: tuple[int, int] | None = None
+            for frame in frames:
+                frame = _bgr_frame(frame, count, path)
+                h, w = frame.shape[:2]
+                if writer is None:
+                    size = (w, h)
+                    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc),
+                                             float(fps), size)
+                    if not writer.isOpened():
+                        raise ValueError(f"{path}: OpenCV cannot encode {fourcc!r} into {suffix}")
+                elif (w, h) != size:
+                    raise ValueError(f"{path}: frame {count} is {w}x{h}, the video is "
+                                     f"{size[0]}x{size[1]}")
+                writer.write(np.ascontiguousarray(frame))
+                count += 1
             if writer is None:
-                size = (w, h)
-                writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*fourcc), float(fps), size)
-                if not writer.isOpened():
-                    raise ValueError(f"{path}: OpenCV cannot encode {fourcc!r} into {suffix}")
-            elif (w, h) != size:
-                raise ValueError(f"{path}: frame {count} is {w}x{h}, the video is "
-                                 f"{size[0]}x{size[1]}")
-            writer.write(np.ascontiguousarray(frame))
-            count += 1
-        if writer is None:
-            raise ValueError(f"{path}: no frames to write")
-        writer.release()
-        writer = None
-        os.replace(tmp, path)
-        return count
-    finally:
-        if writer is not None:
-            writer.release()
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+                raise ValueError(f"{path}: no frames to write")
+        finally:
+            if writer is not None:
+                writer.release()
+    return count
+
+
+def _bgr_frame(frame: np.ndarray, index: int, path: Path) -> np.ndarray:
+    """``frame`` as an HxWx3 uint8 array (grey expanded to BGR); ValueError naming the file
+    and the frame otherwise."""
+    frame = np.asarray(frame)
+    if frame.dtype != np.uint8:
+        raise ValueError(f"{path}: frame {index} has dtype {frame.dtype}, expected uint8")
+    if frame.ndim == 2:
+        frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise ValueError(f"{path}: frame {index} has shape {frame.shape}, expected HxWx3")
+    return frame
