@@ -116,17 +116,16 @@ def picture_metadata(context: dg.AssetExecutionContext | dg.OpExecutionContext, 
     """
     import re
 
-    from dagster._core.storage.local_compute_log_manager import LocalComputeLogManager
-
     from h2r_pipeline.storage.atomic import atomic_write_bytes
 
     png = Path(png)
     manager = context.instance.compute_log_manager
-    base = getattr(manager, "_base_dir", None)
-    if not isinstance(manager, LocalComputeLogManager) or not base:
+    # the local manager's own method maps a log key to the file the /logs/ route serves
+    local_path = getattr(manager, "get_captured_local_path", None)
+    if local_path is None:
         return image_metadata(png)
     stem = re.sub(r"[^A-Za-z0-9_-]+", "_", f"{context.op.name}_{name or png.stem}")[:80]
-    atomic_write_bytes(Path(base) / PICTURES_DIR / context.run.run_id / f"{stem}.png",
+    atomic_write_bytes(Path(local_path([PICTURES_DIR, context.run.run_id, stem], "png")),
                        png.read_bytes())
     return dg.MetadataValue.md(picture_markdown(context.run.run_id, stem, name or png.stem))
 
