@@ -19,6 +19,7 @@ from h2r_pipeline.video_understanding.hoi import HandObjectDetector
 from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIDetector
 from h2r_pipeline.video_understanding.hoi_learned import TorchvisionHOIDetector
 from h2r_pipeline.video_understanding.landmark_hoi import LandmarkHOIDetector
+from h2r_pipeline.video_understanding.llava_namer import LlavaNamer
 from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
 
 #: the file ``h2r synth`` writes into every batch it renders (synthetic/generate.py)
@@ -120,7 +121,7 @@ def make_namer(params: NamerParams, namer_card: pd.DataFrame) -> object_naming.O
         if not params.llava_path:
             raise dg.Failure("namer 'llava' needs llava_path: a local folder with the model "
                              "and processor (save_pretrained)")
-        return object_naming.LlavaNamer.load(params.llava_path)
+        return LlavaNamer.load(params.llava_path)
     raise dg.Failure(f"unknown namer {params.namer!r}: expected pretrained, embedded or llava")
 
 

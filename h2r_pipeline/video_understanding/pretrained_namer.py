@@ -26,9 +26,9 @@ import numpy as np
 from h2r_pipeline.storage.atomic import atomic_torch_save
 from h2r_pipeline.video_understanding.object_naming import (
     STANDARD_CATEGORIES,
-    _check_crops,
-    _roles,
-    _square,
+    check_crops,
+    crop_roles,
+    square_crop,
 )
 from h2r_pipeline.video_understanding.open_vocabulary import IMAGENET_NOUNS
 from h2r_pipeline.vocabulary import CATEGORIES, COLOURS
@@ -98,7 +98,7 @@ def _input(crops: Sequence[np.ndarray], size: int):
 
     from h2r_pipeline.video_understanding.efficientnet_lite import normalise
 
-    arr = np.stack([cv2.cvtColor(_square(c, size), cv2.COLOR_BGR2RGB) for c in crops])
+    arr = np.stack([cv2.cvtColor(square_crop(c, size), cv2.COLOR_BGR2RGB) for c in crops])
     return normalise(torch.from_numpy(arr).permute(0, 3, 1, 2))
 
 
@@ -141,7 +141,7 @@ def train_catalogue_head(crops: Sequence[np.ndarray], category_labels: Sequence[
     from h2r_pipeline.video_understanding.efficientnet_lite import pretrained_lite0
 
     cfg = config or PretrainedNamerConfig()
-    _check_crops(crops)
+    check_crops(crops)
     if len(crops) != len(category_labels) or not crops:
         raise ValueError(f"need equally many crops and labels, got {len(crops)} and "
                          f"{len(category_labels)}")
@@ -209,8 +209,8 @@ class PretrainedNamer:
         """(N, len(nouns)) mixture scores of the two heads (rows sum to at most 1)."""
         import torch
 
-        _check_crops(crops)
-        rl = _roles(roles, len(crops))
+        check_crops(crops)
+        rl = crop_roles(roles, len(crops))
         feats, probs = backbone_outputs(self.net, crops, self.config)
         with torch.no_grad():
             logits = self.head(torch.from_numpy(feats))

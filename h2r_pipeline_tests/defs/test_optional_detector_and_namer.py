@@ -20,7 +20,7 @@ from h2r_pipeline.storage.io_manager import ParquetIOManager
 from h2r_pipeline.synthetic import SynthConfig, generate_batch
 from h2r_pipeline.video_understanding import detection_metrics, hoi_learned
 from h2r_pipeline.video_understanding.clips import read_frame
-from h2r_pipeline.video_understanding.object_naming import LlavaNamer, parse_answer
+from h2r_pipeline.video_understanding.llava_namer import LlavaNamer, parse_answer
 from h2r_pipeline.vocabulary import categories
 
 BATCH = "mini"
