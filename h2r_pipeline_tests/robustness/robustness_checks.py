@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -21,6 +18,7 @@ from h2r_pipeline.storage.atomic import sha256_file
 from h2r_pipeline.storage.catalog import Catalog
 
 RUN_BATCH = Path(__file__).with_name("run_batch.py")
+KILL_BEFORE_REPLACE = Path(__file__).with_name("kill_before_replace.py")
 REPO = Path(__file__).resolve().parents[2]
 
 
@@ -49,15 +47,36 @@ def write_batch(folder: Path, n_videos: int, n_frames: int = 48, size=(96, 72),
     return [r["video_id"] for r in rows]
 
 
-def start_batch_run(root: Path, batch: str) -> subprocess.Popen:
-    """The per-batch video assets of ``batch`` in a new process group (so it can be killed)."""
+def start_batch_run(root: Path, batch: str,
+                    kill_before: tuple[str, int] | None = None) -> subprocess.Popen:
+    """The per-batch video assets of ``batch`` in a new process group (so it can be killed).
+
+    With ``kill_before=(pattern, nth)`` the run SIGKILLs itself right before its ``nth`` rename
+    onto a path matching ``pattern`` (``kill_before_replace.py``): an exact kill point.
+    """
     from h2r_pipeline.definitions import BATCH_ASSET_MODULES
 
     modules = [m.__name__ for m in BATCH_ASSET_MODULES]
+    return start_script([str(RUN_BATCH), str(root), batch, *modules], REPO, kill_before)
+
+
+def start_script(argv: list[str], cwd: Path,
+                 kill_before: tuple[str, int] | None = None) -> subprocess.Popen:
+    """``python argv...`` in a new process group, optionally through ``kill_before_replace.py``."""
+    prefix = [str(KILL_BEFORE_REPLACE), kill_before[0], str(kill_before[1])] if kill_before else []
     return subprocess.Popen(
-        [sys.executable, str(RUN_BATCH), str(root), batch, *modules], cwd=REPO,
+        [sys.executable, *prefix, *argv], cwd=cwd,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
     )
+
+
+def wait_killed(proc: subprocess.Popen, timeout: float = 400) -> str:
+    """Wait for a run that kills itself at its kill point; fail if it ended any other way."""
+    out, _ = proc.communicate(timeout=timeout)
+    text = out.decode(errors="replace")
+    assert proc.returncode == -signal.SIGKILL, \
+        f"the run did not reach its kill point (exit {proc.returncode}):\n{text[-4000:]}"
+    return text
 
 
 def finish(proc: subprocess.Popen, timeout: float = 400) -> str:
@@ -65,23 +84,6 @@ def finish(proc: subprocess.Popen, timeout: float = 400) -> str:
     text = out.decode(errors="replace")
     assert proc.returncode == 0, f"run failed (exit {proc.returncode}):\n{text[-4000:]}"
     return text
-
-
-def kill_when(proc: subprocess.Popen, ready: Callable[[], bool], timeout: float = 300,
-              poll_s: float = 0.002) -> bool:
-    """SIGKILL ``proc``'s process group as soon as ``ready()``; False if it exited first."""
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        if ready():
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
-            return True
-        if proc.poll() is not None:
-            return False
-        time.sleep(poll_s)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait(timeout=30)
-    raise AssertionError(f"the trigger did not fire within {timeout} s")
 
 
 def visible(path: Path) -> bool:

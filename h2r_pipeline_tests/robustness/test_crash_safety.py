@@ -1,16 +1,17 @@
 """SIGKILL in the middle of a write leaves nothing half-written, and a re-run finishes the job.
 
-The video test kills the per-batch materialisation as soon as the first clip folder of
-``downsampled_clips`` lands, then checks the warehouse, the artifact folders and DuckDB, and
-that a re-run gives the same tables and artifacts as an uninterrupted run on a copy of the
-batch. The training test kills TSM training while a checkpoint is being written.
+The video test kills the per-batch materialisation right before the second clip folder of
+``downsampled_clips`` is renamed into place (that folder complete in its hidden temporary, the
+first one published), then checks the warehouse, the artifact folders and DuckDB, and that a
+re-run gives the same tables and artifacts as an uninterrupted run on a copy of the batch. The
+training test kills TSM training right before the rename that would publish the second epoch's
+``last.pt``. Each process kills itself at that rename (``kill_before_replace.py``), so the kill
+point is exact, not a race against a poll.
 """
 
 from __future__ import annotations
 
 import shutil
-import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
@@ -22,11 +23,11 @@ from robustness_checks import (
     assert_no_visible_temporaries,
     assert_parquet_readable,
     finish,
-    kill_when,
     normalised_table,
     start_batch_run,
+    start_script,
     visible,
-    visible_dirs,
+    wait_killed,
     write_batch,
 )
 
@@ -41,11 +42,11 @@ def test_sigkill_during_video_processing_leaves_no_partial_output_and_rerun_matc
     shutil.copytree(killed_root / "raw", clean_root / "raw")
     clips_dir = DataPaths(killed_root).artifact_dir("downsampled_clips", BATCH)
 
-    proc = start_batch_run(killed_root, BATCH)
-    assert kill_when(proc, lambda: bool(visible_dirs(clips_dir))), \
-        "the run finished before its first clip folder was seen"
-    n_clips = assert_artifact_folders_complete(clips_dir)
-    assert 1 <= n_clips < len(videos), f"killed after {n_clips} of {len(videos)} clips"
+    # killed right before the second clip folder is renamed into place
+    wait_killed(start_batch_run(killed_root, BATCH, kill_before=(f"{clips_dir}/[!.]*", 2)))
+    assert assert_artifact_folders_complete(clips_dir) == 1
+    assert [p for p in clips_dir.iterdir() if p.is_dir() and not visible(p)], \
+        "the second clip folder was not being written when the run was killed"
     assert_artifact_folders_complete(DataPaths(killed_root).artifact_dir("keyframes", BATCH))
     assert_parquet_readable(killed_root)
     assert_no_visible_temporaries(killed_root)
@@ -96,30 +97,19 @@ def test_sigkill_while_a_tsm_checkpoint_is_written_keeps_the_last_complete_one(t
     epochs, frames, run = 3, tmp_path / "frames", tmp_path / "run"
     records = tiny_records(frames)
 
-    def writing_a_checkpoint_after_the_first() -> bool:
-        # last.pt of epoch 1 is complete and a hidden temporary file beside it is half-written
-        if not (run / "last.pt").is_file():
-            return False
-        for p in run.iterdir():
-            try:
-                if not visible(p) and p.stat().st_size > 0:
-                    return True
-            except FileNotFoundError:  # renamed into place meanwhile
-                pass
-        return False
-
-    proc = subprocess.Popen(
-        [sys.executable, "-c", TRAIN, str(frames), str(run), str(epochs)],
-        cwd=Path(__file__).parent, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-        start_new_session=True,
-    )
-    fired = kill_when(proc, writing_a_checkpoint_after_the_first, poll_s=0.001)
-    assert fired, f"training ended before the kill: {proc.stdout.read().decode()[-2000:]}"
+    # killed right before the rename that publishes epoch 2's last.pt: its temporary is
+    # written, the visible last.pt is still epoch 1's
+    script = tmp_path / "train.py"
+    script.write_text(TRAIN)
+    wait_killed(start_script([str(script), str(frames), str(run), str(epochs)],
+                             Path(__file__).parent, kill_before=(str(run / "last.pt"), 2)))
+    assert [p for p in run.iterdir() if not visible(p) and p.stat().st_size > 0], \
+        "no checkpoint was being written when training was killed"
     names = {p.name for p in run.iterdir() if visible(p)}
-    assert names <= {"last.pt", "best.pt"}, names
-    for name in names:  # either absent or complete: every visible checkpoint loads
+    assert "last.pt" in names and names <= {"last.pt", "best.pt"}, names
+    for name in names:  # every visible checkpoint is a complete one of epoch 1
         _, meta = load_tsm(run / name, device="cpu")
-        assert meta["epoch"] >= 1
+        assert meta["epoch"] == 1
 
     threads = torch.get_num_threads()
     try:
