@@ -9,7 +9,7 @@ success detection works, and its episodes seed a replay buffer (``collect_demons
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import gymnasium as gym
@@ -25,6 +25,10 @@ from h2r_pipeline.robot_imitation.robot import (
 #: suction on / off values of the 7th action entry
 SUCTION_ON = 1.0
 SUCTION_OFF = -1.0
+
+#: a demonstration (or DAgger) episode goes on until the goal has been held this many
+#: consecutive steps (the authors' success rule), so the cloned actor sees how to stay there
+DEMO_HOLD_STEPS = 10
 
 
 @dataclass(frozen=True)
@@ -325,4 +329,52 @@ def collect_demonstrations(env: gym.Env, n_episodes: int, seed: int,
         item = dict(res["transitions"])
         item["is_success"] = np.asarray(res["is_success"])
         out.append(item)
+    return out
+
+
+class PlannerDriver:
+    """The scripted planner as an observation-to-action policy for evaluation code that
+    resets and steps the env itself (``evaluation.evaluate_policy_thresholds``).
+
+    ``make_env`` builds the env through ``factory`` and remembers it; every reset of that env
+    starts a fresh planner episode, so ``act`` always plans for the current episode.
+    """
+
+    algorithm = "scripted_planner"
+
+    def __init__(self, factory: Any, config: PlannerConfig = PlannerConfig()) -> None:
+        self.factory = factory
+        self.config = config
+        self.planner: ScriptedPlanner | None = None
+
+    def make_env(self) -> gym.Env:
+        driver = self
+
+        class _Resetting(gym.Wrapper):
+            def reset(self, **kwargs: Any):
+                out = self.env.reset(**kwargs)
+                driver.planner = ScriptedPlanner(self.env, driver.config)
+                return out
+
+        return _Resetting(self.factory())
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.planner is None:
+            raise RuntimeError("reset the env made by make_env() before asking for an action")
+        return self.planner.act()
+
+
+def holding_env_kwargs(env_kwargs: dict[str, Any],
+                       hold_steps: int = DEMO_HOLD_STEPS) -> dict[str, Any]:
+    """``env_kwargs`` for demonstration and DAgger envs: episodes end only after the goal is
+    held ``hold_steps`` consecutive steps (never fewer than the given config asks for).
+
+    Demonstrations that stop at their first step within the threshold never show a goal being
+    held, and an actor cloned from them crosses the goal and moves on.
+    """
+    from h2r_pipeline.robot_imitation.env import EnvConfig
+
+    out = dict(env_kwargs)
+    config = out.get("config") or EnvConfig()
+    out["config"] = replace(config, success_hold_steps=max(config.success_hold_steps, hold_steps))
     return out

@@ -1042,7 +1042,9 @@ class _Runner:
             raise ValueError("demonstrations seed a replay buffer: only for TD3, DDPG and SAC")
         noise = getattr(cfg, "demo_noise", 0.0)
         demo_tau = getattr(cfg, "demo_tau_d", None)
-        demo_kwargs = dict(self.env_kwargs)
+        from h2r_pipeline.robot_imitation.planner import holding_env_kwargs
+
+        demo_kwargs = holding_env_kwargs(self.env_kwargs)  # demonstrations hold the goal
         if demo_tau is not None:
             demo_kwargs["tau_d"] = demo_tau
         demos = self._demonstrations(n_demo, noise, demo_kwargs)

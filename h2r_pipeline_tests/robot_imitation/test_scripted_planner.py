@@ -69,3 +69,40 @@ def test_planner_labels_follow_the_state_when_another_driver_grabbed_or_dropped_
     late.act()
     assert late.phase in ("approach", "descend") and late.hold_offset is None
     env.close()
+
+
+def test_planner_holds_the_goal_for_the_authors_ten_steps_on_held_out_seeds():
+    from h2r_pipeline import splits
+    from h2r_pipeline.robot_imitation import evaluation
+    from h2r_pipeline.robot_imitation.planner import PlannerDriver
+
+    driver = PlannerDriver(evaluation.evaluation_env_factory("pick", n_objects=8))
+    table = evaluation.evaluate_policy_thresholds(
+        driver, driver.make_env, n_episodes=4, seed=splits.RL_EVALUATION.start,
+        thresholds_cm=(2,), action="pick")
+    row = table.iloc[0]
+    assert row["algorithm"] == "scripted_planner"
+    assert row["success_rate"] == 1.0 and row["single_step_success_rate"] == 1.0
+    # ended after the held steps, not at the first step within the threshold
+    assert row["mean_episode_length"] >= 10
+
+
+def test_demonstrations_go_on_through_the_hold_instead_of_stopping_at_first_success():
+    from dataclasses import replace
+
+    from h2r_pipeline.robot_imitation.env import EnvConfig
+    from h2r_pipeline.robot_imitation.planner import DEMO_HOLD_STEPS, holding_env_kwargs
+
+    kwargs = holding_env_kwargs({"n_objects": 8, "tau_d": 0.02})
+    assert kwargs["config"].success_hold_steps == DEMO_HOLD_STEPS == 10
+    stricter = holding_env_kwargs({"config": replace(EnvConfig(), success_hold_steps=25)})
+    assert stricter["config"].success_hold_steps == 25  # never fewer than asked for
+    lengths = {}
+    for name, kw in (("first", {"n_objects": 8, "tau_d": 0.02}), ("held", kwargs)):
+        env = gym.make(ENV_ID, task="pick", **kw)
+        res = run_planner_episode(env, seed=3, record=True)
+        env.close()
+        assert res["is_success"], (name, res)
+        lengths[name] = res["steps"]
+    # the held demonstration is the single-step one plus the 9 further steps at the goal
+    assert lengths["held"] == lengths["first"] + DEMO_HOLD_STEPS - 1
