@@ -33,7 +33,7 @@ def test_committed_policies_are_evaluated_on_held_out_seeds_under_their_real_nam
     table, check = _run(tmp_path, robot.EvaluationParams().seed)
     assert check.passed and check.check_name == robot.HELD_OUT_CHECK
     names = dict(zip(table["action"], table["trained_with"], strict=False))
-    assert names == {"pick": "bc (4k updates) + td3 (0 updates)",
+    assert names == {"pick": "bc (20k updates) + dagger (1 rounds, 4k updates) + td3 (0 updates)",
                      "move": "bc (20k updates) + td3 (0 updates)"}
     assert set(table["seeds"]) == {"100000..100001"}
     assert table["single_step_success_rate"].ge(table["success_rate"]).all()
@@ -45,6 +45,6 @@ def test_the_old_evaluation_seed_is_refused_and_the_overlap_named(tmp_path):
     assert not check.passed and table.empty
     assert check.metadata["overlaps"].value == {
         "td3 pick": ["evaluation seeds 10000..10001 were demonstrations seeds of training "
-                     "([10000, 10250))"],
+                     "([10000, 10300))"],
         "td3 move": ["evaluation seeds 10000..10001 were demonstrations seeds of training "
                      "([10000, 10500))"]}
