@@ -1,8 +1,9 @@
 """Success of the committed policies under the authors' definition (10 held steps) beside the
-single-step rate, on held-out evaluation seeds (``splits.RL_EVALUATION``).
+single-step rate, on held-out evaluation seeds (``splits.RL_EVALUATION``). With ``--planner``
+the scripted planner they imitate is measured instead: the ceiling for behaviour cloning.
 
     python benchmarks/policy_success_held.py [--episodes 100] [--actions reach pick move put]
-        [--policies data/policies] [--out table.csv]
+        [--policies data/policies | --planner] [--out table.csv]
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import time
 import torch
 
 from h2r_pipeline import splits
-from h2r_pipeline.robot_imitation import evaluation, training
+from h2r_pipeline.robot_imitation import evaluation, planner, training
 
 
 def main() -> None:
@@ -22,6 +23,8 @@ def main() -> None:
     ap.add_argument("--actions", nargs="+", default=["reach", "pick", "move", "put"])
     ap.add_argument("--policies", default="data/policies")
     ap.add_argument("--seed", type=int, default=splits.RL_EVALUATION.start)
+    ap.add_argument("--planner", action="store_true",
+                    help="measure the scripted planner instead of the committed policies")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -30,12 +33,17 @@ def main() -> None:
     tables = []
     for action in args.actions:
         t0 = time.time()
-        d = training.committed_policy_dir(action, root=args.policies)
-        policy = training.load_policy(d)
-        table = evaluation.evaluate_policy_thresholds(
-            policy, evaluation.evaluation_env_factory(action), n_episodes=args.episodes,
-            seed=args.seed, action=action)
-        table["trained_with"] = training.trained_with(policy.meta)
+        make_env = evaluation.evaluation_env_factory(action)
+        if args.planner:
+            driver = planner.PlannerDriver(make_env)
+            table = evaluation.evaluate_policy_thresholds(
+                driver, driver.make_env, n_episodes=args.episodes, seed=args.seed, action=action)
+            table["trained_with"] = "scripted planner (no training)"
+        else:
+            policy = training.load_policy(training.committed_policy_dir(action, root=args.policies))
+            table = evaluation.evaluate_policy_thresholds(
+                policy, make_env, n_episodes=args.episodes, seed=args.seed, action=action)
+            table["trained_with"] = training.trained_with(policy.meta)
         tables.append(table)
         print(table[["action", "threshold_cm", "success_rate", "wilson_low",
                      "single_step_success_rate", "mean_episode_length"]].to_string(index=False),
