@@ -57,6 +57,7 @@ from h2r_pipeline.robot_imitation.paper_td3 import (
     build_model,
     restore_paper_options,
 )
+from h2r_pipeline.robot_imitation.planner import holding_env_kwargs
 from h2r_pipeline.robot_imitation.policy import export_policy
 from h2r_pipeline.robot_imitation.rl_configs import (
     AnyConfig,
@@ -300,8 +301,9 @@ class _Runner:
         self.state.bc_done = True
 
     def _demonstration_env_kwargs(self) -> dict[str, Any]:
-        """The training env's options, with the demonstrations' own tau_d if one is set."""
-        demo_kwargs = dict(self.env_kwargs)
+        """The training env's options, with the demonstrations' own tau_d if one is set; a
+        demonstration goes on until the goal is held (``planner.holding_env_kwargs``)."""
+        demo_kwargs = holding_env_kwargs(self.env_kwargs)
         demo_tau = getattr(self.config, "demo_tau_d", None)
         if demo_tau is not None:
             demo_kwargs["tau_d"] = demo_tau
