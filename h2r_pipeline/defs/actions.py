@@ -9,6 +9,7 @@ from h2r_pipeline.defs.common import (
     H2RPaths,
     H2RProfile,
     code_version,
+    config_lineage,
     file_artifact_metadata,
     markdown_preview,
     picture_metadata,
@@ -112,7 +113,8 @@ def tsm_model(
     meta = {"source": fit.source, "checkpoint": dg.MetadataValue.path(str(fit.checkpoint)),
             "backbone": fit.config.backbone, "val_top1": float(fit.val_top1),
             "config": dg.MetadataValue.json(fit.config.to_dict()),
-            **file_artifact_metadata([fit.checkpoint] + ([curve] if curve else []))}
+            **file_artifact_metadata([fit.checkpoint] + ([curve] if curve else [])),
+            **config_lineage(context)}
     if curve:
         meta["training_curve"] = picture_metadata(context, curve)
     return dg.Output(pd.DataFrame([fit.card(prof)], columns=MODEL_CARD_COLUMNS), metadata=meta)

@@ -216,6 +216,13 @@ def reuse_stored(
     return dg.Output(store.read_stored(stored), output_name=output_name, metadata=meta)
 
 
+def config_lineage(context: dg.AssetExecutionContext) -> dict[str, dg.MetadataValue]:
+    """The step's run config as the output's ``lineage`` metadata, for the lineage row of an
+    asset that does not call :func:`reuse_stored` (which records it itself)."""
+    return {LINEAGE_METADATA_KEY: dg.MetadataValue.json(
+        {"config": json_config(context.op_config), "inputs": []})}
+
+
 #: metadata the IO manager adds itself on every write, and the lineage key set above
 _IO_MANAGER_KEYS = {"path", "sha256", "dagster/row_count", "dagster/column_schema", "duckdb_view",
                     "reused", LINEAGE_METADATA_KEY}

@@ -18,6 +18,7 @@ from h2r_pipeline.defs.common import (
     H2RProfile,
     artifact_metadata,
     code_version,
+    config_lineage,
     file_artifact_metadata,
     markdown_preview,
     reuse_stored,
@@ -265,7 +266,8 @@ def object_namer_model(
                           "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                           "train_crops": n, "profile": prof}])
     return dg.Output(card, metadata={"source": source, "train_crops": n,
-                                     **file_artifact_metadata([Path(checkpoint)])})
+                                     **file_artifact_metadata([Path(checkpoint)]),
+                                     **config_lineage(context)})
 
 
 class HOIDetectorParams(dg.Config):
@@ -315,7 +317,8 @@ def hoi_detector_model(
     return dg.Output(card, metadata={"source": source, "train_frames": n,
                                      "test_frames": n_test, **ap,
                                      "ap_score_threshold": AP_SCORE_THRESHOLD,
-                                     **file_artifact_metadata([Path(checkpoint)])})
+                                     **file_artifact_metadata([Path(checkpoint)]),
+                                     **config_lineage(context)})
 
 
 NAME_COLUMNS = ["video_id", "role", "phrase", "score", "candidates"]
@@ -408,7 +411,8 @@ def video2command_model(
                           "checkpoint": str(checkpoint), "checkpoint_sha256": sha256_file(checkpoint),
                           "train_clips": n, "profile": prof}])
     return dg.Output(card, metadata={"source": source, "train_clips": n,
-                                     **file_artifact_metadata([Path(checkpoint)])})
+                                     **file_artifact_metadata([Path(checkpoint)]),
+                                     **config_lineage(context)})
 
 
 BLEU_SPLITS = {"test": "standard", "novel": "novel"}
@@ -473,7 +477,7 @@ def command_bleu(
         context.log.info)
     df, exact = command_evaluation.bleu_table(evaluated, hyps, BLEU_SPLITS)
     yield dg.Output(df, metadata={
-        "table": markdown_preview(df, 40), "videos": len(evaluated),
+        **config_lineage(context), "table": markdown_preview(df, 40), "videos": len(evaluated),
         "videos_without_ground_truth": len(commands) - len(evaluated),
         "exact_match": dg.MetadataValue.json(exact),
         "backends": f"{config.hoi.backend} detector "

@@ -11,6 +11,7 @@ from h2r_pipeline.defs.common import (
     H2RPaths,
     H2RProfile,
     code_version,
+    config_lineage,
     file_artifact_metadata,
     markdown_preview,
     picture_metadata,
@@ -70,7 +71,8 @@ def _policy_card(context, paths: H2RPaths, profile: str, action: str, algorithm:
         policies_root=paths.data.policies, run_dir=run_dir, log=context.log.info)
     row = card.iloc[0]
     meta: dict = {"source": row["source"], "steps": int(row["steps"]),
-                  "policy_path": dg.MetadataValue.path(row["policy_path"])}
+                  "policy_path": dg.MetadataValue.path(row["policy_path"]),
+                  **config_lineage(context)}
     if (png := policy_cards.curve_picture(card)) is not None:
         meta["training_curve"] = picture_metadata(context, png)
         meta.update(file_artifact_metadata([png]))
@@ -152,7 +154,7 @@ def policy_evaluation(
     figures = evaluation.evaluation_figures(result, paths.data.artifact_dir("policy_evaluation"))
     pictures = {name: picture_metadata(context, png) for name, png in figures.items()}
     yield dg.Output(result.table, metadata={
-        "table_7": markdown_preview(evaluation.table_7(result.table), 40),
+        **config_lineage(context), "table_7": markdown_preview(evaluation.table_7(result.table), 40),
         "episodes_per_policy": n,
         "success_definition": f"within the threshold for {evaluation.SUCCESS_HOLD_STEPS} "
                               "consecutive steps with the sub-goals complete",

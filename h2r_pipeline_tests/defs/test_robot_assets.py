@@ -48,6 +48,17 @@ def test_td3_policy_card_points_at_a_loadable_policy(trained):
     assert policy.act(__import__("numpy").zeros(37, dtype="float32")).shape == (7,)
 
 
+def test_the_lineage_row_of_a_policy_records_its_run_config(trained):
+    import json
+
+    root, _, _ = trained
+    rows = Catalog(root / "h2r.duckdb", root / "warehouse").query(
+        "SELECT config FROM lineage WHERE asset = 'td3_policies' AND kind = 'table'")
+    config = rows["config"].iloc[-1]
+    config = json.loads(config) if isinstance(config, str) else config
+    assert config["total_steps"] == 300 and config["reuse_committed"] is False
+
+
 def test_policy_evaluation_has_four_thresholds_per_policy(trained):
     root, resources, instance = trained
     res = dg.materialize([robot.td3_policies, robot.baseline_policies, robot.policy_evaluation],
