@@ -12,7 +12,8 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from types import MappingProxyType
+from typing import Any, Literal, TypedDict
 
 from h2r_pipeline.storage.names import (
     check_asset_name,
@@ -112,65 +113,65 @@ def default_profile() -> str:
 # TSM run profiles (the Action Understanding Module's training runs)
 
 
-@dataclass(frozen=True)
-class TSMProfile:
-    """The TSM training settings a run profile sets; every other ``TrainConfig`` field keeps its
-    default. Defaults are the paper's reference recipe (the same as ``TrainConfig``'s)."""
+class TSMProfile(TypedDict, total=False):
+    """The TSM training settings a run profile may set: fields of ``tsm_config.TrainConfig``.
 
-    backbone: str = "resnet50"
-    """torchvision ResNet depth (Table 3 compares resnet34/50/101)."""
-    n_segments: int = 8
-    """Frames per clip T (the paper samples 8)."""
-    size: int = 224
-    """Square input side in pixels."""
-    epochs: int = 50
-    """Training epochs."""
-    batch_size: int = 64
-    """Clips per optimiser step."""
-    optimizer: str = "sgd"
-    """``sgd`` (the reference recipe) or ``adamw``."""
-    base_lr: float = 0.01
-    """Learning rate for a batch of 64 clips, scaled linearly to ``batch_size``."""
-    weight_decay: float = 1e-4
-    """Weight decay on conv and linear weights."""
-    schedule: str = "step"
-    """``step`` (decay at ``lr_steps``) or ``cosine`` (to 0 over the run)."""
-    lr_steps: tuple[int, ...] = (20, 40)
-    """Epochs at which the step schedule decays the learning rate."""
-    warmup_epochs: float = 0.0
-    """Linear warm-up from 0, in epochs."""
-    dropout: float = 0.5
-    """Dropout before the classifier."""
-    min_crop_area: float = 0.6
-    """Smallest training crop, as a fraction of the frame area."""
-    max_aspect_jitter: float = 4 / 3
-    """Largest aspect-ratio change of a training crop."""
-    colour_jitter: float = 0.3
-    """Brightness, contrast and saturation jitter strength."""
-    zero_init_residual: bool = False
-    """Zero-initialise the last BN of each residual branch (training from scratch)."""
-    modality: str = "rgb"
-    """Network input: ``rgb`` (the paper), ``gray_diff`` or ``rgb_diff``."""
-    coarse_epochs: int = 0
-    """Leading epochs trained at ``coarse_shape`` (coarse-to-fine; 0: none)."""
-    coarse_shape: tuple[int, int] = (4, 80)
-    """(segments, size) of the coarse epochs."""
-    test_clips: int = 1
-    """Test clips per video."""
-    three_crop: bool = False
-    """Three crops per test clip (the paper's "3 crops")."""
-    num_threads: int | None = 2
-    """CPU threads for torch (None: torch's default)."""
-    num_workers: int = 0
-    """DataLoader worker processes."""
-    channels_last: bool = True
-    """Channels-last memory format (faster convolutions on CPU)."""
-    bf16: bool = False
-    """bfloat16 autocast of the forward pass."""
+    A profile names only what it changes; every other field keeps ``TrainConfig``'s default,
+    the paper's reference recipe, which is written there and nowhere else."""
+
+    #: torchvision ResNet depth (Table 3 compares resnet34/50/101).
+    backbone: str
+    #: Frames per clip T (the paper samples 8).
+    n_segments: int
+    #: Square input side in pixels.
+    size: int
+    #: Training epochs.
+    epochs: int
+    #: Clips per optimiser step.
+    batch_size: int
+    #: ``sgd`` (the reference recipe) or ``adamw``.
+    optimizer: str
+    #: Learning rate for a batch of 64 clips, scaled linearly to ``batch_size``.
+    base_lr: float
+    #: Weight decay on conv and linear weights.
+    weight_decay: float
+    #: ``step`` (decay at ``lr_steps``) or ``cosine`` (to 0 over the run).
+    schedule: str
+    #: Epochs at which the step schedule decays the learning rate.
+    lr_steps: tuple[int, ...]
+    #: Linear warm-up from 0, in epochs.
+    warmup_epochs: float
+    #: Dropout before the classifier.
+    dropout: float
+    #: Smallest training crop, as a fraction of the frame area.
+    min_crop_area: float
+    #: Largest aspect-ratio change of a training crop.
+    max_aspect_jitter: float
+    #: Brightness, contrast and saturation jitter strength.
+    colour_jitter: float
+    #: Zero-initialise the last BN of each residual branch (training from scratch).
+    zero_init_residual: bool
+    #: Network input: ``rgb`` (the paper), ``gray_diff`` or ``rgb_diff``.
+    modality: str
+    #: Leading epochs trained at ``coarse_shape`` (coarse-to-fine; 0: none).
+    coarse_epochs: int
+    #: (segments, size) of the coarse epochs.
+    coarse_shape: tuple[int, int]
+    #: Test clips per video.
+    test_clips: int
+    #: Three crops per test clip (the paper's "3 crops").
+    three_crop: bool
+    #: CPU threads for torch (None: torch's default).
+    num_threads: int | None
+    #: DataLoader worker processes.
+    num_workers: int
+    #: Channels-last memory format (faster convolutions on CPU).
+    channels_last: bool
+    #: bfloat16 autocast of the forward pass.
+    bf16: bool
 
 
-#: The TSM settings of each run profile (``PROFILES``); ``TrainConfig.profile`` reads them.
-TSM_PROFILES: dict[str, TSMProfile] = {
+_TSM_PROFILES: dict[str, TSMProfile] = {
     # tests: a tiny network that trains in seconds
     "smoke": TSMProfile(backbone="resnet18", n_segments=4, size=32, epochs=1, batch_size=4,
                         base_lr=0.05, schedule="cosine", num_threads=1, channels_last=False),
@@ -192,6 +193,10 @@ TSM_PROFILES: dict[str, TSMProfile] = {
                         base_lr=0.01, schedule="step", lr_steps=(20, 40), test_clips=8,
                         three_crop=True, num_threads=None, num_workers=4),
 }
+#: The TSM settings of each run profile (``PROFILES``), read-only; ``TrainConfig.profile``
+#: reads them
+TSM_PROFILES: Mapping[str, Mapping[str, Any]] = MappingProxyType(
+    {name: MappingProxyType(dict(p)) for name, p in _TSM_PROFILES.items()})
 
 
 # ---------------------------------------------------------------------------------------------

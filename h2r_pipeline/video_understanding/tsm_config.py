@@ -142,7 +142,7 @@ class TrainConfig:
         if name not in TSM_PROFILES:
             *others, last = TSM_PROFILES
             raise ValueError(f"unknown profile {name!r}; expected {', '.join(others)} or {last}")
-        base = cls(**asdict(TSM_PROFILES[name]))
+        base = cls(**TSM_PROFILES[name])
         if "epochs" in overrides and "coarse_epochs" not in overrides and base.coarse_epochs:
             # a shorter or longer run keeps the profile's share of coarse epochs
             share = base.coarse_epochs / base.epochs

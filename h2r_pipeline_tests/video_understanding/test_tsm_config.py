@@ -36,13 +36,16 @@ def test_an_epochs_override_keeps_the_profiles_share_of_coarse_epochs():
     assert TrainConfig.profile("paper", epochs=3).coarse_epochs == 0
 
 
-def test_profile_registry_names_every_run_profile_and_defaults_to_the_reference_recipe():
+def test_profile_registry_names_every_run_profile_and_sets_only_trainconfig_fields():
     assert tuple(TSM_PROFILES) == PROFILES
+    types = {f.name: f.type for f in fields(TrainConfig)}
+    for key, annotation in TSMProfile.__annotations__.items():  # typed as TrainConfig types it
+        assert types[key] == getattr(annotation, "__forward_arg__", annotation), key
     reference = TrainConfig()
-    for f in fields(TSMProfile):  # a profile leaves unset fields at the reference recipe
-        assert getattr(TSMProfile(), f.name) == getattr(reference, f.name), f.name
     for name, prof in TSM_PROFILES.items():
         config = TrainConfig.profile(name)
-        assert all(getattr(config, f.name) == getattr(prof, f.name) for f in fields(TSMProfile))
-    with pytest.raises(Exception, match="frozen|cannot assign"):
-        TSM_PROFILES["quick"].epochs = 3  # type: ignore[misc]
+        assert all(getattr(config, k) == v for k, v in prof.items()), name
+        unset = set(types) - set(prof) - {"class_names"}  # every other field: the reference
+        assert all(getattr(config, k) == getattr(reference, k) for k in unset), name
+    with pytest.raises(TypeError):
+        TSM_PROFILES["quick"]["epochs"] = 3  # type: ignore[index]
