@@ -187,84 +187,112 @@ class ScriptedPlanner:
             self.hold_offset = self.lift_point = self.clear_bottom = self.hover_point = None
 
     def act(self) -> np.ndarray:
-        """The action for the env's current state."""
-        env, cfg = self.env, self.config
+        """The action for the env's current state: its phase's, or the next phase's when that
+        phase has just ended (approach, descend, touch for reach; lift, carry, lower, release)."""
+        env = self.env
         st = env._task_state()
-        grasp = st["p_grasp"]
-        suction = SUCTION_OFF if env.task == "reach" else SUCTION_ON
-
         self._recover_phase(st)
-        if self.phase == "approach":
-            if self.hover_point is None:
-                # come down onto the target from above its tall neighbours
-                z = self._clearance(grasp, grasp, SUCTION_CUP_RADIUS, grasp[2] + cfg.hover)
-                self.hover_point = np.array([grasp[0], grasp[1], z])
-            action, done = self._joint_move(self.hover_point, SUCTION_OFF, brake=True)
-            # wait until the arm has caught up with its targets before going down
-            # (another driver may have brought the tip below the hover point already)
-            low = (st["p_e"][2] < self.hover_point[2] - 0.01
-                   and np.linalg.norm(st["p_e"][:2] - grasp[:2]) <= cfg.suction_radius)
-            settled = done and np.linalg.norm(st["p_e"] - self.hover_point) <= cfg.settle_tolerance
-            if not (settled or low):
-                return action
-            self.phase = "descend"
-        if self.phase == "descend":
-            held = env.robot.suction.held_body
-            if held is not None and held != env.target:
-                return self._joint_action(env.joint_targets, SUCTION_OFF)  # wrong object
-            if st["held"] or (env.task == "reach" and st["touching"]):
-                self.hold_offset = st["p_e"] - st["p_o"]
-                self.phase = "touch" if env.task == "reach" else "lift"
-            else:
-                # suction only right above the target, so a neighbour is never grabbed
-                aligned = np.linalg.norm(st["p_e"][:2] - grasp[:2]) <= cfg.suction_radius
-                # press onto the object, but never the cup onto the table beside a thin one
-                target = grasp - np.array([0.0, 0.0, cfg.press_depth])
-                target[2] = max(target[2], env.scene_config.table_height + cfg.table_margin)
-                high = self._commanded_tip()[2] - grasp[2] > cfg.hover + 0.01
-                return self._toward(target, suction if aligned else SUCTION_OFF,
-                                    cfg.step_length if high else cfg.contact_step)[0]
+        if self.phase == "approach" and (action := self._approach(st)) is not None:
+            return action
+        if self.phase == "descend" and (action := self._descend(st)) is not None:
+            return action
         if self.phase == "touch":  # reach: keep the tip on the grasp point
-            return self._toward(grasp - np.array([0.0, 0.0, 0.002]), SUCTION_OFF,
-                                cfg.contact_step)[0]
+            return self._toward(st["p_grasp"] - np.array([0.0, 0.0, 0.002]), SUCTION_OFF,
+                                self.config.contact_step)[0]
         offset = self.hold_offset if self.hold_offset is not None else np.zeros(3)
         goal_tip = st["p_g"] + offset
         if env.task == "pick":
             return self._joint_move(goal_tip, SUCTION_ON)[0]
+        clear_z = self._carry_tip_height(st, offset)
+        if self.phase == "lift" and (action := self._lift(clear_z)) is not None:
+            return action
+        if self.phase == "carry" and (action := self._carry(goal_tip, clear_z)) is not None:
+            return action
+        if self.phase == "lower" and (action := self._lower(goal_tip)) is not None:
+            return action
+        # release: suction off and keep still
+        return self._joint_action(env.joint_targets, SUCTION_OFF)
+
+    def _approach(self, st: dict[str, Any]) -> np.ndarray | None:
+        """Hover above the target; None once settled there (the phase becomes descend)."""
+        cfg, grasp = self.config, st["p_grasp"]
+        if self.hover_point is None:
+            # come down onto the target from above its tall neighbours
+            z = self._clearance(grasp, grasp, SUCTION_CUP_RADIUS, grasp[2] + cfg.hover)
+            self.hover_point = np.array([grasp[0], grasp[1], z])
+        action, done = self._joint_move(self.hover_point, SUCTION_OFF, brake=True)
+        # wait until the arm has caught up with its targets before going down
+        # (another driver may have brought the tip below the hover point already)
+        low = (st["p_e"][2] < self.hover_point[2] - 0.01
+               and np.linalg.norm(st["p_e"][:2] - grasp[:2]) <= cfg.suction_radius)
+        settled = done and np.linalg.norm(st["p_e"] - self.hover_point) <= cfg.settle_tolerance
+        if not (settled or low):
+            return action
+        self.phase = "descend"
+        return None
+
+    def _descend(self, st: dict[str, Any]) -> np.ndarray | None:
+        """Press onto the target; None once it is held (or touched, for reach)."""
+        env, cfg, grasp = self.env, self.config, st["p_grasp"]
+        held = env.robot.suction.held_body
+        if held is not None and held != env.target:
+            return self._joint_action(env.joint_targets, SUCTION_OFF)  # wrong object
+        if st["held"] or (env.task == "reach" and st["touching"]):
+            self.hold_offset = st["p_e"] - st["p_o"]
+            self.phase = "touch" if env.task == "reach" else "lift"
+            return None
+        suction = SUCTION_OFF if env.task == "reach" else SUCTION_ON
+        # suction only right above the target, so a neighbour is never grabbed
+        aligned = np.linalg.norm(st["p_e"][:2] - grasp[:2]) <= cfg.suction_radius
+        # press onto the object, but never the cup onto the table beside a thin one
+        target = grasp - np.array([0.0, 0.0, cfg.press_depth])
+        target[2] = max(target[2], env.scene_config.table_height + cfg.table_margin)
+        high = self._commanded_tip()[2] - grasp[2] > cfg.hover + 0.01
+        return self._toward(target, suction if aligned else SUCTION_OFF,
+                            cfg.step_length if high else cfg.contact_step)[0]
+
+    def _carry_tip_height(self, st: dict[str, Any], offset: np.ndarray) -> float:
+        """Tip height at which the held object's bottom clears the objects along the way."""
+        env = self.env
         if self.clear_bottom is None:
-            floor = env.scene_config.table_height + cfg.min_carry_height
+            floor = env.scene_config.table_height + self.config.min_carry_height
             self.clear_bottom = self._clearance(st["p_o"], st["p_g"], env.target_object.radius,
                                                 floor)
-        # tip height at which the held object's bottom clears the objects along the way
-        clear_z = self.clear_bottom + env.target_object.half_height + offset[2]
-        if self.phase == "lift":
-            if self.lift_point is None:  # straight up from where the object was grabbed
-                tip = self._commanded_tip()
-                self.lift_point = np.array([tip[0], tip[1], clear_z])
-            action, done = self._joint_move(self.lift_point, SUCTION_ON)
-            # the lift is about height: a tip that is high enough anywhere goes on to carry
-            if not done and self._commanded_tip()[2] < clear_z - cfg.tolerance:
-                return action
-            self.phase = "carry"
-        if self.phase == "carry":
-            if env.task == "move":
-                return self._joint_move(goal_tip, SUCTION_ON)[0]
-            carry_z = max(goal_tip[2] + cfg.lower_height, clear_z)
-            action, done = self._joint_move(np.array([goal_tip[0], goal_tip[1], carry_z]),
-                                            SUCTION_ON)
-            # already above the goal, lower than the carry height: go straight down
-            above = np.linalg.norm(self._commanded_tip()[:2] - goal_tip[:2]) <= cfg.tolerance
-            if not (done or above):
-                return action
-            self.phase = "lower"
-        if self.phase == "lower":
-            action, done = self._toward(goal_tip, SUCTION_ON, cfg.step_length)
-            if not done or not env.config.put_requires_release:
-                return action
-            self.phase = "release"
-        # release: suction off and keep still
-        return self._joint_action(self.env.joint_targets, SUCTION_OFF)
+        return self.clear_bottom + env.target_object.half_height + offset[2]
 
+    def _lift(self, clear_z: float) -> np.ndarray | None:
+        """Straight up from where the object was grabbed; None once high enough to carry."""
+        if self.lift_point is None:
+            tip = self._commanded_tip()
+            self.lift_point = np.array([tip[0], tip[1], clear_z])
+        action, done = self._joint_move(self.lift_point, SUCTION_ON)
+        # the lift is about height: a tip that is high enough anywhere goes on to carry
+        if not done and self._commanded_tip()[2] < clear_z - self.config.tolerance:
+            return action
+        self.phase = "carry"
+        return None
+
+    def _carry(self, goal_tip: np.ndarray, clear_z: float) -> np.ndarray | None:
+        """Move: to the goal. Put: above the goal at the carry height; None once there."""
+        if self.env.task == "move":
+            return self._joint_move(goal_tip, SUCTION_ON)[0]
+        carry_z = max(goal_tip[2] + self.config.lower_height, clear_z)
+        action, done = self._joint_move(np.array([goal_tip[0], goal_tip[1], carry_z]),
+                                        SUCTION_ON)
+        # already above the goal, lower than the carry height: go straight down
+        above = np.linalg.norm(self._commanded_tip()[:2] - goal_tip[:2]) <= self.config.tolerance
+        if not (done or above):
+            return action
+        self.phase = "lower"
+        return None
+
+    def _lower(self, goal_tip: np.ndarray) -> np.ndarray | None:
+        """Down onto the goal; None once there if the put needs a release."""
+        action, done = self._toward(goal_tip, SUCTION_ON, self.config.step_length)
+        if not done or not self.env.config.put_requires_release:
+            return action
+        self.phase = "release"
+        return None
 
 def run_planner_episode(env: gym.Env, seed: int, config: PlannerConfig = PlannerConfig(),
                         record: bool = False) -> dict[str, Any]:
