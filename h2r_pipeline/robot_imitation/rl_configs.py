@@ -143,10 +143,14 @@ class TD3Config(CommonConfig):
         the TD3 phase, plain TD3 and TD3+BC with bc_weight 1 collapsed within ~1000 actor
         updates; with bc_weight 100 reach held 94% at 2 cm after 1500 actor updates (from
         100%). The ``quick`` profile stops before the TD3 phase. Those figures count a
-        single step within 2 cm as success; held for the authors' 10 steps (Table 7 now), the
-        committed BC actors score reach 69%, pick 0%, move 85%, put 80%
-        (benchmarks/policy_success_held.py): the demonstrations end at their first step within
-        2 mm, so the actor never sees a goal held.
+        single step within 2 cm as success. Held for the authors' 10 steps (Table 7 now), the
+        actors cloned from demonstrations that ended at their first step within 2 mm scored
+        reach 69%, pick 0%, move 85%, put 80%. Demonstrations and DAgger episodes now go on
+        until the goal is held (``planner.holding_env_kwargs``); retrained on them, reach (500
+        demonstrations, 2 DAgger rounds of 50) holds 91% and pick (300, 1 round of 30) 93%,
+        while move and put (500, 1 round of 30) gave 83% and 81%, no better than their
+        committed actors (benchmarks/policy_success_held.py, 100 held-out seeds). Why TD3
+        collapses the cloned actor: benchmarks/td3_finetune_diagnosis.py.
         """
         return replace(cls(name="fast", net_arch=(256, 256), learning_rate_actor=3e-4,
                            learning_rate_critic=1e-3, buffer_size=200_000, learning_starts=2_000,
