@@ -2,7 +2,16 @@
 
 import dagster as dg
 
-from h2r_pipeline.defs import actions, checks, ingest, objects, reports, robot, video
+from h2r_pipeline.defs import (
+    actions,
+    checks,
+    drl_comparison,
+    ingest,
+    objects,
+    reports,
+    robot,
+    video,
+)
 from h2r_pipeline.defs.common import H2RPaths, H2RProfile, robot_actions, video_batches
 from h2r_pipeline.defs.conventions import apply_conventions, evaluation_automation_sensor
 from h2r_pipeline.defs.sensors import make_batch_sensor
@@ -10,7 +19,7 @@ from h2r_pipeline.storage.io_manager import ParquetIOManager
 
 #: modules whose assets are all partitioned by video batch, or that feed them
 BATCH_ASSET_MODULES = [ingest, video]
-ALL_MODULES = [ingest, video, actions, objects, robot, reports]
+ALL_MODULES = [ingest, video, actions, objects, robot, drl_comparison, reports]
 
 #: kinds, owners, tags and automation conditions are set in one place (defs/conventions.py)
 all_assets = apply_conventions(dg.load_assets_from_modules(ALL_MODULES))
@@ -67,6 +76,20 @@ baseline_policies_job = dg.define_asset_job(
     config={"ops": {"baseline_policies": {"config": {"allow_training": True}}}},
     description="Train (or reuse committed) one RL baseline (SAC, DDPG, PPO, Asym-PPO) for one action.",
 )
+drl_comparison_job = dg.define_asset_job(
+    "drl_comparison_job", selection=dg.AssetSelection.assets(drl_comparison.drl_comparison),
+    partitions_def=drl_comparison.drl_partitions,
+    config={"ops": {"drl_comparison": {"config": {"allow_training": True}}}},
+    description="Train and evaluate (or reuse stored or committed) both priors of one algorithm "
+    "and seed on one action: the DRL comparison. Launch a backfill over all partitions for the "
+    "whole comparison; each run resumes from its checkpoints.",
+)
+drl_comparison_report_job = dg.define_asset_job(
+    "drl_comparison_report_job",
+    selection=dg.AssetSelection.assets(drl_comparison.drl_comparison_report),
+    description="Pool the materialised comparison runs: Table 7 on equal terms, learning "
+    "curves, box plots, return and success against the threshold.",
+)
 #: re-scored nightly: every policy, Table 3 and Tables 5-6 over all batches
 reevaluation_job = dg.define_asset_job(
     "reevaluation_job",
@@ -108,7 +131,8 @@ defs = dg.Definitions(
     assets=[*all_assets],
     asset_checks=checks.all_checks,
     jobs=[video_batch_job, video_prep_job, models_job, hoi_detector_job, video_evaluation_job,
-          td3_policies_job, baseline_policies_job, reevaluation_job, batch_rescoring_job],
+          td3_policies_job, baseline_policies_job, drl_comparison_job, drl_comparison_report_job,
+          reevaluation_job, batch_rescoring_job],
     schedules=[nightly_reevaluation, nightly_batch_rescoring],
     sensors=[make_batch_sensor(video_batch_job), evaluation_automation_sensor],
     # one process per run: on a laptop the steps of a run share 2 cores anyway, and a process

@@ -77,6 +77,12 @@ class DataPaths:
         """Committed small vision models (with a manifest); same lookup as ``policies``."""
         return _own_or_committed(self.root, "models")
 
+    @property
+    def drl_comparison(self) -> Path:
+        """Committed results of the DRL comparison (``robot_imitation.drl_comparison``); same
+        lookup as ``policies``."""
+        return _own_or_committed(self.root, "drl_comparison")
+
     def batch_dir(self, batch: str) -> Path:
         """``raw/<batch>``; an unsafe batch name raises ``storage.names.UnsafeNameError``."""
         return self.raw / check_batch_name(batch)
@@ -257,6 +263,67 @@ RL_PROFILES: dict[str, RLProfile] = {
         off_policy_baseline_overrides={}, small={}, small_by_family={}, td3_caps={},
         overrides_named_configuration=False, evaluation_episodes=100),
 }
+
+
+# the DRL comparison (robot_imitation/drl_comparison.py, defs/drl_comparison.py)
+
+
+@dataclass(frozen=True)
+class DRLComparisonProfile:
+    """One protocol for the five algorithms of the DRL comparison (Table 7, Figs. 12-14):
+    the same env, step budget, seeds, demonstrations and evaluation scenes for each."""
+
+    #: environment steps of every run (every algorithm, action, prior and seed)
+    steps: int
+    #: training seeds; each algorithm runs each of them
+    seeds: tuple[int, ...]
+    #: planner demonstrations of the "demos" prior (replay buffer of the off-policy methods
+    #: and behaviour-cloning data of all five) and the cloning updates
+    demo_episodes: int
+    bc_updates: int
+    #: env steps of uniform random actions before the first update, off-policy methods
+    #: without demonstrations (with them the cloned actor acts from the first step); the
+    #: Welford statistics freeze at this step (or on the demonstrations)
+    learning_starts: int
+    #: held-out evaluation episodes of each run's final policy (``splits.RL_EVALUATION``)
+    evaluation_episodes: int
+    #: overrides of the off-policy methods (TD3, DDPG, SAC) and of the on-policy ones
+    off_policy: Mapping[str, Any]
+    on_policy: Mapping[str, Any]
+    #: overrides of every run (small nets in tests)
+    common: Mapping[str, Any]
+    #: steps of the paper-faithful TD3 (Table 4 unchanged, no demonstrations) per action;
+    #: actions not named here do not run it
+    paper_td3_steps: Mapping[str, int]
+
+
+DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
+    # a test's: two seeds, tiny nets, a few hundred steps
+    "smoke": DRLComparisonProfile(
+        steps=400, seeds=(0, 1, 2), demo_episodes=2, bc_updates=50, learning_starts=100,
+        evaluation_episodes=3,
+        off_policy={"buffer_size": 5_000, "batch_size": 32, "train_freq": 2},
+        on_policy={"n_steps": 128, "batch_size": 32, "n_epochs": 2},
+        common={"net_arch": (32, 32), "checkpoint_every": 200, "log_every": 100},
+        paper_td3_steps={"reach": 400}),
+    # an afternoon on 2 CPU cores (measured: README "DRL comparison"): 5 algorithms x 4
+    # actions x 2 priors x 3 seeds of 2500 steps, plus the paper-faithful TD3 for 200k
+    # steps on reach; off-policy updates every 2nd step, PPO rollouts of 1024 steps; 50
+    # held-out episodes per run (150 per algorithm, action and prior)
+    "quick": DRLComparisonProfile(
+        steps=2_500, seeds=(0, 1, 2), demo_episodes=30, bc_updates=3_000,
+        learning_starts=500, evaluation_episodes=50,
+        off_policy={"buffer_size": 200_000, "train_freq": 2},
+        on_policy={"n_steps": 1_024},
+        common={"checkpoint_every": 10_000, "log_every": 1_000},
+        paper_td3_steps={"reach": 200_000}),
+    # the paper's budget (about 3.5 M steps, 35,000 episodes) for a cluster or GPU machine
+    "paper": DRLComparisonProfile(
+        steps=3_500_000, seeds=(0, 1, 2), demo_episodes=500, bc_updates=20_000,
+        learning_starts=10_000, evaluation_episodes=100, off_policy={}, on_policy={},
+        common={"checkpoint_every": 50_000, "log_every": 10_000},
+        paper_td3_steps={a: 3_500_000 for a in ("reach", "pick", "move", "put")}),
+})
 
 
 # object chain run profiles (defs/objects.py)

@@ -1,15 +1,13 @@
 """Shared pieces of the Dagster layer: partitions, resources, code versions, metadata helpers."""
 
 
-import hashlib
-import importlib.util
 from pathlib import Path
 
 import dagster as dg
 import pandas as pd
 
 from h2r_pipeline.settings import DataPaths, data_root, default_profile
-from h2r_pipeline.storage.artifacts import manifest_digest
+from h2r_pipeline.storage.artifacts import manifest_digest, source_digest
 from h2r_pipeline.storage.io_manager import (
     ARTIFACTS_METADATA_KEY,
     LINEAGE_METADATA_KEY,
@@ -58,13 +56,7 @@ def code_version(*module_names: str) -> str:
     not imported, so loading the definitions stays cheap (torch is imported only by the steps
     that need it).
     """
-    h = hashlib.sha256()
-    for name in module_names:
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            raise ModuleNotFoundError(f"code_version: no module named {name!r}")
-        h.update(Path(spec.origin).read_bytes())
-    return h.hexdigest()[:12]
+    return source_digest(*module_names)
 
 
 #: decimals shown in metadata tables (a BLEU of 5.37e-155 reads 0.0)

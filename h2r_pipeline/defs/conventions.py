@@ -18,6 +18,8 @@ COMPUTE_KIND = {
     "command_bleu": "pytorch", "action_accuracy": "pytorch",
     "td3_policies": ("pytorch", "pybullet"), "baseline_policies": ("pytorch", "pybullet"),
     "policy_evaluation": "pybullet", "command_execution": "pybullet",
+    "drl_comparison": ("pytorch", "pybullet"), "drl_comparison_table": "matplotlib",
+    "drl_learning_curves": "matplotlib",
     "downsampled_clips": "opencv", "keyframes": "opencv", "hand_object_crops": "opencv",
     "selected_objects": "opencv", "video_pages": "opencv",
 }
@@ -25,7 +27,7 @@ OWNERS = {GROUP_ROBOT: "team:robot-imitation"}
 DEFAULT_OWNER = "team:video-understanding"
 #: assets that train for minutes to hours: kept to their own jobs (README "Jobs")
 HEAVY = {"tsm_model", "object_namer_model", "video2command_model", "hoi_detector_model",
-         "td3_policies", "baseline_policies", "policy_evaluation"}
+         "td3_policies", "baseline_policies", "policy_evaluation", "drl_comparison"}
 
 
 def follows(*upstream: str) -> dg.AutomationCondition:

@@ -120,6 +120,10 @@ class EvaluationParams(dg.Config):
     n_objects: int = N_OBJECTS
     #: first evaluation scene (``splits.RL_EVALUATION``: no policy trains on these)
     seed: int = RL_EVALUATION.start
+    #: read an evaluation already made of the same weights, scenes and code (committed beside
+    #: a policy or cached in the data root: ``evaluation.evaluation_key``) instead of rolling
+    #: it out again; false rolls out every policy
+    use_cache: bool = True
 
 
 HELD_OUT_CHECK = "evaluated_on_held_out_seeds"
@@ -149,13 +153,16 @@ def policy_evaluation(
 
     n = config.episodes or RL_PROFILES[profile.value].evaluation_episodes
     cards = pd.concat([td3_policies, baseline_policies], ignore_index=True)
+    cache = paths.data.artifact_dir("evaluation_cache") if config.use_cache else None
     result = evaluation.evaluate_policy_cards(cards, n, config.seed, config.n_objects,
-                                              log=context.log.info, error=context.log.error)
+                                              log=context.log.info, error=context.log.error,
+                                              cache_dir=cache)
     figures = evaluation.evaluation_figures(result, paths.data.artifact_dir("policy_evaluation"))
     pictures = {name: picture_metadata(context, png) for name, png in figures.items()}
     yield dg.Output(result.table, metadata={
         **config_lineage(context), "table_7": markdown_preview(evaluation.table_7(result.table), 40),
-        "episodes_per_policy": n,
+        "episodes_per_policy": n, "policies": len(cards),
+        "from_evaluation_cache": dg.MetadataValue.json(result.cached),
         "success_definition": f"within the threshold for {evaluation.SUCCESS_HOLD_STEPS} "
                               "consecutive steps with the sub-goals complete",
         **pictures, **(file_artifact_metadata(list(figures.values())) if figures else {}),

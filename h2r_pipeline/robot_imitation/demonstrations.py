@@ -13,10 +13,12 @@ cloning and DAgger.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch as th
+from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
@@ -134,28 +136,48 @@ def add_transitions(model: OffPolicyAlgorithm, obs: np.ndarray, next_obs: np.nda
     return count
 
 
+def cloned_module(model: BaseAlgorithm) -> tuple[th.nn.Module, Callable[[th.Tensor], th.Tensor]]:
+    """The module behaviour cloning fits in ``model`` and its deterministic action map.
+
+    TD3 and DDPG: the actor; SAC: the actor's squashed mean; PPO and Asym-PPO: the mean of the
+    Gaussian policy (its features extractor, policy net and action head; the value net is not
+    in the graph, so it is not moved).
+    """
+    pol = model.policy
+    if isinstance(model, TD3):  # DDPG is SB3's TD3 with one critic and no delay
+        return pol.actor, pol.actor  # type: ignore[return-value]
+    if isinstance(model, SAC):
+        return pol.actor, lambda x: pol.actor(x, deterministic=True)  # type: ignore[operator]
+    if isinstance(model, PPO):
+        return pol, lambda x: pol.get_distribution(x).distribution.mean  # type: ignore[union-attr]
+    raise TypeError(f"behaviour cloning does not know {type(model).__name__}")
+
+
 def behaviour_clone(model: BaseAlgorithm, obs: np.ndarray, actions: np.ndarray, updates: int,
                     lr: float, seed: int, batch_size: int = 256,
                     progress: checkpoints.BCProgress | None = None) -> float:
-    """Fit the actor (and its target) to demonstration actions by MSE with ``updates`` Adam
-    steps on random minibatches; returns the last loss. With ``progress`` the loop resumes
-    from, and saves to, its mid-phase checkpoint."""
-    actor = model.policy.actor  # type: ignore[attr-defined]
+    """Fit the policy's deterministic action (``cloned_module``) to demonstration actions by
+    MSE with ``updates`` Adam steps on random minibatches; returns the last loss. A TD3/DDPG
+    actor target is synchronised after. With ``progress`` the loop resumes from, and saves to,
+    its mid-phase checkpoint."""
+    module, act = cloned_module(model)
     gen = th.Generator().manual_seed(seed)
     x = th.as_tensor(obs, dtype=th.float32, device=model.device)
     y = th.as_tensor(actions, dtype=th.float32, device=model.device)
-    opt = th.optim.Adam(actor.parameters(), lr=lr)
+    opt = th.optim.Adam(module.parameters(), lr=lr)
     loss = th.tensor(0.0)
-    start = progress.restore(actor, opt, gen) if progress is not None else 0
+    start = progress.restore(module, opt, gen) if progress is not None else 0
     for done in range(start + 1, updates + 1):
         b = th.randint(0, len(x), (min(batch_size, len(x)),), generator=gen)
-        loss = th.nn.functional.mse_loss(actor(x[b]), y[b])
+        loss = th.nn.functional.mse_loss(act(x[b]), y[b])
         opt.zero_grad()
         loss.backward()
         opt.step()
         if progress is not None:
-            progress.after_update(done, actor, opt, gen)
-    model.policy.actor_target.load_state_dict(actor.state_dict())  # type: ignore[attr-defined]
+            progress.after_update(done, module, opt, gen)
+    target = getattr(model.policy, "actor_target", None)
+    if target is not None:
+        target.load_state_dict(model.policy.actor.state_dict())  # type: ignore[attr-defined]
     return float(loss.item())
 
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 import io
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -249,20 +249,71 @@ class PolicyEvaluation:
     returns: dict[str, list[float]]
     #: "<algorithm> <action>" -> the training seeds the evaluation scenes overlap (not evaluated)
     refused: dict[str, Any]
+    #: "<algorithm> <action>" whose episodes came from an evaluation cache
+    cached: list[str] = field(default_factory=list)
+
+
+#: the modules whose code decides an evaluation's outcome (the cache key's code version)
+EVALUATION_MODULES: tuple[str, ...] = (
+    "h2r_pipeline.robot_imitation.evaluation", "h2r_pipeline.robot_imitation.env",
+    "h2r_pipeline.robot_imitation.rewards", "h2r_pipeline.robot_imitation.scene",
+    "h2r_pipeline.robot_imitation.robot", "h2r_pipeline.robot_imitation.policy",
+    "h2r_pipeline.robot_imitation.normalization")
+#: where a committed policy keeps the evaluations of it (``<policy>/evaluation/<key>.parquet``)
+POLICY_EVALUATION_DIR = "evaluation"
+
+
+def evaluation_key(policy_sha256: str, n_episodes: int, seed: int, n_objects: int,
+                   thresholds_cm: Sequence[float] = (1, 2, 3, 4),
+                   hold_steps: int = SUCCESS_HOLD_STEPS) -> str:
+    """The name of one evaluation's episodes: the policy's weights, the scenes, the rule and
+    the code of the env and the evaluation; any change to them is a new key."""
+    from h2r_pipeline.storage.artifacts import cache_key, source_digest
+
+    return cache_key(policy=policy_sha256, episodes=n_episodes, seed=seed, n_objects=n_objects,
+                     thresholds=list(thresholds_cm), hold=hold_steps,
+                     code=source_digest(*EVALUATION_MODULES))
+
+
+def cached_rollouts(policy: Any, action: str, n_episodes: int, seed: int, n_objects: int,
+                    cache_dirs: Sequence[Path], log: Callable[[str], None] = lambda _m: None
+                    ) -> tuple[pd.DataFrame, bool]:
+    """The policy's evaluation episodes from the first of ``cache_dirs`` that holds them
+    under ``evaluation_key``, else rolled out here and written to the first cache folder
+    (atomically). Returns (episodes, from_cache)."""
+    key = evaluation_key(policy.sha256, n_episodes, seed, n_objects)
+    for d in cache_dirs:
+        path = Path(d) / f"{key}.parquet"
+        if path.is_file():
+            log(f"{policy.algorithm}/{action}: evaluation {key} from {d}")
+            return pd.read_parquet(path), True
+    episodes = rollout_episodes(policy, evaluation_env_factory(action, n_objects=n_objects),
+                                n_episodes, seed)
+    if cache_dirs:
+        from h2r_pipeline.storage.atomic import atomic_write_with
+
+        target = Path(cache_dirs[-1]) / f"{key}.parquet"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_with(target, lambda p: episodes.to_parquet(p, index=False))
+    return episodes, False
 
 
 def evaluate_policy_cards(cards: pd.DataFrame, n_episodes: int, seed: int,
                           n_objects: int = N_OBJECTS,
                           log: Callable[[str], None] = lambda _msg: None,
-                          error: Callable[[str], None] = lambda _msg: None) -> PolicyEvaluation:
+                          error: Callable[[str], None] = lambda _msg: None,
+                          cache_dir: Path | None = None) -> PolicyEvaluation:
     """Evaluate every policy of ``cards`` (rows with action, algorithm, policy_path,
     policy_sha256) on scenes ``seed .. seed + n_episodes - 1``; a policy whose training seeds
-    overlap those scenes (``splits.seed_overlaps``) is refused, not evaluated."""
+    overlap those scenes (``splits.seed_overlaps``) is refused, not evaluated. With
+    ``cache_dir``, an evaluation already made of the same weights on the same scenes with the
+    same code (``evaluation_key``; committed beside a policy in its ``evaluation/`` folder, or
+    in ``cache_dir``) is read instead of rolled out again."""
     from h2r_pipeline.model_store import policy_training_seeds, trained_with
     from h2r_pipeline.robot_imitation.policy import load_policy
     from h2r_pipeline.splits import seed_overlaps
 
-    tables, returns, refused = [], {}, {}
+    tables, returns, refused, cached = [], {}, {}, []
     for card in cards.itertuples():
         name = f"{card.algorithm} {card.action}"
         policy = load_policy(card.policy_path)
@@ -271,10 +322,14 @@ def evaluate_policy_cards(cards: pd.DataFrame, n_episodes: int, seed: int,
             refused[name] = overlap
             error(f"{card.algorithm}/{card.action}: not evaluated: {overlap}")
             continue
-        table, episodes = evaluate_policy_thresholds(
-            policy, evaluation_env_factory(card.action, n_objects=n_objects),
-            n_episodes=n_episodes, seed=seed, algorithm=card.algorithm, action=card.action,
-            checkpoint_sha256=card.policy_sha256, return_episodes=True)
+        dirs = [Path(card.policy_path) / POLICY_EVALUATION_DIR,
+                *([cache_dir] if cache_dir is not None else [])]
+        episodes, hit = cached_rollouts(policy, card.action, n_episodes, seed, n_objects,
+                                        dirs if cache_dir is not None else [], log)
+        if hit:
+            cached.append(name)
+        table = threshold_table(episodes, algorithm=card.algorithm, action=card.action,
+                                checkpoint_sha256=card.policy_sha256)
         table["trained_with"] = trained_with(policy.meta)
         table["seeds"] = f"{seed}..{seed + n_episodes - 1}"
         tables.append(table)
@@ -283,7 +338,7 @@ def evaluate_policy_cards(cards: pd.DataFrame, n_episodes: int, seed: int,
         log(f"{card.algorithm}/{card.action}: success at 2 cm {at2:.2f} over {n_episodes} episodes")
     df = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(
         columns=[*TABLE_COLUMNS, "trained_with", "seeds"])
-    return PolicyEvaluation(df, returns, refused)
+    return PolicyEvaluation(df, returns, refused, cached)
 
 
 def table_7(table: pd.DataFrame) -> pd.DataFrame:

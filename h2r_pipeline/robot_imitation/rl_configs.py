@@ -53,6 +53,21 @@ class CommonConfig:
     #: torch threads (the machine is shared; 1 is usually fastest for small MLPs)
     torch_threads: int = 1
     device: str = "cpu"
+    #: scripted-planner demonstrations before training: stored in the replay buffer of the
+    #: off-policy methods, and the data of the behaviour-cloning warm start of any method
+    demo_episodes: int = 0
+    #: DART (Laskey et al. 2017): Gaussian noise of this std on the executed demonstration
+    #: actions (joint entries), while the clean planner action is the BC label; the noise
+    #: shows the actor how the planner recovers from small deviations
+    demo_noise: float = 0.0
+    #: success threshold tau_d (m) of the env in which demonstrations and DAgger rollouts run
+    #: (None: the training env's). A strict one lets the planner's episodes go on into the
+    #: goal, so the actor learns to stop and hold there, not only to arrive within 2 cm
+    demo_tau_d: float | None = None
+    #: behaviour-cloning gradient updates of the actor (PPO: the Gaussian policy's mean) on
+    #: the demonstrations before RL (0: none)
+    bc_updates: int = 0
+    bc_learning_rate: float = 1e-3
 
 
 @dataclass
@@ -83,21 +98,8 @@ class TD3Config(CommonConfig):
     #: env steps between updates and updates per env step
     train_freq: int = 1
     gradient_steps: int = 1
-    #: scripted-planner demonstrations stored in the replay buffer before training
-    demo_episodes: int = 0
-    #: DART (Laskey et al. 2017): Gaussian noise of this std on the executed demonstration
-    #: actions (joint entries), while the clean planner action is the BC label; the noise
-    #: shows the actor how the planner recovers from small deviations
-    demo_noise: float = 0.0
-    #: success threshold tau_d (m) of the env in which demonstrations and DAgger rollouts run
-    #: (None: the training env's). A strict one lets the planner's episodes go on into the
-    #: goal, so the actor learns to stop and hold there, not only to arrive within 2 cm
-    demo_tau_d: float | None = None
-    #: behaviour-cloning gradient updates of the actor on the demonstrations (0: none), and
-    #: after each DAgger round on all labels so far
-    bc_updates: int = 0
+    #: behaviour-cloning updates after each DAgger round, on all labels so far
     bc_refit_updates: int = 1_000
-    bc_learning_rate: float = 1e-3
     #: DAgger rounds after BC: the actor drives, the planner labels the visited states, the
     #: actor is re-fitted on all labels (Ross et al. 2011); the transitions enter the buffer
     dagger_rounds: int = 0
@@ -192,7 +194,6 @@ class SACConfig(CommonConfig):
     learning_starts: int = 10_000
     train_freq: int = 1
     gradient_steps: int = 1
-    demo_episodes: int = 0
 
 
 @dataclass
@@ -208,6 +209,10 @@ class PPOConfig(CommonConfig):
     gae_lambda: float = 0.95
     clip_range: float = 0.2
     ent_coef: float = 0.0
+    #: after a behaviour-cloning warm start the Gaussian policy's std is set to this (TD3's
+    #: exploration sigma, Table 4), so that the first rollouts explore around the cloned mean
+    #: as TD3's do; SB3's initial std of 1 would bury it in noise
+    bc_action_std: float = 0.2
 
 
 AnyConfig = TD3Config | SACConfig | PPOConfig

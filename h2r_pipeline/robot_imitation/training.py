@@ -277,25 +277,39 @@ class _Runner:
 
     # -- 2. learning from demonstration ---------------------------------------------------------
     def seed_with_demonstrations(self) -> None:
-        """Planner demonstrations into the replay buffer, then the actor's warm start."""
+        """Planner demonstrations into the replay buffer (off-policy methods), then the
+        policy's behaviour-cloning warm start (any method; TD3 also DAgger and TD3+BC)."""
         cfg = self.config
-        n_demo = getattr(cfg, "demo_episodes", 0)
-        if not n_demo or self.resumed_from is not None:
+        if not cfg.demo_episodes or self.resumed_from is not None:
             return
-        if not isinstance(self.model, OffPolicyAlgorithm):
-            raise ValueError("demonstrations seed a replay buffer: only for TD3, DDPG and SAC")
-        noise = getattr(cfg, "demo_noise", 0.0)
+        off_policy = isinstance(self.model, OffPolicyAlgorithm)
+        if not off_policy and not cfg.bc_updates:
+            raise ValueError(f"{self.algorithm}: demonstrations without behaviour cloning do "
+                             "nothing for an on-policy method (set bc_updates)")
         demo_kwargs = self._demonstration_env_kwargs()
-        demos = self._demonstrations(n_demo, noise, demo_kwargs)
+        demos = self._demonstrations(cfg.demo_episodes, cfg.demo_noise, demo_kwargs)
+        if self.algorithm == "asym_ppo":
+            # the policy's input is [noisy | noise-free]; the actor reads only the first half
+            demos = [{**d, "obs": np.concatenate([d["obs"], d["obs"]], axis=1),
+                      "next_obs": np.concatenate([d["next_obs"], d["next_obs"]], axis=1)}
+                     for d in demos]
         norm = self._warm_normalizer(demos)
         batch = stack_demonstrations(demos, norm)
-        if noise > 0:
+        if cfg.demo_noise > 0:
             self.report_stage("demonstrations", merge_rollouts(demos))
-        add_transitions(self.model, batch["obs"], batch["next_obs"], batch["action"],
-                        batch["reward"], batch["terminated"], batch["truncated"])
+        if off_policy:
+            add_transitions(self.model, batch["obs"], batch["next_obs"], batch["action"],
+                            batch["reward"], batch["terminated"], batch["truncated"])
         self.state.demo_transitions = len(batch["obs"])
         if isinstance(cfg, TD3Config) and cfg.bc_updates > 0:
             self._warm_start_actor(cfg, batch["obs"], batch["label"], norm, demo_kwargs)
+        elif cfg.bc_updates > 0:
+            behaviour_clone(self.model, batch["obs"], batch["label"], cfg.bc_updates,
+                            cfg.bc_learning_rate, self.seed,
+                            progress=checkpoints.BCProgress(self.phases, cfg.bc_updates))
+            if isinstance(cfg, PPOConfig):
+                log_std = self.model.policy.log_std  # type: ignore[union-attr]
+                log_std.data.fill_(math.log(cfg.bc_action_std))
         if cfg.freeze_normalizer_after == 0:
             self.freeze_normalizer()
         self.state.bc_done = True

@@ -40,6 +40,20 @@ def cache_key(**parts: Any) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+def source_digest(*module_names: str) -> str:
+    """A short sha256 of the source files of ``module_names`` (read, not imported): a code
+    version for caches of what those modules compute."""
+    import importlib.util
+
+    h = hashlib.sha256()
+    for name in module_names:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ModuleNotFoundError(f"source_digest: no module named {name!r}")
+        h.update(Path(spec.origin).read_bytes())
+    return h.hexdigest()[:12]
+
+
 def read_manifest(folder: Path) -> dict | None:
     """The folder's manifest, or None when the folder is missing or incomplete."""
     path = folder / MANIFEST

@@ -226,6 +226,8 @@ class ParquetIOManager(dg.ConfigurableIOManager):
             # e.g. no baseline trained yet: the consumer gets an empty table and decides
             context.log.warning(f"{self.paths.warehouse / asset}: no partition materialised yet")
             return pd.DataFrame()
+        # a partition with no rows (e.g. a run outside the profile) adds no dtype information
+        frames = [f for f in frames if len(f)] or frames[:1]
         if len(frames) == 1:
             return frames[0]
         return pd.concat(frames, ignore_index=True)

@@ -1,0 +1,193 @@
+"""Figures of the DRL comparison (Figs. 12-14 and Table 7 as plots), from its tables.
+
+* ``learning_curve_figure``: episode return against training steps or episodes, one panel per
+  action, the mean over seeds with the seeds' range shaded (Fig. 12);
+* ``final_return_figure``: box plots of the held-out episodes' discounted returns per
+  algorithm (Fig. 13);
+* ``threshold_figure``: average discounted return, or pooled success with its Wilson interval,
+  against the success threshold 1-4 cm (Fig. 14, Table 7);
+* ``paper_td3_figure``: the paper-faithful TD3's long run beside the protocol's TD3.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from h2r_pipeline.robot_imitation.evaluation import _pyplot, _save, moving_average
+from h2r_pipeline.vocabulary import PRIMITIVES
+
+#: one colour per algorithm, the same in every figure
+COLOURS: Mapping[str, str] = {"td3": "tab:red", "sac": "tab:blue", "ddpg": "tab:green",
+                              "ppo": "tab:orange", "asym_ppo": "tab:purple",
+                              "td3_paper": "tab:brown"}
+
+
+def binned_curve(curve: pd.DataFrame, x: str, edges: np.ndarray,
+                 y: str = "return") -> np.ndarray:
+    """Mean ``y`` of the episodes ending in each bin of ``x`` (NaN for an empty bin)."""
+    idx = np.digitize(curve[x].to_numpy(), edges[1:-1])
+    values = curve[y].to_numpy(dtype=float)
+    out = np.full(len(edges) - 1, np.nan)
+    for b in range(len(out)):
+        sel = values[idx == b]
+        if sel.size:
+            out[b] = sel.mean()
+    return out
+
+
+def seed_band(curves: pd.DataFrame, x: str, bins: int = 20,
+              y: str = "return") -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(bin centres, mean over seeds, min, max) of the per-seed binned curves."""
+    edges = np.linspace(0.0, float(curves[x].max()), bins + 1)
+    per_seed = np.vstack([binned_curve(g, x, edges, y) for _, g in curves.groupby("seed")])
+    with warnings.catch_warnings():  # a bin no seed has an episode in is NaN, not a warning
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return ((edges[:-1] + edges[1:]) / 2, np.nanmean(per_seed, axis=0),
+                np.nanmin(per_seed, axis=0), np.nanmax(per_seed, axis=0))
+
+
+def _panels(actions: Sequence[str]):
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), squeeze=False)
+    return plt, fig, {a: axes.flat[i] for i, a in enumerate(actions)}
+
+
+def _finish(plt, fig, axes, title: str, path: Path) -> Path:
+    handles, labels = next(iter(axes.values())).get_legend_handles_labels()
+    for ax in axes.values():
+        h, lab = ax.get_legend_handles_labels()
+        if len(h) > len(handles):
+            handles, labels = h, lab
+    if handles:
+        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
+                   frameon=False)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def learning_curve_figure(curves: pd.DataFrame, prior: str, path: Path, x: str = "steps",
+                          algorithms: Sequence[str] | None = None) -> Path:
+    """Fig. 12: return against ``x`` ("steps" or "episode") per action, one line per
+    algorithm (mean over seeds, range shaded), for one prior."""
+    plt, fig, axes = _panels(PRIMITIVES)
+    sub = curves[curves["prior"] == prior]
+    for action, ax in axes.items():
+        for alg in algorithms or sorted(sub["algorithm"].unique()):
+            g = sub[(sub["action"] == action) & (sub["algorithm"] == alg)]
+            if g.empty:
+                continue
+            centres, mean, lo, hi = seed_band(g, x)
+            colour = COLOURS.get(alg)
+            ax.plot(centres, mean, label=alg, color=colour, linewidth=1.4)
+            ax.fill_between(centres, lo, hi, color=colour, alpha=0.15)
+        ax.set_title(action)
+        ax.set_xlabel("training steps" if x == "steps" else "training episodes")
+        ax.set_ylabel("episode return")
+        ax.grid(alpha=0.3)
+    return _finish(plt, fig, axes, f"Learning curves, prior: {prior} (mean over seeds, range "
+                   "shaded)", path)
+
+
+def final_return_figure(episodes: pd.DataFrame, prior: str, path: Path) -> Path:
+    """Fig. 13: box plots of the held-out discounted returns per algorithm and action
+    (``episodes`` has action, algorithm, prior and discounted_return, all seeds pooled)."""
+    plt, fig, axes = _panels(PRIMITIVES)
+    sub = episodes[episodes["prior"] == prior]
+    for action, ax in axes.items():
+        g = sub[sub["action"] == action]
+        algs = sorted(g["algorithm"].unique())
+        if algs:
+            ax.boxplot([g.loc[g["algorithm"] == a, "discounted_return"].to_numpy() for a in algs],
+                       tick_labels=algs)
+        ax.set_title(action)
+        ax.set_ylabel("discounted return")
+        ax.grid(alpha=0.3, axis="y")
+    return _finish(plt, fig, axes, f"Final returns on held-out scenes, prior: {prior}", path)
+
+
+def threshold_figure(table: pd.DataFrame, prior: str, path: Path,
+                     value: str = "avg_discounted_return") -> Path:
+    """Fig. 14 (``value`` = average discounted return) or Table 7 (``success_rate``, with its
+    Wilson interval) against the threshold, per action and algorithm."""
+    plt, fig, axes = _panels(PRIMITIVES)
+    sub = table[table["prior"] == prior]
+    for action, ax in axes.items():
+        for alg, g in sub[sub["action"] == action].groupby("algorithm"):
+            g = g.sort_values("threshold_cm")
+            y = g[value].to_numpy(dtype=float)
+            colour = COLOURS.get(str(alg))
+            if value == "success_rate":
+                err = np.vstack([y - g["wilson_low"].to_numpy(), g["wilson_high"].to_numpy() - y])
+                ax.errorbar(g["threshold_cm"], y * 100, yerr=err * 100, label=alg, capsize=3,
+                            color=colour, marker="o")
+            else:
+                ax.plot(g["threshold_cm"], y, label=alg, color=colour, marker="o")
+        ax.set_title(action)
+        ax.set_xlabel("success threshold (cm)")
+        ax.set_ylabel("success (%)" if value == "success_rate" else "average discounted return")
+        ax.grid(alpha=0.3)
+    what = "Success (Wilson 95%)" if value == "success_rate" else "Average return"
+    return _finish(plt, fig, axes, f"{what} against the threshold, prior: {prior}", path)
+
+
+def paper_td3_figure(curves: pd.DataFrame, path: Path, window: int = 100) -> Path | None:
+    """The paper-faithful TD3's long run (moving average of ``window`` episodes: return and
+    training success) with the protocol's TD3 without demonstrations beside it."""
+    paper = curves[curves["algorithm"] == "td3_paper"]
+    if paper.empty:
+        return None
+    plt = _pyplot()
+    actions = sorted(paper["action"].unique())
+    fig, axes = plt.subplots(1, 2 * len(actions), figsize=(10, 3.6), squeeze=False)
+    for i, action in enumerate(actions):
+        ax_r, ax_s = axes[0, 2 * i], axes[0, 2 * i + 1]
+        for alg, label in (("td3_paper", "TD3, Table 4 (paper)"), ("td3", "TD3, protocol")):
+            g = curves[(curves["algorithm"] == alg) & (curves["action"] == action)
+                       & (curves["prior"] == "none")]
+            for seed, gs in g.groupby("seed"):
+                gs = gs.sort_values("steps")
+                kw = {"color": COLOURS[alg], "linewidth": 1.2,
+                      "label": label if seed == g["seed"].min() else None}
+                ax_r.plot(gs["steps"], moving_average(gs["return"], window), **kw)
+                ax_s.plot(gs["steps"], moving_average(gs["is_success"].astype(float), window)
+                          * 100, **kw)
+        ax_r.set_title(f"{action}: episode return")
+        ax_s.set_title(f"{action}: training success (%)")
+        for ax in (ax_r, ax_s):
+            ax.set_xlabel("training steps")
+            ax.grid(alpha=0.3)
+        ax_r.legend(fontsize=8)
+    fig.tight_layout()
+    out = _save(fig, path)
+    plt.close(fig)
+    return out
+
+
+def comparison_figures(table: pd.DataFrame, curves: pd.DataFrame, episodes: pd.DataFrame,
+                       out_dir: Path) -> dict[str, Path]:
+    """Every figure of the comparison, by name (the asset page shows each)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figs: dict[str, Path] = {}
+    protocol = curves[curves["algorithm"] != "td3_paper"]
+    for prior in sorted(table["prior"].unique()):
+        figs[f"curves_steps_{prior}"] = learning_curve_figure(
+            protocol, prior, out_dir / f"curves_steps_{prior}.png", "steps")
+        figs[f"curves_episodes_{prior}"] = learning_curve_figure(
+            protocol, prior, out_dir / f"curves_episodes_{prior}.png", "episode")
+        figs[f"final_returns_{prior}"] = final_return_figure(
+            episodes, prior, out_dir / f"final_returns_{prior}.png")
+        figs[f"success_{prior}"] = threshold_figure(
+            table, prior, out_dir / f"success_{prior}.png", "success_rate")
+        figs[f"return_vs_threshold_{prior}"] = threshold_figure(
+            table, prior, out_dir / f"return_vs_threshold_{prior}.png")
+    if (paper := paper_td3_figure(curves, out_dir / "paper_td3.png")) is not None:
+        figs["paper_td3"] = paper
+    return figs
