@@ -308,13 +308,14 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
         paper_td3_steps={"reach": 400}),
     # an afternoon on 2 CPU cores (measured: README "DRL comparison"): 5 algorithms x 4
     # actions x 2 priors x 3 seeds of 2500 steps, plus the paper-faithful TD3 for 200k
-    # steps on reach; off-policy updates every 2nd step, PPO rollouts of 1024 steps; 50
-    # held-out episodes per run (150 per algorithm, action and prior)
+    # steps on reach; off-policy updates every 2nd step from a buffer that holds the whole run
+    # (a checkpoint then stays small), PPO updates after every 625 steps (4 rollouts); 34
+    # held-out episodes per run, 102 per algorithm, action and prior
     "quick": DRLComparisonProfile(
-        steps=2_500, seeds=(0, 1, 2), demo_episodes=30, bc_updates=3_000,
-        learning_starts=500, evaluation_episodes=50,
-        off_policy={"buffer_size": 200_000, "train_freq": 2},
-        on_policy={"n_steps": 1_024},
+        steps=2_500, seeds=(0, 1, 2), demo_episodes=50, bc_updates=2_000,
+        learning_starts=500, evaluation_episodes=34,
+        off_policy={"buffer_size": 20_000, "train_freq": 2},
+        on_policy={"n_steps": 625, "batch_size": 125},
         common={"checkpoint_every": 10_000, "log_every": 1_000},
         paper_td3_steps={"reach": 200_000}),
     # the paper's budget (about 3.5 M steps, 35,000 episodes) for a cluster or GPU machine

@@ -127,7 +127,9 @@ def policy_trained_on(config: Mapping[str, Any], seed: int) -> dict[str, list[in
     out = {"training_envs": list(RL_TRAINING_ENVS.check(seed, n_envs))}
     n_demo = int(config.get("demo_episodes", 0) or 0)
     if n_demo:
-        out["demonstrations"] = list(RL_DEMONSTRATIONS.check(RL_DEMONSTRATIONS.start + seed, n_demo))
+        demo_seed = config.get("demo_seed")
+        first = RL_DEMONSTRATIONS.start + (seed if demo_seed is None else int(demo_seed))
+        out["demonstrations"] = list(RL_DEMONSTRATIONS.check(first, n_demo))
     rounds, per = int(config.get("dagger_rounds", 0) or 0), int(config.get("dagger_episodes", 0))
     if rounds and per:
         out["dagger"] = list(RL_DAGGER.check(RL_DAGGER.start + seed, rounds * per))

@@ -46,3 +46,22 @@ def test_the_demo_evaluates_on_batches_no_committed_model_trained_on():
         for rec in trained:
             reason = splits.video_overlap_reason(f"sample{spec.suffix}", "test", spec.seed, rec)
             assert reason is None, reason
+
+
+def test_the_demo_reuses_every_baseline_and_comparison_partition_and_never_trains_them():
+    from h2r_pipeline.definitions import defs
+    from h2r_pipeline.demo import demo_steps
+
+    steps = demo_steps("sample", "quick")
+    for job_name, asset in (("baseline_policies_job", "baseline_policies"),
+                            ("drl_comparison_job", "drl_comparison")):
+        job = defs.resolve_job_def(job_name)
+        mine = [s for s in steps if s["job"] == job_name]
+        assert sorted(s["partition"] for s in mine) == sorted(
+            job.partitions_def.get_partition_keys())
+        assert all(s["run_config"]["ops"][asset]["config"]["allow_training"] is False
+                   for s in mine)
+    names = [s["job"] for s in steps]
+    assert names.index("drl_comparison_report_job") > max(
+        i for i, n in enumerate(names) if n == "drl_comparison_job")
+    assert names.index("reevaluation_job") > names.index("drl_comparison_report_job")

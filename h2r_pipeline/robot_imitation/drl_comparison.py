@@ -5,9 +5,10 @@ A *cell* is one training run: (action, algorithm, prior, seed). Every cell of a 
 (``settings.DRL_COMPARISON_PROFILES``) gets the same env, step budget, seeds and held-out
 evaluation scenes (``splits.RL_EVALUATION``). Two priors:
 
-* ``demos``: the same planner demonstrations (``demo_episodes``, scenes from
-  ``splits.RL_DEMONSTRATIONS`` offset by the seed) fill the replay buffer of TD3, DDPG and SAC,
-  and every algorithm's policy is first behaviour-cloned on them with the same number of
+* ``demos``: the same planner demonstrations (``demo_episodes``, the first scenes of
+  ``splits.RL_DEMONSTRATIONS``, for every algorithm and seed; collected once and shared) fill
+  the replay buffer of TD3, DDPG and SAC, and every algorithm's policy is first
+  behaviour-cloned on them with the same number of
   updates (PPO and Asym-PPO: the Gaussian policy's mean; its std then starts at TD3's
   exploration sigma). The cloned policy acts from the first step and the Welford
   statistics are frozen on the demonstrations.
@@ -146,8 +147,9 @@ def cell_config(cell: Cell, profile: DRLComparisonProfile) -> Any:
     off_policy = isinstance(cfg, (TD3Config, SACConfig))
     overrides.update(profile.off_policy if off_policy else profile.on_policy)
     if cell.prior == "demos":
+        # the same demonstrations for every algorithm and seed (demo_seed 0)
         overrides.update(demo_episodes=profile.demo_episodes, bc_updates=profile.bc_updates,
-                         freeze_normalizer_after=0)
+                         demo_seed=0, freeze_normalizer_after=0)
         if off_policy:
             overrides["learning_starts"] = 0
     else:
@@ -232,7 +234,7 @@ def run_cell(cell: Cell, profile_name: str, run_root: Path, *,
     """Train and evaluate ``cell`` (resuming from its checkpoints), or reuse its stored result.
 
     Looks in ``run_root`` (this data root's runs), then ``committed_root``; trains into
-    ``run_root/<profile>/<action>/<cell>/train`` only with ``allow_training``. The result
+    ``run_root/<profile>/<action>/<cell>/train-<key>`` only with ``allow_training``. The result
     files are written atomically, ``result.json`` last, so a killed run leaves none of them
     claiming completeness.
     """
@@ -264,9 +266,11 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
 
     steps = cell_steps(cell, profile)
     log(f"{cell.action}/{cell.name}: training {steps} steps ({profile_name})")
+    # the checkpoints of a run are kept under its key: a changed protocol never resumes them
     trained = train_policy(cell.action, cell.sb3_algorithm, cell_config(cell, profile),
-                           out / "train", seed=cell.seed, total_steps=steps, progress=progress,
-                           env_kwargs={"n_objects": n_objects})
+                           out / f"train-{key}", seed=cell.seed, total_steps=steps,
+                           progress=progress, env_kwargs={"n_objects": n_objects},
+                           demo_cache=out.parent.parent / "demonstrations")
     policy = load_policy(trained.policy_path)
     n, first = profile.evaluation_episodes, RL_EVALUATION.start
     if overlap := seed_overlaps((first, first + n), policy_training_seeds(policy.meta)):

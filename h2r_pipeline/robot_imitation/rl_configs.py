@@ -56,6 +56,9 @@ class CommonConfig:
     #: scripted-planner demonstrations before training: stored in the replay buffer of the
     #: off-policy methods, and the data of the behaviour-cloning warm start of any method
     demo_episodes: int = 0
+    #: the demonstrations' scenes start at ``splits.RL_DEMONSTRATIONS.start + demo_seed``
+    #: (None: the training seed); a fixed one gives runs of every seed the same demonstrations
+    demo_seed: int | None = None
     #: DART (Laskey et al. 2017): Gaussian noise of this std on the executed demonstration
     #: actions (joint entries), while the clean planner action is the BC label; the noise
     #: shows the actor how the planner recovers from small deviations

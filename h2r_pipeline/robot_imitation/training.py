@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from filelock import FileLock
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger as SB3Logger
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -157,8 +159,10 @@ class _Runner:
 
     def __init__(self, action: str, algorithm: str, config: AnyConfig, out_dir: Path, seed: int,
                  total_steps: int, progress: ProgressFn | None, env_kwargs: dict[str, Any],
-                 env_factory: EnvFactory | None, stop_at: int | None) -> None:
+                 env_factory: EnvFactory | None, stop_at: int | None,
+                 demo_cache: Path | None = None) -> None:
         self.action, self.algorithm, self.config = action, algorithm, config
+        self.demo_cache = demo_cache
         self.out_dir, self.seed, self.total_steps = out_dir, seed, total_steps
         self.progress, self.stop_at = progress, stop_at
         self.env_kwargs, self.env_factory = env_kwargs, env_factory
@@ -345,15 +349,39 @@ class _Runner:
 
     def _demonstrations(self, n_demo: int, noise: float,
                         demo_kwargs: dict[str, Any]) -> list[dict[str, np.ndarray]]:
-        """The planner's demonstrations, collected in resumable chunks (``checkpoints``)."""
+        """The planner's demonstrations, collected in resumable chunks (``checkpoints``), from
+        scene ``RL_DEMONSTRATIONS.start + demo_seed`` on (``demo_seed``: the config's, else
+        the training seed)."""
+        demo_seed = self.seed if self.config.demo_seed is None else self.config.demo_seed
+        first_scene = RL_DEMONSTRATIONS.start + demo_seed
+
         def collect(first: int, n: int, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
             if noise > 0:
-                return [planner_rollouts(None, None, self.action, n, RL_DEMONSTRATIONS.start + self.seed + first,
+                return [planner_rollouts(None, None, self.action, n, first_scene + first,
                                          demo_kwargs, self.env_factory, noise=noise, rng=rng)]
-            return collect_planner_demonstrations(self.action, n, RL_DEMONSTRATIONS.start + self.seed + first,
+            return collect_planner_demonstrations(self.action, n, first_scene + first,
                                                   demo_kwargs, self.env_factory)
 
-        return checkpoints.resumable_demonstrations(self.phases, n_demo, self.seed, collect)
+        if self.demo_cache is None or self.env_factory is not None:
+            return checkpoints.resumable_demonstrations(self.phases, n_demo, demo_seed, collect)
+        # shared by every run that asks for the same episodes (the DRL comparison's algorithms)
+        from h2r_pipeline.storage.artifacts import cache_key, source_digest
+        from h2r_pipeline.storage.atomic import atomic_write_bytes
+
+        key = cache_key(action=self.action, episodes=n_demo, seed=demo_seed, noise=noise,
+                        env=demo_kwargs, code=source_digest(
+                            "h2r_pipeline.robot_imitation.planner",
+                            "h2r_pipeline.robot_imitation.demonstrations",
+                            "h2r_pipeline.robot_imitation.env",
+                            "h2r_pipeline.robot_imitation.rewards"))
+        path = self.demo_cache / f"{self.action}-{key}.pkl"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with FileLock(str(path) + ".lock"):  # a second run waits for the first's episodes
+            if path.is_file():
+                return pickle.loads(path.read_bytes())
+            demos = checkpoints.resumable_demonstrations(self.phases, n_demo, demo_seed, collect)
+            atomic_write_bytes(path, pickle.dumps(demos))
+        return demos
 
     def _warm_normalizer(self, demos: list[dict[str, np.ndarray]]) -> dict[str, Any] | None:
         """Fill the Welford statistics with the demonstration observations."""
@@ -436,13 +464,16 @@ def train_policy(action: str, algorithm: str = "td3", config: AnyConfig | None =
                  out_dir: str | Path = "policy_run", seed: int = 0, total_steps: int = 10_000,
                  progress: ProgressFn | None = None, *, env_kwargs: dict[str, Any] | None = None,
                  env_factory: EnvFactory | None = None, resume: bool = True,
-                 stop_after_steps: int | None = None) -> TrainResult:
+                 stop_after_steps: int | None = None,
+                 demo_cache: str | Path | None = None) -> TrainResult:
     """Train one primitive with one algorithm; resume from ``out_dir``'s latest checkpoint.
 
     ``progress`` receives ``dict(steps, episodes, mean_return, success_rate, seconds)`` every
     ``config.log_every`` steps. ``env_factory`` replaces the paper's env (tests use small envs).
     ``stop_after_steps`` ends the run early (as if killed after the last checkpoint) without
-    exporting a policy. Returns where the policy, checkpoints and curve were written.
+    exporting a policy. ``demo_cache`` is a folder where the planner demonstrations are kept
+    and shared with every run that asks for the same ones (same action, number, seed, noise,
+    env and planner code). Returns where the policy, checkpoints and curve were written.
     """
     check_algorithm(algorithm)
     config = config or default_config(algorithm)
@@ -450,7 +481,8 @@ def train_policy(action: str, algorithm: str = "td3", config: AnyConfig | None =
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runner = _Runner(action, algorithm, config, out, seed, total_steps, progress,
-                     dict(env_kwargs or {}), env_factory, stop_after_steps)
+                     dict(env_kwargs or {}), env_factory, stop_after_steps,
+                     Path(demo_cache) if demo_cache is not None else None)
     runner.setup(resume)
     runner.seed_with_demonstrations()
     runner.learn()

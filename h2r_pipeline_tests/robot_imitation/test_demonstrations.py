@@ -56,3 +56,49 @@ def test_dagger_beta_one_executes_the_planner_and_demo_tau_extends_demonstration
     steps = SMALL_ENV["max_steps"]
     assert runner.state.demo_transitions == 2 * steps
 
+
+
+def test_behaviour_cloning_fits_the_deterministic_action_of_every_algorithm(tmp_path):
+    from h2r_pipeline.robot_imitation.demonstrations import behaviour_clone, cloned_module
+
+    target = np.full(7, 0.4, dtype=np.float32)
+    obs = np.random.default_rng(0).normal(size=(64, 37)).astype(np.float32)
+    for algorithm in ("td3", "sac", "ppo"):
+        runner = T._Runner("reach", algorithm, tiny_config(algorithm), tmp_path / algorithm, 0,
+                           60, None, SMALL_ENV, None, None)
+        runner.setup(resume=False)
+        runner.venv.close()
+        _, act = cloned_module(runner.model)
+        with th.no_grad():
+            before = float(((act(th.as_tensor(obs)) - th.as_tensor(target)) ** 2).mean())
+        loss = behaviour_clone(runner.model, obs, np.tile(target, (64, 1)), 300, 3e-3, seed=0)
+        assert loss < 0.01 < before, algorithm
+        # what the exported policy does is what was cloned
+        with th.no_grad():
+            got = runner.model.predict(obs, deterministic=True)[0]
+        np.testing.assert_allclose(got, np.tile(target, (64, 1)), atol=0.15)
+
+
+def test_runs_with_one_demo_seed_share_one_collection_of_demonstrations(tmp_path):
+    from h2r_pipeline.splits import RL_DEMONSTRATIONS, policy_trained_on
+
+    cfg = tiny_config("ppo", demo_episodes=2, bc_updates=10, demo_seed=5)
+    cache = tmp_path / "demos"
+    first = T._Runner("reach", "ppo", cfg, tmp_path / "a", 0, 60, None, SMALL_ENV, None, None,
+                      demo_cache=cache)
+    first.setup(resume=False)
+    first.seed_with_demonstrations()
+    first.venv.close()
+    (pkl,) = cache.glob("reach-*.pkl")
+    stamp = pkl.stat().st_mtime_ns
+    second = T._Runner("reach", "ppo", cfg, tmp_path / "b", 3, 60, None, SMALL_ENV, None, None,
+                       demo_cache=cache)
+    second.setup(resume=False)
+    second.seed_with_demonstrations()
+    second.venv.close()
+    assert pkl.stat().st_mtime_ns == stamp and len(list(cache.glob("*.pkl"))) == 1
+    assert second.state.demo_transitions == first.state.demo_transitions > 0
+    # the held-out bookkeeping names the scenes the shared demonstrations came from
+    start = RL_DEMONSTRATIONS.start + 5
+    assert policy_trained_on({"demo_episodes": 2, "demo_seed": 5}, 3)["demonstrations"] == [
+        start, start + 2]

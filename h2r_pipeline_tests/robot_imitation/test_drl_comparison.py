@@ -98,7 +98,7 @@ def test_a_cell_is_reused_from_the_committed_store_and_never_trained_unasked(ppo
     root, cell, result = ppo_cell
     committed = tmp_path / "committed"
     assert dc.commit_results(root / "runs", committed, "smoke") == 1
-    assert not (committed / "smoke" / "reach" / cell.name / "train").exists()  # no checkpoints
+    assert not list((committed / "smoke" / "reach" / cell.name).glob("train*"))  # no checkpoints
     hit = dc.run_cell(cell, "smoke", tmp_path / "empty", committed_root=committed,
                       allow_training=False)
     assert hit.meta["source"] == "committed"

@@ -168,3 +168,25 @@ def test_plots_write_png_files(tmp_path):
 
 def test_moving_average_is_a_trailing_mean():
     np.testing.assert_allclose(E.moving_average([1, 2, 3, 4], 2), [1, 1.5, 2.5, 3.5])
+
+
+def test_an_evaluation_is_read_back_only_for_the_same_weights_scenes_and_code(tmp_path):
+    import torch as th
+
+    from h2r_pipeline.robot_imitation.policy import Policy
+
+    th.manual_seed(0)
+    actor = th.nn.Sequential(th.nn.Linear(37, 7), th.nn.Tanh())
+    policy = Policy(actor, None, {"algorithm": "td3", "action": "reach"})
+    cache = tmp_path / "cache"
+    first, hit = E.cached_rollouts(policy, "reach", 2, 100_000, 4, [cache])
+    assert not hit and len(list(cache.glob("*.parquet"))) == 1
+    again, hit = E.cached_rollouts(policy, "reach", 2, 100_000, 4, [cache])
+    assert hit
+    pd.testing.assert_frame_equal(first, again)
+    # other scenes, or other weights: rolled out afresh
+    assert not E.cached_rollouts(policy, "reach", 2, 100_002, 4, [cache])[1]
+    with th.no_grad():
+        actor[0].weight.add_(0.1)
+    assert not E.cached_rollouts(policy, "reach", 2, 100_000, 4, [cache])[1]
+    assert E.evaluation_key("a", 2, 0, 4) != E.evaluation_key("b", 2, 0, 4)

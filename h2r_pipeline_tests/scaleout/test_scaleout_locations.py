@@ -24,6 +24,8 @@ def test_engine_location_keeps_every_asset_and_job_and_swaps_only_the_executor(
     assert base_jobs <= set(jobs)
     assert jobs["video_batch_job"].executor_def.name == executor
     assert jobs["video_prep_job"].executor_def.name == executor
+    # the DRL comparison runs on the engine with no code change
+    assert jobs["drl_comparison_job"].executor_def.name == executor
     assert {s.name for s in base.sensors or []} <= {s.name for s in location.sensors or []}
 
 

@@ -1,0 +1,110 @@
+"""Commit a finished DRL comparison: its cell results, the baselines' policies, evaluations.
+
+    python benchmarks/commit_comparison.py --run-root RUNS [--profile quick] [--workers 2]
+
+1. Every complete cell of ``--profile`` in the run store (``drl_comparison run``) is copied
+   into ``data/drl_comparison/<profile>/`` (tables, held-out episodes, curve, result; no
+   checkpoints), where the ``drl_comparison`` asset finds it.
+2. The seed-0 policy with demonstrations of each baseline (SAC, DDPG, PPO, Asym-PPO) and action
+   becomes the committed ``data/policies/<algorithm>/<action>/`` that ``baseline_policies``
+   reuses, with a manifest (command, what ran, seeds, wall-clock, evaluation).
+3. Each committed policy (the TD3 ones too) is evaluated as ``policy_evaluation`` evaluates it
+   (``splits.RL_EVALUATION``, 100 episodes, held 10 steps) and the episodes are kept in its
+   ``evaluation/`` folder under ``evaluation.evaluation_key``, so the demo's Table 7 reads them
+   instead of rolling out 20 policies again; any change of weights, scenes or env code misses.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import shutil
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+POLICIES = REPO / "data" / "policies"
+EPISODES = 100
+
+
+def _evaluate(job: tuple[str, str, str]) -> str:
+    """Evaluate one committed policy into its ``evaluation/`` folder; write its manifest when
+    it is a baseline from the comparison."""
+    import torch
+
+    from h2r_pipeline import model_store, splits
+    from h2r_pipeline.robot_imitation import evaluation as E
+    from h2r_pipeline.robot_imitation.policy import load_policy
+    from h2r_pipeline.settings import N_OBJECTS
+
+    torch.set_num_threads(1)
+    action, algorithm, command = job
+    d = model_store.committed_policy_dir(action, algorithm, root=POLICIES)
+    assert d is not None, (action, algorithm)
+    policy = load_policy(d)
+    episodes, hit = E.cached_rollouts(policy, action, EPISODES, splits.RL_EVALUATION.start,
+                                      N_OBJECTS, [d / E.POLICY_EVALUATION_DIR])
+    table = E.threshold_table(episodes, algorithm=algorithm, action=action,
+                              checkpoint_sha256=policy.sha256)
+    if algorithm != "td3":
+        first = splits.RL_EVALUATION.start
+        model_store.write_manifest(d, command=command, evaluation=table, extra={
+            "trained_with": model_store.trained_with(policy.meta),
+            "trained_on": model_store.policy_training_seeds(policy.meta),
+            "eval_seeds": f"{first}-{first + EPISODES - 1} (splits.RL_EVALUATION)",
+            "eval_episodes": EPISODES,
+            "comparison_cell": policy.meta.get("comparison_cell")})
+    at2 = float(table.loc[table["threshold_cm"] == 2.0, "success_rate"].iloc[0])
+    return f"{algorithm}/{action}: {'cached' if hit else 'evaluated'}, held at 2 cm {at2:.2f}"
+
+
+def copy_baseline_policies(run_root: Path, profile: str) -> list[str]:
+    """The seed-0 demonstration-prior policy of each baseline and action, into data/policies."""
+    from h2r_pipeline.robot_imitation import drl_comparison as dc
+    from h2r_pipeline.vocabulary import PRIMITIVES
+
+    prof = dc.comparison_profile(profile)
+    copied = []
+    for algorithm in (a for a in dc.ALGORITHMS if a != "td3"):
+        for action in PRIMITIVES:
+            cell = dc.Cell(action, algorithm, "demos", prof.seeds[0])
+            src = dc.cell_dir(run_root, profile, cell) / f"train-{dc.cell_key(cell, prof)}" / "policy"
+            if not (src / "policy.json").is_file():
+                raise FileNotFoundError(f"{src}: the comparison has not trained {cell.name} on "
+                                        f"{action} yet")
+            dst = POLICIES / algorithm / action
+            dst.mkdir(parents=True, exist_ok=True)
+            meta = json.loads((src / "policy.json").read_text())
+            meta["comparison_cell"] = f"{profile}/{action}/{cell.name}"
+            shutil.copyfile(src / "actor.pt", dst / "actor.pt")
+            (dst / "policy.json").write_text(json.dumps(meta, indent=2))
+            copied.append(f"{algorithm}/{action}")
+    return copied
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--run-root", type=Path, required=True)
+    ap.add_argument("--profile", default="quick")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    from h2r_pipeline.robot_imitation import drl_comparison as dc
+    from h2r_pipeline.vocabulary import PRIMITIVES
+
+    n = dc.commit_results(args.run_root, REPO / "data" / "drl_comparison", args.profile)
+    print(f"{n} cells committed to data/drl_comparison/{args.profile}")
+    copied = copy_baseline_policies(args.run_root, args.profile)
+    print(f"baseline policies: {', '.join(copied)}")
+    command = (f"python -m h2r_pipeline.robot_imitation.drl_comparison run --profile "
+               f"{args.profile} (cell <algorithm>-demos-s0), then "
+               f"python benchmarks/commit_comparison.py --profile {args.profile}")
+    jobs = [(a, alg, command) for alg in dc.ALGORITHMS for a in PRIMITIVES]
+    with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
+        for line in pool.imap_unordered(_evaluate, jobs):
+            print(line, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
