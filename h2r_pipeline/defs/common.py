@@ -26,6 +26,8 @@ GROUP_ACTION = "action_understanding"
 GROUP_ROBOT = "robot_imitation"
 GROUP_EVAL = "evaluation"
 GROUP_REPORTS = "reports"
+#: the DRL comparison (Table 7, Figs. 12-14): its runs, table and curves
+GROUP_DRL = "drl_comparison"
 
 
 class H2RPaths(dg.ConfigurableResource):

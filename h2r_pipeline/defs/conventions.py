@@ -6,7 +6,7 @@ from collections.abc import Iterable
 
 import dagster as dg
 
-from h2r_pipeline.defs.common import GROUP_ACTION, GROUP_EVAL, GROUP_ROBOT
+from h2r_pipeline.defs.common import GROUP_ACTION, GROUP_DRL, GROUP_EVAL, GROUP_ROBOT
 
 #: the storage every table has: a Parquet file per partition, a DuckDB view over them
 STORED = {"parquet", "duckdb"}
@@ -23,7 +23,7 @@ COMPUTE_KIND = {
     "downsampled_clips": "opencv", "keyframes": "opencv", "hand_object_crops": "opencv",
     "selected_objects": "opencv", "video_pages": "opencv",
 }
-OWNERS = {GROUP_ROBOT: "team:robot-imitation"}
+OWNERS = {GROUP_ROBOT: "team:robot-imitation", GROUP_DRL: "team:robot-imitation"}
 DEFAULT_OWNER = "team:video-understanding"
 #: assets that train for minutes to hours: kept to their own jobs (README "Jobs")
 HEAVY = {"tsm_model", "object_namer_model", "video2command_model", "hoi_detector_model",
@@ -57,7 +57,7 @@ evaluation_automation_sensor = dg.AutomationConditionSensorDefinition(
 
 def _spec(spec: dg.AssetSpec) -> dg.AssetSpec:
     name = spec.key.to_user_string()
-    stage = "robot_imitation" if spec.group_name in (GROUP_ROBOT,) else (
+    stage = "robot_imitation" if spec.group_name in (GROUP_ROBOT, GROUP_DRL) else (
         "evaluation" if spec.group_name == GROUP_EVAL else
         "action_understanding" if spec.group_name == GROUP_ACTION else "video_understanding")
     compute = COMPUTE_KIND.get(name, ())

@@ -12,8 +12,7 @@ import dagster as dg
 import pandas as pd
 
 from h2r_pipeline.defs.common import (
-    GROUP_EVAL,
-    GROUP_ROBOT,
+    GROUP_DRL,
     H2RPaths,
     H2RProfile,
     code_version,
@@ -46,7 +45,7 @@ class ComparisonParams(dg.Config):
     n_objects: int = N_OBJECTS
 
 
-@dg.asset(partitions_def=drl_partitions, group_name=GROUP_ROBOT, code_version=DRL_VERSION)
+@dg.asset(partitions_def=drl_partitions, group_name=GROUP_DRL, code_version=DRL_VERSION)
 def drl_comparison(
     context: dg.AssetExecutionContext, config: ComparisonParams, paths: H2RPaths,
     profile: H2RProfile,
@@ -88,12 +87,12 @@ def drl_comparison(
 @dg.multi_asset(
     outs={
         "drl_comparison_table": dg.AssetOut(
-            group_name=GROUP_EVAL, code_version=REPORT_VERSION,
+            group_name=GROUP_DRL, code_version=REPORT_VERSION,
             description="Table 7 on equal terms: per action, algorithm, prior and threshold "
                         "the held-out success pooled over seeds (Wilson 95%), the seeds' "
                         "mean and spread, returns, wall-clock and steps to 90% success."),
         "drl_learning_curves": dg.AssetOut(
-            group_name=GROUP_EVAL, code_version=REPORT_VERSION,
+            group_name=GROUP_DRL, code_version=REPORT_VERSION,
             description="Every training episode of every comparison run (Fig. 12's data)."),
     },
     ins={"drl_comparison": dg.AssetIn(partition_mapping=dg.AllPartitionMapping())},

@@ -156,3 +156,35 @@ def test_steps_to_90_percent_reads_the_rolling_training_success():
     steps, seconds = dc.first_success_step(curve, rate=0.9, window=10)
     assert steps == 3900 and seconds == 78.0  # the 39th episode: 9 of the last 10
     assert math.isnan(dc.first_success_step(curve.iloc[:30], window=10)[0])
+
+
+def test_the_committed_comparison_is_complete_under_the_current_protocol():
+    """The demo and "Materialize all" reuse these results: a change of the protocol or of a
+    configuration that alters a cell's key shows here, before the demo would fail on it."""
+    from pathlib import Path
+
+    root = Path(dc.__file__).resolve().parents[2] / "data" / "drl_comparison"
+    missing = [f"{c.action}/{c.name}" for c in dc.profile_cells(QUICK)
+               if dc.load_cell(dc.cell_dir(root, "quick", c), c, dc.cell_key(c, QUICK),
+                               "committed") is None]
+    assert not missing, (f"{len(missing)} committed cells do not match the quick protocol, e.g. "
+                         f"{missing[:3]}: rerun `drl_comparison run` and "
+                         "benchmarks/commit_comparison.py")
+
+
+def test_the_committed_baselines_are_the_comparisons_seed_0_runs_with_demonstrations():
+    import json
+    from pathlib import Path
+
+    from h2r_pipeline.model_store import committed_policy_dir
+    from h2r_pipeline.robot_imitation.policy import load_policy
+
+    policies = Path(dc.__file__).resolve().parents[2] / "data" / "policies"
+    for algorithm in ("sac", "ddpg", "ppo", "asym_ppo"):
+        for action in ("reach", "pick", "move", "put"):
+            d = committed_policy_dir(action, algorithm, root=policies)
+            assert d is not None, f"{algorithm}/{action} is not committed"
+            policy = load_policy(d)
+            assert policy.meta["comparison_cell"] == f"quick/{action}/{algorithm}-demos-s0"
+            manifest = json.loads((d / "manifest.json").read_text())
+            assert manifest["eval_episodes"] >= 100 and manifest["sha256"] == policy.sha256
