@@ -4,7 +4,7 @@ from h2r_pipeline.definitions import defs
 from h2r_pipeline.defs import common
 
 STAGE_GROUPS = {common.GROUP_INGEST, common.GROUP_VIDEO, common.GROUP_ACTION, common.GROUP_ROBOT,
-                common.GROUP_EVAL, common.GROUP_REPORTS}
+                common.GROUP_DRL, common.GROUP_EVAL, common.GROUP_REPORTS}
 
 
 def _check_specs():
