@@ -66,7 +66,9 @@ def copy_baseline_policies(run_root: Path, profile: str) -> list[str]:
 
     prof = dc.comparison_profile(profile)
     copied = []
-    for algorithm in (a for a in dc.ALGORITHMS if a != "td3"):
+    from h2r_pipeline.defs.robot import BASELINES
+
+    for algorithm in BASELINES:
         for action in PRIMITIVES:
             cell = dc.Cell(action, algorithm, "demos", prof.seeds[0])
             src = dc.cell_dir(run_root, profile, cell) / f"train-{dc.cell_key(cell, prof)}" / "policy"

@@ -157,10 +157,9 @@ def run_demo(
 
 def demo_steps(batch: str, profile: str, train: bool = True) -> list[dict]:
     """The jobs the demo runs, in order, with their partitions and config."""
+    from h2r_pipeline.defs.robot import BASELINES
     from h2r_pipeline.robot_imitation.drl_comparison import partition_runs
-    from h2r_pipeline.robot_imitation.rl_configs import ALGORITHMS
 
-    baselines = [a for a in ALGORITHMS if a != "td3"]
     evaluated = [batch, batch + "_novel"]
     prep = [*evaluated, batch + "_train"] if train else evaluated
     train = batch + "_train"
@@ -182,7 +181,7 @@ def demo_steps(batch: str, profile: str, train: bool = True) -> list[dict]:
         *({"job": "td3_policies_job", "partition": a} for a in PRIMITIVES),
         *({"job": "baseline_policies_job", "partition": f"{a}|{alg}",
            "run_config": {"ops": {"baseline_policies": {"config": {"allow_training": False}}}}}
-          for a in PRIMITIVES for alg in baselines),
+          for a in PRIMITIVES for alg in BASELINES),
         *({"job": "drl_comparison_job", "partition": f"{a}|{run}", "run_config": reuse_only}
           for a in PRIMITIVES for run in partition_runs()),
         {"job": "drl_comparison_report_job"},

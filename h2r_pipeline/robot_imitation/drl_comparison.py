@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import shutil
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -43,14 +42,21 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+# ALGORITHMS: the five algorithms of the comparison, under the one protocol
+from h2r_pipeline.robot_imitation.rl_configs import (
+    ALGORITHMS,
+    PPOConfig,
+    SACConfig,
+    TD3Config,
+    config_to_dict,
+    default_config,
+)
 from h2r_pipeline.settings import DRL_COMPARISON_PROFILES, N_OBJECTS, DRLComparisonProfile
 from h2r_pipeline.splits import RL_EVALUATION
 from h2r_pipeline.storage.artifacts import cache_key
-from h2r_pipeline.storage.atomic import atomic_write_text, atomic_write_with
+from h2r_pipeline.storage.atomic import atomic_write_bytes, atomic_write_text, atomic_write_with
 from h2r_pipeline.vocabulary import PRIMITIVES
 
-#: the five algorithms of the comparison, under the one protocol
-ALGORITHMS: tuple[str, ...] = ("td3", "sac", "ddpg", "ppo", "asym_ppo")
 #: the paper-faithful TD3 (Table 4 unchanged), trained longer, beside the protocol's five
 PAPER_TD3 = "td3_paper"
 PRIORS: tuple[str, ...] = ("demos", "none")
@@ -133,13 +139,6 @@ def cell_steps(cell: Cell, profile: DRLComparisonProfile) -> int:
 
 def cell_config(cell: Cell, profile: DRLComparisonProfile) -> Any:
     """The training configuration of ``cell`` under ``profile``'s protocol."""
-    from h2r_pipeline.robot_imitation.rl_configs import (
-        PPOConfig,
-        SACConfig,
-        TD3Config,
-        default_config,
-    )
-
     if cell.algorithm == PAPER_TD3:
         return TD3Config.paper(name="paper", **dict(profile.common))
     cfg = default_config(cell.algorithm, "paper")
@@ -164,8 +163,6 @@ def cell_config(cell: Cell, profile: DRLComparisonProfile) -> Any:
 
 def cell_key(cell: Cell, profile: DRLComparisonProfile, n_objects: int = N_OBJECTS) -> str:
     """What a cell's result depends on: its configuration, steps, seed and evaluation."""
-    from h2r_pipeline.robot_imitation.rl_configs import config_to_dict
-
     return cache_key(cell=cell.name, action=cell.action,
                      config=config_to_dict(cell_config(cell, profile)),
                      steps=cell_steps(cell, profile), episodes=profile.evaluation_episodes,
@@ -293,8 +290,7 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_with(out / "table.parquet", lambda p: table.to_parquet(p, index=False))
     atomic_write_with(out / "episodes.parquet", lambda p: episodes.to_parquet(p, index=False))
-    shutil.copyfile(trained.curve_path, out / "curve.tmp")
-    (out / "curve.tmp").replace(out / "curve.csv")
+    atomic_write_bytes(out / "curve.csv", Path(trained.curve_path).read_bytes())
     atomic_write_text(out / RESULT_FILE, json.dumps(meta, indent=1, default=str))
     at2 = float(table.loc[table["threshold_cm"] == 2.0, "success_rate"].iloc[0])
     log(f"{cell.action}/{cell.name}: {trained.steps} steps in {trained.seconds:.0f} s, "
@@ -467,8 +463,7 @@ def commit_results(run_root: Path, committed_root: Path, profile_name: str) -> i
         dst = Path(committed_root) / src.relative_to(run_root)
         dst.mkdir(parents=True, exist_ok=True)
         for f in CELL_FILES:  # result.json last: a cell is complete once it is there
-            shutil.copyfile(src / f, dst / f"{f}.tmp")
-            (dst / f"{f}.tmp").replace(dst / f)
+            atomic_write_bytes(dst / f, (src / f).read_bytes())
         n += 1
     return n
 

@@ -322,10 +322,10 @@ def evaluate_policy_cards(cards: pd.DataFrame, n_episodes: int, seed: int,
             refused[name] = overlap
             error(f"{card.algorithm}/{card.action}: not evaluated: {overlap}")
             continue
-        dirs = [Path(card.policy_path) / POLICY_EVALUATION_DIR,
-                *([cache_dir] if cache_dir is not None else [])]
+        dirs = ([Path(card.policy_path) / POLICY_EVALUATION_DIR, cache_dir]
+                if cache_dir is not None else [])
         episodes, hit = cached_rollouts(policy, card.action, n_episodes, seed, n_objects,
-                                        dirs if cache_dir is not None else [], log)
+                                        dirs, log)
         if hit:
             cached.append(name)
         table = threshold_table(episodes, algorithm=card.algorithm, action=card.action,

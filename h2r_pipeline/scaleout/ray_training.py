@@ -5,8 +5,6 @@ materialisation; the training itself runs on the cluster, one actor per seed.
 """
 
 
-import hashlib
-import importlib.util
 import json
 import shlex
 import sys
@@ -25,22 +23,11 @@ from h2r_pipeline.defs.common import (
 )
 from h2r_pipeline.scaleout.rl_job import SEEDS_FILE, TrainingRequest
 from h2r_pipeline.settings import N_OBJECTS
+from h2r_pipeline.storage.artifacts import source_digest
 
-
-def source_version(*module_names: str) -> str:
-    """A code version from the modules' source files, read without importing them: every Ray
-    step process loads these Definitions, and importing the trainer (torch, SB3, PyBullet)
-    there would cost seconds per step."""
-    h = hashlib.sha256()
-    for name in module_names:
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            raise ModuleNotFoundError(f"no source for module {name}")
-        h.update(Path(spec.origin).read_bytes())
-    return h.hexdigest()[:12]
-
-
-RL_JOB_VERSION = source_version(
+# read from the source files, not imported: every Ray step process loads these Definitions,
+# and importing the trainer (torch, SB3, PyBullet) there would cost seconds per step
+RL_JOB_VERSION = source_digest(
     "h2r_pipeline.scaleout.rl_job", "h2r_pipeline.robot_imitation.training",
     "h2r_pipeline.robot_imitation.rl_configs", "h2r_pipeline.robot_imitation.paper_td3",
     "h2r_pipeline.robot_imitation.demonstrations", "h2r_pipeline.robot_imitation.env_factory",
