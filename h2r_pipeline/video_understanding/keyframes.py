@@ -38,6 +38,11 @@ class KeyframeConfig:
     min_gap: int = 2
     #: keep at most this many keyframes (the highest peaks); None keeps all
     max_keyframes: int | None = 16
+    #: at least this many keyframes when F~ has that many frames: evenly spaced frames fill in
+    #: after the peaks. A real clip whose change is one burst (a hand sweeping past a
+    #: hand-held camera) has one peak, and one keyframe is too few to find the hand in
+    #: (the paper leaves this open; 0 keeps the peaks only)
+    min_keyframes: int = 4
     #: also keep the first and last frame of F~ (not counted against max_keyframes)
     include_first_last: bool = False
     #: scores are computed on a grey image whose longer side is at most this (for speed)
@@ -54,6 +59,8 @@ class KeyframeConfig:
             raise ValueError(f"min_gap must be >= 1, got {self.min_gap}")
         if self.max_keyframes is not None and self.max_keyframes < 1:
             raise ValueError(f"max_keyframes must be >= 1 or None, got {self.max_keyframes}")
+        if self.min_keyframes < 0:
+            raise ValueError(f"min_keyframes must be >= 0, got {self.min_keyframes}")
         if self.thumb_side < 8:
             raise ValueError(f"thumb_side must be >= 8, got {self.thumb_side}")
 
@@ -123,8 +130,9 @@ def select_keyframes(scores: np.ndarray, config: KeyframeConfig | None = None) -
     a positive raw score; the highest are taken first, each at least ``min_gap`` positions from
     those already taken, up to ``max_keyframes``. If no peak qualifies but something moved,
     the frame of largest change is returned, so a video with any motion has a keyframe; a
-    sequence without any change yields its middle frame. Every non-empty sequence thus has a
-    keyframe, which object detection downstream needs. With ``enabled=False`` every position is
+    sequence without any change yields its middle frame. Evenly spaced frames then fill up to
+    ``min_keyframes``. Every non-empty sequence thus has a keyframe, which object detection
+    downstream needs. With ``enabled=False`` every position is
     returned.
     """
     config = config or KeyframeConfig()
@@ -157,9 +165,27 @@ def select_keyframes(scores: np.ndarray, config: KeyframeConfig | None = None) -
             chosen = [int(np.argmax(scores))]
     else:
         chosen = [n // 2]  # nothing moved: any frame shows the scene; take the middle one
+    chosen = _fill_evenly(chosen, n, config)
     if config.include_first_last:
         chosen.extend([0, n - 1])
     return sorted(set(chosen))
+
+
+def _fill_evenly(chosen: list[int], n: int, config: KeyframeConfig) -> list[int]:
+    """``chosen`` plus evenly spaced positions of F~ (each at least ``min_gap`` from the rest,
+    where there is room) until there are ``min_keyframes``."""
+    want = min(config.min_keyframes, n)
+    if len(chosen) >= want:
+        return chosen
+    out = list(chosen)
+    grid = np.linspace(0, n - 1, want + 2)[1:-1].round().astype(int).tolist()
+    for gap in (config.min_gap, 1):
+        for pos in grid + list(range(n)):
+            if len(out) >= want:
+                return out
+            if all(abs(pos - q) >= gap for q in out):
+                out.append(int(pos))
+    return out
 
 
 def extract_keyframes(frames: Iterable[tuple[int, float, np.ndarray]],

@@ -227,6 +227,9 @@ class RoleConfig:
     contact_weight: float = 1.0
     #: weight of upward motion (lift, in box diagonals) in the pickable score
     lift_weight: float = 0.5
+    #: choose the pickable among the tracks the hand touched whenever there are any (False:
+    #: the paper's order, motion first)
+    contact_first: bool = True
 
 
 def track_motion(t: Track) -> dict[str, float]:
@@ -247,8 +250,9 @@ def classify_roles(tracks: Sequence[Track], config: RoleConfig | None = None
     """Give each track a role: one pickable, at most one placeable, the rest "other".
 
     Pickable (P1): the track that moves with the hand - largest displacement + lift
-    (a pickable's box moves up or shrinks) + hand contact; when nothing moved (a reach), the
-    track most in contact with the hand. Placeable (P2): among the still tracks, the one the
+    (a pickable's box moves up or shrinks) + hand contact. With ``contact_first`` and any track
+    the hand touched, it is the touched track that moved and was touched most (then by that
+    score); when nothing touched moved (a reach), the track most in contact with the hand. Placeable (P2): among the still tracks, the one the
     pickable ends (or starts, for take-out) nearest to, in units of its size; ties go to the
     lower box in the image (with two object boxes the lower one is the place).
     """
@@ -267,10 +271,17 @@ def classify_roles(tracks: Sequence[Track], config: RoleConfig | None = None
         return (f["displacement"] + cfg.lift_weight * max(f["lift"], f["shrink"])
                 + cfg.contact_weight * f["contact"])
 
-    if moved:
+    touched = [t for t in cands if feats[t.track_id]["contact"] > 0]
+    if cfg.contact_first and touched:
+        # the pickable is in the hand's contact region: of the tracks the hand touched, one
+        # that moved, the most touched, then the best pick score. Motion alone misleads on
+        # real footage: a small proposal that jitters or is mis-associated (a border strip,
+        # a shadow) moves more box diagonals than the held object
+        pickable = max(touched, key=lambda t: (t in moved, feats[t.track_id]["contact"],
+                                               pick_score(t)))
+    elif moved:
         pickable = max(moved, key=pick_score)
     else:
-        touched = [t for t in cands if feats[t.track_id]["contact"] > 0]
         if not touched:
             return roles
         pickable = max(touched, key=lambda t: (feats[t.track_id]["contact"], pick_score(t)))

@@ -47,13 +47,13 @@ def test_first_frame_scores_zero_and_a_move_scores_its_changed_fraction():
 
 def test_moving_square_gives_keyframes_at_the_motion():
     frames = scene(40, {8: 40, 25: 90})
-    keys = select_keyframes(frame_change_scores(frames), KeyframeConfig())
+    keys = select_keyframes(frame_change_scores(frames), KeyframeConfig(min_keyframes=0))
     assert keys == [8, 25]
 
 
 def test_threshold_filter_ignores_small_noise():
     noisy = scene(30, {15: 70}, noise=6, seed=1)
-    config = KeyframeConfig()
+    config = KeyframeConfig(min_keyframes=0)
     scores = frame_change_scores(noisy, config)
     assert np.count_nonzero(scores) == 1 and scores[15] > 0
     assert select_keyframes(scores, config) == [15]
@@ -80,30 +80,30 @@ def test_max_keyframes_keeps_the_highest_peaks_in_order():
     peaks = {5: 0.4, 15: 0.9, 25: 0.5, 35: 0.8, 45: 0.7}
     for p, s in peaks.items():
         scores[p] = s
-    keys = select_keyframes(scores, KeyframeConfig(max_keyframes=3, peak_fraction=0.1))
+    keys = select_keyframes(scores, KeyframeConfig(min_keyframes=0, max_keyframes=3, peak_fraction=0.1))
     assert keys == [15, 35, 45]
 
 
 def test_falls_back_to_the_largest_change_when_no_peak_qualifies():
     # four frames: the degree-2 baseline fits the three measured scores exactly, so no residual
     # peak stands out; the fallback still returns the frame that changed
-    assert select_keyframes(np.array([0.0, 0.0, 0.0, 0.4]), KeyframeConfig()) == [3]
-    assert select_keyframes(np.array([0.0, 0.0, 0.4, 0.0]), KeyframeConfig()) == [2]
-    assert select_keyframes(np.array([0.0, 0.2]), KeyframeConfig()) == [1]
+    assert select_keyframes(np.array([0.0, 0.0, 0.0, 0.4]), KeyframeConfig(min_keyframes=0)) == [3]
+    assert select_keyframes(np.array([0.0, 0.0, 0.4, 0.0]), KeyframeConfig(min_keyframes=0)) == [2]
+    assert select_keyframes(np.array([0.0, 0.2]), KeyframeConfig(min_keyframes=0)) == [1]
 
 
 def test_static_sequence_yields_its_middle_frame():
     scores = frame_change_scores(scene(10, {}))
     assert not scores.any()
-    assert select_keyframes(scores, KeyframeConfig()) == [5]
-    assert select_keyframes(scores, KeyframeConfig(include_first_last=True)) == [0, 5, 9]
-    assert select_keyframes(np.zeros(1), KeyframeConfig()) == [0]
-    assert select_keyframes(np.array([]), KeyframeConfig()) == []
+    assert select_keyframes(scores, KeyframeConfig(min_keyframes=0)) == [5]
+    assert select_keyframes(scores, KeyframeConfig(min_keyframes=0, include_first_last=True)) == [0, 5, 9]
+    assert select_keyframes(np.zeros(1), KeyframeConfig(min_keyframes=0)) == [0]
+    assert select_keyframes(np.array([]), KeyframeConfig(min_keyframes=0)) == []
 
 
 def test_include_first_last_adds_the_ends():
     scores = frame_change_scores(scene(20, {9: 60}))
-    assert select_keyframes(scores, KeyframeConfig(include_first_last=True)) == [0, 9, 19]
+    assert select_keyframes(scores, KeyframeConfig(min_keyframes=0, include_first_last=True)) == [0, 9, 19]
 
 
 def test_detrend_removes_a_quadratic_trend():
@@ -120,7 +120,7 @@ def test_extract_keyframes_carries_source_indices_and_timestamps(tmp_path):
     write_video(path, frames, fps=30)
     # pretend F~ kept every third source frame
     reduced = [(i, ts, f) for i, ts, f in iter_frames(path) if i % 3 == 0]
-    keys = extract_keyframes(iter(reduced), KeyframeConfig())
+    keys = extract_keyframes(iter(reduced), KeyframeConfig(min_keyframes=0))
     assert keys == [Keyframe(position=4, frame_index=12, timestamp=pytest.approx(0.4),
                              score=pytest.approx(keys[0].score))]
     assert keys[0].score > 0.05
@@ -137,13 +137,33 @@ def test_thumb_side_downscales_before_scoring():
     assert small[3] == pytest.approx(full[3], rel=0.3)
 
 
+def test_min_keyframes_fills_in_evenly_spaced_frames_after_the_peaks():
+    # one burst of change (a hand sweeping past): one peak, then evenly spaced frames
+    scores = np.zeros(30)
+    scores[12] = 0.5
+    keys = select_keyframes(scores, KeyframeConfig(min_keyframes=4))
+    assert len(keys) == 4 and 12 in keys
+    assert min(np.diff(keys)) >= KeyframeConfig().min_gap
+    assert keys == sorted(keys) and keys[0] < 12 < keys[-1]
+    # the peaks count: a clip with enough peaks gets no extra frames
+    many = np.zeros(30)
+    many[[5, 10, 15, 20, 25]] = 0.5
+    assert select_keyframes(many, KeyframeConfig(min_keyframes=4)) == [5, 10, 15, 20, 25]
+    # a clip shorter than the floor keeps every frame once
+    assert select_keyframes(np.array([0.0, 0.3, 0.0]), KeyframeConfig(min_keyframes=4)) == [0, 1, 2]
+    # a static clip: its middle frame and evenly spaced others
+    assert 5 in select_keyframes(np.zeros(11), KeyframeConfig(min_keyframes=3))
+
+
 def test_invalid_config_is_refused():
     with pytest.raises(ValueError, match="blur_ksize"):
         KeyframeConfig(blur_ksize=4)
     with pytest.raises(ValueError, match="peak_fraction"):
         KeyframeConfig(peak_fraction=1.5)
+    with pytest.raises(ValueError, match="min_keyframes"):
+        KeyframeConfig(min_keyframes=-1)
 
 
 def test_change_at_the_second_frame_can_be_a_keyframe():
     frames = scene(12, {1: 70})
-    assert select_keyframes(frame_change_scores(frames), KeyframeConfig()) == [1]
+    assert select_keyframes(frame_change_scores(frames), KeyframeConfig(min_keyframes=0)) == [1]

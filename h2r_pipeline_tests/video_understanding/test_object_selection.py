@@ -11,6 +11,7 @@ from h2r_pipeline.video_understanding.hoi import (
 from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIDetector
 from h2r_pipeline.video_understanding.object_selection import (
     LAPLACIAN_KERNEL,
+    RoleConfig,
     SelectionConfig,
     blur_score,
     classify_roles,
@@ -94,6 +95,23 @@ def test_reach_without_motion_makes_the_touched_object_pickable():
     roles = classify_roles(track_objects(dets))
     assert sorted(roles.values()) == ["pickable", "placeable"]
     assert roles[0] == "pickable"
+
+
+def test_the_touched_object_beats_a_jittering_proposal_that_moved_further():
+    # a small strip at the frame border jumps by several of its own diagonals (noise on real
+    # footage); the glass the fingertips touch is lifted by one diagonal
+    glass = [(100, 100, 140, 160), (100, 60, 140, 120), (100, 40, 140, 100)]
+    strip = [(0, 100, 10, 110), (0, 120, 10, 130), (0, 140, 10, 150)]
+    hand = Detection("hand", (120, 40, 180, 160), 0.9)
+    dets = [FrameDetections(i, [hand], [Detection("object", glass[i], 0.9),
+                                        Detection("object", strip[i], 0.9)], [True, False])
+            for i in range(3)]
+    tracks = track_objects(dets)
+    assert len(tracks) == 2
+    assert classify_roles(tracks)[0] == "pickable"
+    # the paper's order (motion first) takes the strip
+    paper = classify_roles(tracks, RoleConfig(contact_first=False))
+    assert paper[1] == "pickable"
 
 
 def test_no_objects_selects_nothing():
