@@ -1,7 +1,9 @@
 """The understanding chain on a folder of real clips: action type, hands, selected object, command.
 
 For each clip: F -> F~ (8 fps) -> keyframes -> hand-object detection (``--detector``) ->
-object selection -> naming (``--namer``) -> TSM (the committed quick model) -> command (Eq. 3).
+object selection -> naming (``--namer``) -> TSM (the committed quick model), optionally fused
+with a hand-trajectory model (``--trajectory``, from ``benchmarks/hand_trajectory_actions.py
+--save``) -> command (Eq. 3).
 Printed per clip and overall: the action class and its robot action type (reach / pick / move /
 put, ``none`` for the look-alikes) against the truth, keyframes with a hand, the selected
 objects' names, the command and sentence BLEU-1..4 (a clip without a command has the reference
@@ -15,6 +17,7 @@ predictions are printed. The clips are read where they are and never copied.
 
     python benchmarks/real_clips.py ../shared/real-dev --out /tmp/real_clips
     python benchmarks/real_clips.py ../shared/real-dev --detector classical --namer embedded
+    python benchmarks/real_clips.py ../shared/real-dev --trajectory /tmp/trajectory.pt
 """
 
 from __future__ import annotations
@@ -143,7 +146,20 @@ def _pt(xy) -> tuple[int, int]:
     return int(round(float(xy[0]))), int(round(float(xy[1])))
 
 
-def run_clip(path: Path, detector, namer, tsm, tsm_config) -> dict:
+def trajectory_probabilities(model, detector, frames: list[np.ndarray]) -> np.ndarray:
+    """The hand-trajectory model's action distribution from the detector's hands at the
+    sampled frames of F~."""
+    from h2r_pipeline.video_understanding import hand_trajectory as ht
+
+    positions = ht.sample_positions(len(frames))
+    dets = detector.detect([frames[p] for p in positions], positions)
+    boxes = [max(d.hands, key=lambda h: h.score).box if d.hands else None for d in dets]
+    h, w = frames[0].shape[:2]
+    return model.probabilities(ht.trajectory_features(boxes, w, h))[0]
+
+
+def run_clip(path: Path, detector, namer, tsm, tsm_config, trajectory=None,
+             weight: float = 0.25) -> dict:
     info = probe_video(path)
     frames, indices = [], []
 
@@ -160,9 +176,14 @@ def run_clip(path: Path, detector, namer, tsm, tsm_config) -> dict:
     key_frames = [frames[p] for p in positions]
     selected = select_objects(key_frames, dets)
     names = ioum.name_selected(namer, selected, 3)
-    probs = action_probabilities(tsm, tsm_config, frames)
+    probs = tsm_probs = action_probabilities(tsm, tsm_config, frames)
+    if trajectory is not None:
+        from h2r_pipeline.video_understanding.hand_trajectory import fuse
+
+        probs = fuse(probs[None], trajectory_probabilities(trajectory, detector, frames)[None],
+                     weight)[0]
     result = fuse_steps(probs, names, any(d.hands for d in dets))
-    return {"probs": probs, "dets": dets, "hands": hands, "frames": key_frames,
+    return {"probs": probs, "tsm_probs": tsm_probs, "dets": dets, "hands": hands, "frames": key_frames,
             "selected": selected, "names": names, "command": result.command,
             "keyframes": len(positions)}
 
@@ -175,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--namer", default=NamerParams().namer, help="pretrained (default) or embedded")
     ap.add_argument("--head", type=Path, default=None,
                     help="catalogue head of the pretrained namer (default: the committed one)")
+    ap.add_argument("--trajectory", type=Path, default=None,
+                    help="fuse the TSM with this hand-trajectory model")
+    ap.add_argument("--trajectory-weight", type=float, default=0.25)
     ap.add_argument("--out", type=Path, default=Path("/tmp/real_clips"),
                     help="folder for the contact sheets")
     args = ap.parse_args(argv)
@@ -184,14 +208,19 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     tsm, tsm_config, namer = load_models(args.namer, args.head)
     detector = make_detector(HOIParams(backend=args.detector))
+    trajectory = None
+    if args.trajectory:
+        from h2r_pipeline.video_understanding.hand_trajectory import TrajectoryClassifier
+
+        trajectory = TrajectoryClassifier.load(args.trajectory)
     rows = []
     t0 = time.perf_counter()
     for c in clips.itertuples():
         path = args.folder / c.file
-        r = run_clip(path, detector, namer, tsm, tsm_config)
+        r = run_clip(path, detector, namer, tsm, tsm_config, trajectory, args.trajectory_weight)
         # the action of the command (what the robot is told); "" when the command is none
         pred = command_action(r["command"])
-        tsm_top1 = ACTION_NAMES[int(np.argmax(r["probs"]))]
+        tsm_top1 = ACTION_NAMES[int(np.argmax(r["tsm_probs"]))]
         ref = c.command or NONE_COMMAND
         bleu = sentence_bleu_scores([ref], [r["command"]]) if c.truth else {}
         with_hand = sum(bool(d.hands) for d in r["dets"])
