@@ -3,9 +3,11 @@
 A :class:`~h2r_pipeline.video_understanding.hoi.HandObjectDetector` backend that knows no colour
 of any scene: hands come from MediaPipe's palm detector + hand-landmark model
 (:mod:`.hands`), objects from class-free proposals (:mod:`.objectness`: saliency and change
-against the clip median) outside the hand's mask, and contact from a proposal reaching the
-fingertips' neighbourhood (a disc around each tip, a share of the hand's size). What moves
-with the hand and what receives it is then decided by the object selection's tracks.
+against the clip median) outside the hand's mask and its forearm (a band from the wrist away
+from the fingers), and contact from a proposal reaching the fingertips' neighbourhood (a disc
+around each tip, a share of the hand's size). The only colour used is the detected hand's
+own, to tell a forearm at the frame's edge from a held object. What moves with the hand and
+what receives it is then decided by the object selection's tracks.
 """
 
 from __future__ import annotations
@@ -30,8 +32,15 @@ class LandmarkHOIConfig:
     #: radius of the contact disc around each fingertip, as a share of the hand's box diagonal
     contact_radius: float = 0.25
     #: a proposal touching the image border and the hand, larger than this share of the frame,
-    #: is the forearm, not an object
+    #: with at least ``skin_share`` of its pixels within ``skin_distance`` (Lab) of the hand's
+    #: median colour, is the forearm, not an object (a held object reaching the border is kept)
     arm_area: float = 0.04
+    skin_distance: float = 25.0
+    skin_share: float = 0.4
+    #: also keep the forearm out of the proposals: a band from the wrist away from the
+    #: fingers to the frame's edge, this many palm widths wide (0 disables it). Without it a
+    #: held object and the forearm form one region, dropped as the arm
+    forearm_width: float = 1.2
 
 
 class LandmarkHOIDetector:
@@ -78,11 +87,40 @@ class LandmarkHOIDetector:
             for tip in hand.fingertips:
                 cv2.circle(contact_mask, (round(float(tip[0])), round(float(tip[1]))), r, 1, -1)
         near_hand = cv2.dilate(hand_mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        not_object = hand_mask | forearm_mask(hands, (h, w), cfg.forearm_width)
+        lab = cv2.cvtColor(frame, cv2.COLOR_BGR2LAB).astype(np.float32) if hands else None
+        skin = np.median(lab[hand_mask], axis=0) if lab is not None and hand_mask.any() else None
         objects, contact = [], []
-        for box, score, mask in self.proposer.propose(frame, hand_mask):
+        for box, score, mask in self.proposer.propose(frame, not_object):
             on_border = (box[0] <= 1 or box[1] <= 1 or box[2] >= w - 1 or box[3] >= h - 1)
-            if on_border and (mask & near_hand).any() and mask.mean() > cfg.arm_area:
+            if on_border and skin is not None and (mask & near_hand).any() \
+                    and mask.mean() > cfg.arm_area \
+                    and float(np.mean(np.linalg.norm(lab[mask] - skin, axis=1)
+                                      < cfg.skin_distance)) >= cfg.skin_share:
                 continue  # the forearm entering the frame
             objects.append(Detection("object", box, score))
             contact.append(bool((mask & contact_mask.astype(bool)).any()))
         return FrameDetections(frame_index, hand_dets, objects, contact)
+
+
+def forearm_mask(hands: Sequence[Hand], shape: tuple[int, int], width: float) -> np.ndarray:
+    """Boolean (H, W) mask of each hand's forearm: a band from the wrist, in the direction away
+    from the middle finger's base, to beyond the frame, ``width`` palm widths wide."""
+    h, w = shape
+    m = np.zeros((h, w), np.uint8)
+    if width <= 0:
+        return m.astype(bool)
+    for hand in hands:
+        xy = hand.landmarks[:, :2]
+        wrist, base = xy[0], xy[9]
+        direction = wrist - base
+        norm = float(np.linalg.norm(direction))
+        palm = float(np.linalg.norm(xy[5] - xy[17]))
+        if norm < 1e-6 or palm < 1e-6:
+            continue
+        end = wrist + direction / norm * 2.0 * float(np.hypot(h, w))
+        cv2.line(m, (round(float(wrist[0])), round(float(wrist[1]))),
+                 (round(float(end[0])), round(float(end[1]))), 1,
+                 max(1, round(width * palm)))
+    return m.astype(bool)
+

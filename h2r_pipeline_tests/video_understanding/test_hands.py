@@ -147,6 +147,59 @@ def test_contact_from_fingertips_touching_a_proposal():
     assert any(b[0] <= 25 and b[2] >= 45 for b in far)
 
 
+def _upright_hand(wrist=(160.0, 170.0), palm=30.0, finger=45.0) -> Hand:
+    """21 landmarks of an open hand pointing up: wrist, finger bases a palm above it."""
+    wx, wy = wrist
+    pts = np.zeros((21, 3))
+    pts[0, :2] = wrist
+    pts[1:5, 0] = np.linspace(wx - palm / 2, wx - palm, 4)  # thumb, to the left
+    pts[1:5, 1] = np.linspace(wy - 5, wy - palm, 4)
+    for f, base in enumerate((5, 9, 13, 17)):
+        x = wx - palm / 2 + f * palm / 3
+        pts[base:base + 4, 0] = x
+        pts[base:base + 4, 1] = np.linspace(wy - palm, wy - palm - finger, 4)
+    box = np.array([wx - palm, wy - palm - finger, wx + palm / 2, wy])
+    return Hand(pts, 0.9, 0.5, PalmDetection(box, np.zeros((7, 2)), 0.9))
+
+
+def test_the_forearm_is_not_an_object_but_a_held_object_at_the_frame_edge_is():
+    skin, dark = (120, 150, 200), (30, 30, 30)
+    empty = np.full((240, 320, 3), 170, np.uint8)
+    frame = empty.copy()
+    hand = _upright_hand()
+    cv2.rectangle(frame, (146, 165), (174, 239), skin, -1)  # the forearm, from the bottom edge
+    cv2.rectangle(frame, (178, 110), (230, 239), dark, -1)  # held beside the hand, to the edge
+    frame[hand.mask(frame.shape[:2])] = skin
+    det = LandmarkHOIDetector(landmarker=object()).fit_background([empty] * 5)
+    fd = det._detect_one(frame, 0, [hand])
+
+    def covers(b, region):
+        return b[0] <= region[0] and b[1] <= region[1] and b[2] >= region[2] and b[3] >= region[3]
+
+    def centred_in(b, region):
+        cx, cy = (b[0] + b[2]) / 2, (b[1] + b[3]) / 2
+        return region[0] <= cx <= region[2] and region[1] <= cy <= region[3]
+
+    obj, arm = (182, 114, 226, 236), (146, 165, 174, 239)
+    boxes = [o.box for o in fd.objects]
+    assert any(covers(b, obj) for b in boxes), boxes
+    assert not any(covers(b, (150, 170, 170, 235)) for b in boxes), boxes
+    assert not any(centred_in(b, arm) for b in boxes), boxes
+    # the forearm band is what keeps the arm out: without it the forearm is in a proposal
+    from h2r_pipeline.video_understanding.landmark_hoi import LandmarkHOIConfig
+
+    bare = LandmarkHOIDetector(LandmarkHOIConfig(forearm_width=0.0),
+                               landmarker=object()).fit_background([empty] * 5)
+    bare_boxes = [o.box for o in bare._detect_one(frame, 0, [hand]).objects]
+    assert any(covers(b, (150, 170, 170, 235)) for b in bare_boxes), bare_boxes
+    # and a wide skin-coloured forearm alone at the edge is still dropped by its colour
+    arm_only = empty.copy()
+    cv2.rectangle(arm_only, (130, 165), (190, 239), skin, -1)
+    arm_only[hand.mask(frame.shape[:2])] = skin
+    left = [o.box for o in bare._detect_one(arm_only, 0, [hand]).objects]
+    assert not any(covers(b, (150, 170, 170, 235)) for b in left), left
+
+
 def test_proposals_cover_an_object_that_appeared_on_the_table():
     table = np.full((120, 160, 3), (120, 140, 160), np.uint8)
     with_object = table.copy()
