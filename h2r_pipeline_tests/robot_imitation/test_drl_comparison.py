@@ -172,6 +172,33 @@ def test_the_committed_comparison_is_complete_under_the_current_protocol():
                          "benchmarks/commit_comparison.py")
 
 
+def test_every_committed_policy_has_its_evaluation_under_the_current_env_code():
+    """The demo's Table 7 reads these instead of rolling out 20 policies (about 8 minutes):
+    an edit of the env or evaluation code changes the key, and shows here first."""
+    from pathlib import Path
+
+    from h2r_pipeline import splits
+    from h2r_pipeline.model_store import committed_policy_dir
+    from h2r_pipeline.robot_imitation import evaluation as E
+    from h2r_pipeline.robot_imitation.policy import load_policy
+    from h2r_pipeline.settings import N_OBJECTS
+
+    policies = Path(dc.__file__).resolve().parents[2] / "data" / "policies"
+    stale = []
+    for algorithm in ("td3", "sac", "ddpg", "ppo", "asym_ppo"):
+        for action in ("reach", "pick", "move", "put"):
+            d = committed_policy_dir(action, algorithm, root=policies)
+            assert d is not None, f"{algorithm}/{action} is not committed"
+            key = E.evaluation_key(load_policy(d).sha256, 100, splits.RL_EVALUATION.start,
+                                   N_OBJECTS)
+            if not (d / E.POLICY_EVALUATION_DIR / f"{key}.parquet").is_file():
+                stale.append(f"{algorithm}/{action}")
+    assert not stale, (f"{len(stale)} committed policies lack an evaluation under the current "
+                       f"env and evaluation code, e.g. {stale[:3]}: rerun "
+                       "benchmarks/commit_comparison.py (or copy a demo run's "
+                       "data/artifacts/evaluation_cache entries into their evaluation/ folders)")
+
+
 def test_the_committed_baselines_are_the_comparisons_seed_0_runs_with_demonstrations():
     import json
     from pathlib import Path
