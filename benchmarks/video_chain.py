@@ -271,12 +271,14 @@ def concatenated_video(source: Path, out: Path, minutes: float, fps: float) -> P
     return out
 
 
-def _child(stage: str, path: Path, target_fps: float, torch_threads: int) -> int:
+def _child(stage: str, path: Path, target_fps: float, torch_threads: int,
+           detector: str = "") -> int:
     """Run one stage on one video in this (fresh) process; print seconds and peak RSS as JSON."""
     info = probe_video(path)
     down, keys = DownsampleConfig(target_fps=target_fps), KeyframeConfig()
     # start-up off the clock
-    models = None if stage == "decode" else ChainModels.load(torch_threads=torch_threads)
+    models = None if stage == "decode" else ChainModels.load(torch_threads=torch_threads,
+                                                             detector=detector)
     loaded = peak_rss_mib()
     t0 = time.perf_counter()
     if models is None:
@@ -302,7 +304,8 @@ def peak_rss_mib() -> float:
 
 
 def long_video_report(source: Path, minutes: float, fps: float, target_fps: float,
-                      repeat: int, folder: Path, torch_threads: int = 1) -> None:
+                      repeat: int, folder: Path, torch_threads: int = 1,
+                      detector: str = "") -> None:
     """Peak RSS and time of plain decoding and of the whole chain on a long video, each in a
     fresh subprocess (so the two numbers are separate), alternating ``repeat`` times."""
     t0 = time.perf_counter()
@@ -318,7 +321,8 @@ def long_video_report(source: Path, minutes: float, fps: float, target_fps: floa
         for stage in runs:
             out = subprocess.run([sys.executable, __file__, "--child", stage, str(path),
                                   "--target-fps", str(target_fps),
-                                  "--torch-threads", str(torch_threads)],
+                                  "--torch-threads", str(torch_threads),
+                                  "--detector", detector],
                                  check=True, env=env, capture_output=True, text=True)
             runs[stage].append(json.loads(out.stdout.strip().splitlines()[-1]))
     base = statistics.median(r["seconds"] for r in runs["decode"])
@@ -330,7 +334,10 @@ def long_video_report(source: Path, minutes: float, fps: float, target_fps: floa
         start = max(r["loaded_rss_mib"] for r in rs)
         print(f"{stage:<16}{sec:>9.2f}{sec / base:>10.2f}{info.duration_s / sec:>13.1f}"
               f"{rss:>14.0f}{start:>14.0f}")
-    print("(chain: F~ held as JPEG, classical HOI, committed namer, TSM ResNet-18 112 px x 8 "
+    from h2r_pipeline.defs.object_backends import resolve_backend
+
+    backend = resolve_backend(detector or HOIParams().backend)
+    print(f"(chain: F~ held as JPEG, {backend} HOI, committed namer, TSM ResNet-18 112 px x 8 "
           "with random weights, fused command. 'at start': peak RSS once imports and models "
           "are loaded, before the video is opened)")
 
@@ -362,7 +369,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads is not None:
         cv2.setNumThreads(args.threads)
     if args.child:
-        return _child(args.child[0], Path(args.child[1]), args.target_fps, args.torch_threads)
+        return _child(args.child[0], Path(args.child[1]), args.target_fps, args.torch_threads,
+                      args.detector)
 
     with tempfile.TemporaryDirectory(prefix="h2r_bench_") as tmp:
         if args.videos:
@@ -377,7 +385,7 @@ def main(argv: list[str] | None = None) -> int:
             short_video_report(paths, args)
         if args.long_minutes > 0:
             long_video_report(paths[0], args.long_minutes, args.fps, args.target_fps,
-                              args.long_repeat, Path(tmp), args.torch_threads)
+                              args.long_repeat, Path(tmp), args.torch_threads, args.detector)
     return 0
 
 
