@@ -183,9 +183,9 @@ def run_clip(path: Path, detector, namer, tsm, tsm_config, trajectory=None,
         probs = fuse(probs[None], trajectory_probabilities(trajectory, detector, frames)[None],
                      weight)[0]
     result = fuse_steps(probs, names, any(d.hands for d in dets))
-    return {"probs": probs, "tsm_probs": tsm_probs, "dets": dets, "hands": hands, "frames": key_frames,
-            "selected": selected, "names": names, "command": result.command,
-            "keyframes": len(positions)}
+    return {"probs": probs, "tsm_probs": tsm_probs, "dets": dets, "hands": hands,
+            "frames": key_frames, "selected": selected, "names": names,
+            "command": result.command, "keyframes": len(positions)}
 
 
 def main(argv: list[str] | None = None) -> int:

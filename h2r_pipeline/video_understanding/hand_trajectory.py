@@ -141,14 +141,15 @@ class TrajectoryClassifier:
         return torch.softmax(logits, dim=1).numpy().astype(float)
 
     def save(self, path: str | Path) -> None:
-        atomic_torch_save({"state": self.net.state_dict(), "mean": self.mean, "std": self.std,
-                           "config": asdict(self.config), "actions": list(ACTION_NAMES)}, path)
+        atomic_torch_save({"state": self.net.state_dict(), "mean": self.mean.tolist(),
+                           "std": self.std.tolist(), "config": asdict(self.config),
+                           "actions": list(ACTION_NAMES)}, path)
 
     @classmethod
     def load(cls, path: str | Path) -> TrajectoryClassifier:
         import torch
 
-        blob = torch.load(path, map_location="cpu", weights_only=False)
+        blob = torch.load(path, map_location="cpu", weights_only=True)  # no pickled code
         if blob.get("actions") != list(ACTION_NAMES):
             raise ValueError(f"{path}: trained for actions {blob.get('actions')}, "
                              f"not {list(ACTION_NAMES)}")

@@ -132,8 +132,7 @@ def select_keyframes(scores: np.ndarray, config: KeyframeConfig | None = None) -
     the frame of largest change is returned, so a video with any motion has a keyframe; a
     sequence without any change yields its middle frame. Evenly spaced frames then fill up to
     ``min_keyframes``. Every non-empty sequence thus has a keyframe, which object detection
-    downstream needs. With ``enabled=False`` every position is
-    returned.
+    downstream needs. With ``enabled=False`` every position is returned.
     """
     config = config or KeyframeConfig()
     scores = np.asarray(scores, dtype=np.float64)

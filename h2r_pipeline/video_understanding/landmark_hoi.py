@@ -123,4 +123,3 @@ def forearm_mask(hands: Sequence[Hand], shape: tuple[int, int], width: float) ->
                  (round(float(end[0])), round(float(end[1]))), 1,
                  max(1, round(width * palm)))
     return m.astype(bool)
-

@@ -252,9 +252,10 @@ def classify_roles(tracks: Sequence[Track], config: RoleConfig | None = None
     Pickable (P1): the track that moves with the hand - largest displacement + lift
     (a pickable's box moves up or shrinks) + hand contact. With ``contact_first`` and any track
     the hand touched, it is the touched track that moved and was touched most (then by that
-    score); when nothing touched moved (a reach), the track most in contact with the hand. Placeable (P2): among the still tracks, the one the
-    pickable ends (or starts, for take-out) nearest to, in units of its size; ties go to the
-    lower box in the image (with two object boxes the lower one is the place).
+    score); when nothing touched moved (a reach), the track most in contact with the hand.
+    Placeable (P2): among the still tracks, the one the pickable ends (or starts, for take-out)
+    nearest to, in units of its size; ties go to the lower box in the image (with two object
+    boxes the lower one is the place).
     """
     cfg = config or RoleConfig()
     roles: dict[int, RoleLabel] = {t.track_id: "other" for t in tracks}
