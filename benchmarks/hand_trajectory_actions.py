@@ -102,12 +102,11 @@ def main(argv: list[str] | None = None) -> int:
 
     train = _render(args.work / "train", args.train_videos, 41, 0.0)
     test = _render(args.work / "test", args.test_videos, 43, 1.0)
-    x, y, _ = synthetic_features(train)
+    x, y, train_paths = synthetic_features(train)
     order = np.random.default_rng(0).permutation(len(y))
     val, fit_part = order[: len(y) // 5], order[len(y) // 5:]
     held = ht.TrajectoryClassifier.fit(x[fit_part], [y[i] for i in fit_part])
     tsm, tsm_config, _ = load_models("embedded")
-    train_paths = synthetic_features(train)[2]
     p_val_tsm = np.array([action_probabilities(tsm, tsm_config, _frames(train_paths[i]))
                           for i in val])
     p_val_traj = held.probabilities(x[val])
