@@ -49,6 +49,10 @@ class ClassicalHOIConfig:
     achromatic_chroma: float = 12.0
     #: a moving component reaching the image border and this large is an arm (fraction)
     arm_area: float = 0.03
+    #: also keep a still sleeve out of the objects: non-table components that reach the
+    #: border and join the hand, directly or through each other (an arm that rests where it
+    #: is in most frames is in the median background, so the moving-arm rule misses it)
+    still_arm: bool = True
     #: holes in the hand mask smaller than this (fraction of the image) are filled
     hole_area: float = 0.004
     #: dilation (working pixels) of the hand mask when testing contact
@@ -122,6 +126,8 @@ class ClassicalHOIDetector:
     3. Hands: skin-coloured (YCrCb) pixels that moved (differ from the background) and differ
        from the clean plate, in components of at least ``min_hand_area``; a moving component
        that touches the hand and the image border is its forearm (sleeve) and joins the hand.
+       A still sleeve (in the median background) reaching from the hand to the border is
+       kept out of the objects, but not added to the hand's box.
     4. Objects: pixels that differ from the clean plate and are not hand, labelled by their
        nearest basic colour, connected components per colour; touching components of similar
        hue (shading splits one object) are merged.
@@ -241,6 +247,9 @@ class ClassicalHOIDetector:
                 hand |= m
         hand = _fill_holes(hand, cfg.hole_area * area)
         obj = not_table & ~cv2.dilate(hand.astype(np.uint8), _K3).astype(bool)
+        if cfg.still_arm and hand.any():
+            arm = _still_arm(hand, obj, cfg.min_object_area * area)
+            obj &= ~cv2.dilate(arm.astype(np.uint8), _K3).astype(bool)
         return hand, obj, lab
 
     def _detect_one(self, frame: np.ndarray, frame_index: int) -> FrameDetections:
@@ -282,6 +291,24 @@ class ClassicalHOIDetector:
             score = float(np.clip(0.5 + 0.5 * a / (4 * cfg.min_hand_area * area), 0.0, 1.0))
             hands.append(Detection("hand", tuple(float(v) for v in box), score))
         return FrameDetections(frame_index, hands, objects, contact)
+
+
+def _still_arm(hand: np.ndarray, obj: np.ndarray, min_area: float, rounds: int = 3
+               ) -> np.ndarray:
+    """Mask of the object-mask components that reach the image border and join the hand, or a
+    component joined that way (a sleeve in two colours), up to ``rounds`` links."""
+    arm = np.zeros_like(hand)
+    reach = hand
+    for _ in range(rounds):
+        near = cv2.dilate(reach.astype(np.uint8), _K3, iterations=2).astype(bool)
+        rest = cv2.morphologyEx((obj & ~arm).astype(np.uint8), cv2.MORPH_OPEN, _K3)
+        new = [m for m in _components(rest, min_area) if _touches_border(m) and (m & near).any()]
+        if not new:
+            break
+        for m in new:
+            arm |= m
+        reach = hand | arm
+    return arm
 
 
 def _similar_colour(a: np.ndarray, b: np.ndarray, cfg: ClassicalHOIConfig) -> bool:

@@ -1,10 +1,11 @@
+import cv2
 import numpy as np
 import pytest
 from ioum_scene import pick_and_place_clip
 
 from h2r_pipeline.video_understanding.detection_metrics import average_precision
 from h2r_pipeline.video_understanding.hoi import box_iou
-from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIDetector
+from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIConfig, ClassicalHOIDetector
 
 
 @pytest.fixture(scope="module")
@@ -50,3 +51,41 @@ def test_classical_detector_works_on_a_coloured_table():
 def test_classical_detector_rejects_non_bgr_frames():
     with pytest.raises(ValueError, match="BGR uint8"):
         ClassicalHOIDetector().detect([np.zeros((10, 10), np.uint8)], [0])
+
+
+def _sleeve_clip(n: int = 10, size=(240, 180)):
+    """A hand swinging up and down about its wrist on a grey table, its dark-blue sleeve from
+    the wrist to the right edge never moving (so it is in the median background, too small
+    to be a surface), and a red block."""
+    from ioum_scene import SKIN_BGR, TABLE_BGR
+
+    w, h = size
+    rng = np.random.default_rng(3)
+    frames = []
+    for i in range(n):
+        img = np.full((h, w, 3), TABLE_BGR, np.uint8)
+        img = np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+        cv2.rectangle(img, (40, 130), (62, 152), (30, 30, 215), -1)  # the red block
+        cv2.rectangle(img, (180, 79), (w - 1, 91), (90, 40, 20), -1)  # the sleeve
+        cy = int(85 + 36 * np.sin(2 * np.pi * i / n))
+        cv2.line(img, (150, cy), (182, 85), SKIN_BGR, 10)  # the wrist
+        cv2.ellipse(img, (146, cy), (14, 11), 0, 0, 360, SKIN_BGR, -1)  # the hand
+        frames.append(img)
+    return frames, list(range(n))
+
+
+def test_a_still_sleeve_reaching_the_border_is_not_an_object():
+    frames, idx = _sleeve_clip()
+    sleeve = (180.0, 79.0, 240.0, 92.0)
+    block = (40.0, 130.0, 63.0, 153.0)
+
+    def on_sleeve(dets):
+        return [o.box for d in dets for o in d.objects if box_iou(o.box, sleeve) > 0.3]
+
+    old = ClassicalHOIDetector(ClassicalHOIConfig(still_arm=False)).detect(frames, idx)
+    assert len(on_sleeve(old)) == len(frames)  # without the rule the sleeve is an object
+    dets = ClassicalHOIDetector().detect(frames, idx)
+    assert not on_sleeve(dets)
+    for d in dets:
+        assert d.hands and max(box_iou(h.box, sleeve) for h in d.hands) < 0.05  # not the hand
+        assert len(d.objects) == 1 and box_iou(d.objects[0].box, block) > 0.7
