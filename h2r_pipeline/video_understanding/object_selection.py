@@ -230,6 +230,11 @@ class RoleConfig:
     #: choose the pickable among the tracks the hand touched whenever there are any (False:
     #: the paper's order, motion first)
     contact_first: bool = True
+    #: when no track moved and none was touched, the pickable is the track whose box came
+    #: nearest the hand's, if the gap was at most this many of its box diagonals (None: no
+    #: pickable then, the paper's rule). A push or a reach whose contact fell between keyframes
+    #: otherwise gives no command at all
+    near_hand: float | None = 1.0
 
 
 def track_motion(t: Track) -> dict[str, float]:
@@ -245,14 +250,36 @@ def track_motion(t: Track) -> dict[str, float]:
             "contact": float(np.mean(t.contact)) if len(t) else 0.0}
 
 
-def classify_roles(tracks: Sequence[Track], config: RoleConfig | None = None
-                   ) -> dict[int, RoleLabel]:
+def box_gap(a: Box, b: Box) -> float:
+    """Distance in pixels between two boxes' nearest points (0 when they overlap)."""
+    dx = max(0.0, max(a[0], b[0]) - min(a[2], b[2]))
+    dy = max(0.0, max(a[1], b[1]) - min(a[3], b[3]))
+    return float(np.hypot(dx, dy))
+
+
+def hand_gaps(tracks: Sequence[Track], detections: Sequence[FrameDetections]
+              ) -> dict[int, float]:
+    """Per track, the least gap between its box and a hand box of the same keyframe, in its
+    box diagonals (inf when no hand shared a keyframe with it)."""
+    hands = {d.frame_index: [h.box for h in d.hands] for d in detections}
+    out = {}
+    for t in tracks:
+        gaps = [box_gap(b, h) for fi, b in zip(t.frame_indices, t.boxes, strict=True)
+                for h in hands.get(fi, [])]
+        out[t.track_id] = min(gaps) / max(1.0, t.size) if gaps else float("inf")
+    return out
+
+
+def classify_roles(tracks: Sequence[Track], config: RoleConfig | None = None,
+                   gaps: Mapping[int, float] | None = None) -> dict[int, RoleLabel]:
     """Give each track a role: one pickable, at most one placeable, the rest "other".
 
     Pickable (P1): the track that moves with the hand - largest displacement + lift
     (a pickable's box moves up or shrinks) + hand contact. With ``contact_first`` and any track
     the hand touched, it is the touched track that moved and was touched most (then by that
     score); when nothing touched moved (a reach), the track most in contact with the hand.
+    When nothing moved or was touched, the track nearest the hand (``gaps``, from
+    :func:`hand_gaps`) within ``near_hand`` box diagonals.
     Placeable (P2): among the still tracks, the one the pickable ends (or starts, for take-out)
     nearest to, in units of its size; ties go to the lower box in the image (with two object
     boxes the lower one is the place).
@@ -282,10 +309,14 @@ def classify_roles(tracks: Sequence[Track], config: RoleConfig | None = None
                                                pick_score(t)))
     elif moved:
         pickable = max(moved, key=pick_score)
-    else:
-        if not touched:
-            return roles
+    elif touched:
         pickable = max(touched, key=lambda t: (feats[t.track_id]["contact"], pick_score(t)))
+    else:
+        near = [t for t in cands if cfg.near_hand is not None and gaps is not None
+                and gaps.get(t.track_id, float("inf")) <= cfg.near_hand]
+        if not near:
+            return roles
+        pickable = min(near, key=lambda t: (gaps[t.track_id], -pick_score(t)))
     roles[pickable.track_id] = "pickable"
     still = [t for t in cands if t is not pickable
              and feats[t.track_id]["displacement"] <= cfg.move_threshold]
@@ -356,7 +387,7 @@ def select_objects(frames: Sequence[np.ndarray], detections: Sequence[FrameDetec
     if not cfg.enabled:
         return _first_detected(by_frame, detections, cfg)
     tracks = track_objects(detections, cfg.tracker)
-    roles = classify_roles(tracks, cfg.roles)
+    roles = classify_roles(tracks, cfg.roles, hand_gaps(tracks, detections))
     out = []
     for role in ("pickable", "placeable"):
         for t in tracks:

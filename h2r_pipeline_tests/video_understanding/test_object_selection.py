@@ -14,7 +14,9 @@ from h2r_pipeline.video_understanding.object_selection import (
     RoleConfig,
     SelectionConfig,
     blur_score,
+    box_gap,
     classify_roles,
+    hand_gaps,
     hand_overlap,
     laplacian_response,
     select_objects,
@@ -112,6 +114,26 @@ def test_the_touched_object_beats_a_jittering_proposal_that_moved_further():
     # the paper's order (motion first) takes the strip
     paper = classify_roles(tracks, RoleConfig(contact_first=False))
     assert paper[1] == "pickable"
+
+
+def test_with_nothing_moved_or_touched_the_object_nearest_the_hand_is_pickable():
+    # a reach whose touch fell between keyframes: the hand stops 4 px short of the cup
+    cup, far = Detection("object", (40, 40, 60, 60), 0.9), Detection("object", (150, 40, 170, 60), 0.9)
+    hands = [[], [Detection("hand", (0, 30, 30, 70), 0.9)], [Detection("hand", (10, 30, 36, 70), 0.9)]]
+    dets = [FrameDetections(i, hands[i], [cup, far], [False, False]) for i in range(3)]
+    tracks = track_objects(dets)
+    gaps = hand_gaps(tracks, dets)
+    assert gaps[0] == pytest.approx(4 / np.hypot(20, 20))
+    assert gaps[1] == pytest.approx(114 / np.hypot(20, 20))
+    assert classify_roles(tracks, gaps=gaps)[0] == "pickable"
+    frames = [np.full((80, 200, 3), 128, np.uint8)] * 3
+    assert [s.role for s in select_objects(frames, dets)][0] == "pickable"
+    # the paper's rule: no pickable, so no command
+    assert "pickable" not in classify_roles(tracks, RoleConfig(near_hand=None), gaps).values()
+    # nor when the hand never came within a box diagonal of anything
+    assert "pickable" not in classify_roles(tracks, RoleConfig(near_hand=0.1), gaps).values()
+    assert box_gap((0, 0, 10, 10), (5, 5, 20, 20)) == 0.0
+    assert box_gap((0, 0, 10, 10), (13, 14, 20, 20)) == 5.0
 
 
 def test_no_objects_selects_nothing():
