@@ -84,7 +84,12 @@ VIDEO_BATCHES: tuple[VideoBatch, ...] = (
     VideoBatch("sample", 31, "standard", "demo: held out, every video in the test split"),
     VideoBatch("sample_novel", 33, "novel", "demo: held out, novel objects (test set 2)"),
     VideoBatch("namer_crops", 11, "standard",
-               "trains the pretrained namer's catalogue head (data/models/pretrained_namer_quick)"),
+               "trains the pretrained namer's catalogue head (data/models/pretrained_namer_quick), "
+               "640x480"),
+    VideoBatch("namer_crops_160", 13, "standard",
+               "trains the pretrained namer's catalogue head too, 160x120 (small crops)"),
+    VideoBatch("namer_crops_320", 15, "standard",
+               "trains the pretrained namer's catalogue head too, 320x240"),
 )
 
 

@@ -127,3 +127,30 @@ def test_committed_head_loads_and_names_a_crop():
     assert DEFAULT_HEAD.is_file()
     (phrase, score), = namer.name([_drawn("block", "red", np.random.default_rng(3))])
     assert is_phrase(phrase) and phrase.startswith("red ") and 0 < score <= 1
+
+
+def test_the_head_is_fitted_on_several_rendered_batches_and_measured_on_each(tmp_path):
+    """``python -m ...pretrained_namer A B``: one head from the train splits of batches at two
+    resolutions, accuracy per batch's test split and what trained it in the manifest."""
+    import json
+
+    from h2r_pipeline.synthetic import SynthConfig, generate_batch
+    from h2r_pipeline.video_understanding.pretrained_namer import _main
+
+    batches = []
+    for name, seed, size in (("small", 101, (96, 72)), ("large", 102, (192, 144))):
+        generate_batch(tmp_path / name, SynthConfig(
+            n_videos=4, seed=seed, size=size, fps=6, duration_s=1.0,
+            actions=("pick", "move"), test_fraction=0.5))
+        batches.append(str(tmp_path / name))
+    out = tmp_path / "head" / "head.pt"
+    _main([*batches, "--out", str(out), "--every", "3"])
+    manifest = json.loads(out.with_name("manifest.json").read_text())
+    assert set(manifest["test_accuracy"]) == {"small", "large"}
+    assert manifest["test_accuracy"]["small"]["size"] == [96, 72]
+    for acc in manifest["test_accuracy"].values():
+        assert 0.0 <= acc["with_role"]["category"] <= 1.0 and acc["crops"] > 0
+    assert manifest["trained_on"] == {"batches": {
+        "small": {"seeds": [101], "splits": ["train"]},
+        "large": {"seeds": [102], "splits": ["train"]}}}
+    assert PretrainedNamer.load(out).categories
