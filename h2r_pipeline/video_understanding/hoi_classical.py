@@ -7,6 +7,7 @@ connected components, and contact from hand and object masks touching. Offline, 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -23,6 +24,10 @@ class ClassicalHOIConfig:
 
     #: longest image side the segmentation works at (boxes are scaled back to full size)
     work_size: int = 192
+    #: a frame whose longest side is below ``work_size`` is enlarged by the smallest whole
+    #: factor that reaches it (160x120: 2x). Worked at its own size, the 3x3 openings erased
+    #: thin and small objects (a spoon is 2-3 pixels wide at 160x120)
+    upscale_small: bool = True
     #: YCrCb skin range, (Y, Cr, Cb) low and high; covers the synthetic hand and common real skin
     skin_low: tuple[int, int, int] = (40, 136, 85)
     skin_high: tuple[int, int, int] = (250, 176, 128)
@@ -141,14 +146,24 @@ class ClassicalHOIDetector:
         self._scale = 1.0
 
     # ----------------------------------------------------------------------------------------
+    def _work_scale(self, h: int, w: int) -> float:
+        """Factor from a frame to the working image: down to ``work_size``, or a whole factor
+        up for small frames (``upscale_small``)."""
+        cfg = self.config
+        if cfg.upscale_small and max(h, w) < cfg.work_size:
+            return float(math.ceil(cfg.work_size / max(h, w)))
+        return min(1.0, cfg.work_size / max(h, w))
+
     def _work(self, frame: np.ndarray) -> np.ndarray:
         if frame.ndim != 3 or frame.shape[2] != 3 or frame.dtype != np.uint8:
             raise ValueError(f"expected a BGR uint8 HxWx3 frame, got {frame.dtype} {frame.shape}")
         h, w = frame.shape[:2]
-        s = min(1.0, self.config.work_size / max(h, w))
+        s = self._work_scale(h, w)
         self._scale = s
         if s == 1.0:
             return frame
+        if s > 1.0:
+            return cv2.resize(frame, scaled_size(h, w, s), interpolation=cv2.INTER_LINEAR)
         if s <= 0.5 and h % 2 == 0 and w % 2 == 0:
             # an exact 2x2 box average first: cv2's integer-factor path is ~3x faster than one
             # INTER_AREA step of a fractional factor, and the result is the same kind of average
@@ -210,7 +225,7 @@ class ClassicalHOIDetector:
         if len(frames) == 0:
             return []
         h, w = frames[0].shape[:2]
-        s = min(1.0, self.config.work_size / max(h, w))
+        s = self._work_scale(h, w)
         work = (h, w) if s == 1.0 else scaled_size(h, w, s)[::-1]
         if self._background is None or self._background.shape[:2] != work:
             self.fit_background(frames)

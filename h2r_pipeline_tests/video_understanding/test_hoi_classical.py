@@ -89,3 +89,25 @@ def test_a_still_sleeve_reaching_the_border_is_not_an_object():
     for d in dets:
         assert d.hands and max(box_iou(h.box, sleeve) for h in d.hands) < 0.05  # not the hand
         assert len(d.objects) == 1 and box_iou(d.objects[0].box, block) > 0.7
+
+
+def test_a_small_frame_is_enlarged_so_a_thin_object_survives_the_openings():
+    from ioum_scene import SKIN_BGR, TABLE_BGR
+
+    rng = np.random.default_rng(5)
+    frames = []
+    for i in range(8):
+        img = np.full((120, 160, 3), TABLE_BGR, np.uint8)
+        img = np.clip(img + rng.normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+        cv2.rectangle(img, (40, 30), (41, 51), (30, 30, 215), -1)  # a spoon, 2 px wide
+        cv2.ellipse(img, (100 + 5 * i, 85), (9, 7), 0, 0, 360, SKIN_BGR, -1)
+        cv2.rectangle(img, (95 + 5 * i, 85), (105 + 5 * i, 119), SKIN_BGR, -1)
+        frames.append(img)
+    idx = list(range(8))
+    spoon = (40.0, 30.0, 42.0, 52.0)
+    native = ClassicalHOIDetector(ClassicalHOIConfig(upscale_small=False)).detect(frames, idx)
+    assert not any(box_iou(o.box, spoon) > 0.5 for d in native for o in d.objects)
+    dets = ClassicalHOIDetector().detect(frames, idx)
+    for d in dets:  # boxes come back in the frame's own pixels
+        assert max(box_iou(o.box, spoon) for o in d.objects) > 0.5
+        assert d.hands and all(h.box[2] <= 160 and h.box[3] <= 120 for h in d.hands)
