@@ -105,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
         for line in pool.imap_unordered(_evaluate, jobs):
             print(line, flush=True)
+        pool.close()  # see drl_comparison.run_profile: no terminate() of idle workers
+        pool.join()
     return 0
 
 

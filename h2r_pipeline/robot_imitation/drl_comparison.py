@@ -449,6 +449,8 @@ def run_profile(profile_name: str, run_root: Path, workers: int = 2,
         for i, (name, status) in enumerate(pool.imap_unordered(_worker, jobs), 1):
             lines.append(f"{name} {status}")
             print(f"[{i}/{len(jobs)}] {name} {status}", flush=True)
+        pool.close()  # workers exit on their own: terminate() at the end of the with block
+        pool.join()  # would hang on workers that inherited an ignored SIGTERM
     return lines
 
 

@@ -89,6 +89,8 @@ def test_same_seed_and_actions_replay_the_same_episode_in_another_process():
     here = _episode("put", 21)
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         there = pool.map(_episode_in_child, [("put", 21)])[0]
+        pool.close()  # let the worker exit: the with block's terminate() hangs on a worker
+        pool.join()  # that ignores SIGTERM (inherited, e.g. from a job runner)
     assert np.array_equal(here["obs"], there["obs"])
     assert np.array_equal(here["rewards"], there["rewards"])
     assert here["success"] == there["success"]
