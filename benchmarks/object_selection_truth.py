@@ -26,31 +26,14 @@ import pandas as pd
 
 from h2r_pipeline.defs.object_backends import HOIParams, make_detector
 from h2r_pipeline.video_understanding import interacted_objects as ioum
-from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
 from h2r_pipeline.video_understanding.hoi import box_iou
-from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
+from h2r_pipeline.video_understanding.keyframes import clip_with_keyframes
 from h2r_pipeline.video_understanding.object_selection import select_objects, track_objects
-from h2r_pipeline.video_understanding.video_io import iter_frames, probe_video
 
 #: the truth role each selected role should land on
 TRUTH_ROLE = {"pickable": "manipulated", "placeable": "target"}
 #: IoU from which a selected box is on a true object (boxes of small renders are a few pixels)
 HIT_IOU = 0.3
-
-
-def reduced_clip(path: Path) -> tuple[list[np.ndarray], list[int], list[int]]:
-    """The frames of F~, their source indices and the keyframe positions, as the chain makes them."""
-    info = probe_video(path)
-    frames, indices = [], []
-
-    def kept():
-        for index, ts, frame in downsample(iter_frames(path), info.fps, DownsampleConfig()):
-            frames.append(frame)
-            indices.append(int(index))
-            yield index, ts, frame
-
-    positions = [k.position for k in extract_keyframes(kept(), KeyframeConfig())]
-    return frames, indices, positions or [len(frames) // 2]
 
 
 def truth_box(rows: pd.DataFrame) -> tuple[float, float, float, float]:
@@ -85,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     hits = {role: [] for role in TRUTH_ROLE}
     found, in_track = [], []
     for v in ann.itertuples():
-        frames, indices, positions = reduced_clip(args.batch / v.file)
+        frames, indices, positions = clip_with_keyframes(args.batch / v.file)
         detector = make_detector(HOIParams(backend=args.detector))
         dets = ioum.detect_interactions(detector, frames, indices, positions)
         selected = {s.role: s for s in select_objects([frames[p] for p in positions], dets)}

@@ -35,12 +35,11 @@ import pandas as pd
 from h2r_pipeline.defs.object_backends import HOIParams, NamerParams, make_detector
 from h2r_pipeline.video_understanding import interacted_objects as ioum
 from h2r_pipeline.video_understanding.algorithm1 import fuse_steps
-from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
 from h2r_pipeline.video_understanding.hands import draw_hands
-from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
+from h2r_pipeline.video_understanding.keyframes import clip_with_keyframes
 from h2r_pipeline.video_understanding.metrics import sentence_bleu_scores
 from h2r_pipeline.video_understanding.object_selection import select_objects
-from h2r_pipeline.video_understanding.video_io import VIDEO_EXTENSIONS, iter_frames, probe_video
+from h2r_pipeline.video_understanding.video_io import VIDEO_EXTENSIONS
 from h2r_pipeline.vocabulary import ACTION_NAMES, ACTIONS, NONE_COMMAND
 
 REPO = Path(__file__).resolve().parents[1]
@@ -160,17 +159,7 @@ def trajectory_probabilities(model, detector, frames: list[np.ndarray]) -> np.nd
 
 def run_clip(path: Path, detector, namer, tsm, tsm_config, trajectory=None,
              weight: float = 0.25) -> dict:
-    info = probe_video(path)
-    frames, indices = [], []
-
-    def kept():
-        for index, ts, frame in downsample(iter_frames(path), info.fps, DownsampleConfig()):
-            frames.append(frame)
-            indices.append(int(index))
-            yield index, ts, frame
-
-    keyframes = extract_keyframes(kept(), KeyframeConfig())
-    positions = [k.position for k in keyframes] or [len(frames) // 2]
+    frames, indices, positions = clip_with_keyframes(path)
     dets = ioum.detect_interactions(detector, frames, indices, positions)
     hands = getattr(detector, "last_hands", None)
     key_frames = [frames[p] for p in positions]

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 from scipy.signal import find_peaks
 
-from h2r_pipeline.video_understanding.frames import resize_max_side
+from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample, resize_max_side
 
 
 @dataclass
@@ -207,6 +207,28 @@ def extract_keyframes(frames: Iterable[tuple[int, float, np.ndarray]],
     scores = frame_change_scores(images(), config)
     return [Keyframe(position=p, frame_index=indices[p], timestamp=stamps[p], score=float(scores[p]))
             for p in select_keyframes(scores, config)]
+
+
+def clip_with_keyframes(video_path: str | Path, down: DownsampleConfig | None = None,
+                        config: KeyframeConfig | None = None
+                        ) -> tuple[list[np.ndarray], list[int], list[int]]:
+    """F~ of one video held in memory and its keyframes, as the chain makes them: the reduced
+    frames, their source frame indices, and the keyframes' positions among the frames (the
+    middle frame when there are none). For one-clip runs (benchmarks, a clip at a time)."""
+    from h2r_pipeline.video_understanding.video_io import iter_frames, probe_video
+
+    fps = probe_video(video_path).fps
+    frames: list[np.ndarray] = []
+    indices: list[int] = []
+
+    def kept() -> Iterator[tuple[int, float, np.ndarray]]:
+        for index, ts, frame in downsample(iter_frames(video_path), fps, down or DownsampleConfig()):
+            frames.append(frame)
+            indices.append(int(index))
+            yield index, ts, frame
+
+    positions = [k.position for k in extract_keyframes(kept(), config)]
+    return frames, indices, positions or [len(frames) // 2]
 
 
 def pick_frames(frames: Iterable[tuple[int, float, np.ndarray]],

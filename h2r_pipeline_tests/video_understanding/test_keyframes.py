@@ -167,3 +167,21 @@ def test_invalid_config_is_refused():
 def test_change_at_the_second_frame_can_be_a_keyframe():
     frames = scene(12, {1: 70})
     assert select_keyframes(frame_change_scores(frames), KeyframeConfig(min_keyframes=0)) == [1]
+
+
+def test_clip_with_keyframes_holds_f_tilde_and_its_keyframe_positions(tmp_path):
+    from h2r_pipeline.video_understanding.frames import DownsampleConfig
+    from h2r_pipeline.video_understanding.keyframes import clip_with_keyframes
+
+    path = tmp_path / "clip.mp4"
+    write_video(path, scene(30, {12: 80}), fps=30)
+    frames, indices, positions = clip_with_keyframes(
+        path, DownsampleConfig(target_fps=10, dedup_threshold=0.0), KeyframeConfig(min_keyframes=0))
+    assert indices == list(range(0, 30, 3)) and len(frames) == 10
+    assert positions == [4] and indices[positions[0]] == 12
+    # nothing moves: the middle frame stands in for the keyframes
+    still = tmp_path / "still.mp4"
+    write_video(still, scene(30, {}), fps=30)
+    _, _, positions = clip_with_keyframes(still, DownsampleConfig(target_fps=10, dedup_threshold=0.0),
+                                          KeyframeConfig(min_keyframes=0))
+    assert len(positions) == 1
