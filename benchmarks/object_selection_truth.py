@@ -64,12 +64,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.videos:
         ann = ann.head(args.videos)
     t0 = time.time()
+    # one detector for the batch: detect_interactions refits its clip model on every clip
+    detector = make_detector(HOIParams(backend=args.detector))
     landed = {role: Counter() for role in TRUTH_ROLE}
     hits = {role: [] for role in TRUTH_ROLE}
     found, in_track = [], []
     for v in ann.itertuples():
         frames, indices, positions = clip_with_keyframes(args.batch / v.file)
-        detector = make_detector(HOIParams(backend=args.detector))
         dets = ioum.detect_interactions(detector, frames, indices, positions)
         selected = {s.role: s for s in select_objects([frames[p] for p in positions], dets)}
         mine = truth[truth["video_id"] == v.video_id]
