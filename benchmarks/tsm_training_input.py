@@ -5,7 +5,8 @@ Measured side by side in one run, so machine load hits every variant alike:
 1. Reading one training clip (8 segments, 112 px, training augmentation) from 8 fps JPEG frames:
    decoded on every read, or served by the :class:`FrameCache` from the second epoch on; for the
    ``gray_diff`` input (the quick profile, which keeps one luma channel) and for ``rgb``.
-2. One training step of the quick network (ResNet-18 TSM, batch 8, bf16 autocast, AdamW): at the
+2. One training step of the quick network (ResNet-18 TSM, batch 8, AdamW, bf16 autocast where
+   the CPU has native bf16): at the
    full shape (8 frames of 112 px) and at the coarse shape of the first epochs (4 frames of 80 px).
 
 Without ``--frames`` the clips are written first: 22 JPEG frames of 160 x 120 each, like a
@@ -29,7 +30,7 @@ import torch
 from h2r_pipeline.video_understanding.clip_dataset import ClipDataset, FrameCache
 from h2r_pipeline.video_understanding.clip_records import ClipRecord
 from h2r_pipeline.video_understanding.tsm import set_segments
-from h2r_pipeline.video_understanding.tsm_config import TrainConfig, build_model
+from h2r_pipeline.video_understanding.tsm_config import TrainConfig, autocast, build_model
 from h2r_pipeline.video_understanding.tsm_training import make_optimiser
 
 
@@ -86,7 +87,7 @@ def step_seconds(shape: tuple[int, int], rounds: int) -> float:
 
     def step() -> float:
         t = time.perf_counter()
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with autocast(cfg, torch.device("cpu")):
             logits = model(x).float()
         loss = torch.nn.functional.cross_entropy(logits, y)
         opt.zero_grad(set_to_none=True)

@@ -134,7 +134,7 @@ class _RGBFrames:
 
 def tsm_probabilities(models: ChainModels, frames: ioum.LazyFrames) -> np.ndarray:
     """Action probabilities of one clip: the input ``predict`` builds (``aum.clip_input``), bf16
-    on CPU as ``predict``; only the sampled frames are decoded."""
+    where ``predict`` uses it (a CPU with native bf16); only the sampled frames are decoded."""
     import torch
 
     from h2r_pipeline.video_understanding import tsm_inference as aum
@@ -144,7 +144,9 @@ def tsm_probabilities(models: ChainModels, frames: ioum.LazyFrames) -> np.ndarra
     t = aum.clip_input(rgb, cfg)
     if cfg.channels_last:
         t = t.contiguous(memory_format=torch.channels_last)
-    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+    from h2r_pipeline.video_understanding.tsm_config import autocast
+
+    with torch.no_grad(), autocast(cfg, torch.device("cpu")):
         logits = models.tsm(t).float()
     return torch.softmax(logits, dim=1)[0].numpy()
 

@@ -185,7 +185,8 @@ _TSM_PROFILES: dict[str, TSMProfile] = {
     # recipe where measurements said so: the gray_diff input (on RGB frames every recipe tried
     # stayed at chance for the first 4-9 epochs; with gray_diff the same run reached 59%
     # validation top-1 after 7 epochs on 320 clips), AdamW (SGD at lr 0.006-0.02 per 8 clips
-    # stayed at chance or diverged), bf16 autocast (2x faster on AMX CPUs), lighter crops,
+    # stayed at chance or diverged), bf16 autocast (2x faster on AMX CPUs, skipped where the CPU
+    # lacks native bf16: see TrainConfig.bf16), lighter crops,
     # dropout 0.2; 4 of the 14 epochs coarse (4 frames of 80 px: half the time of a full
     # epoch), 2 threads (22-23 min measured on 2 cores)
     "quick": TSMProfile(backbone="resnet18", n_segments=8, size=112, epochs=14, batch_size=8,

@@ -89,8 +89,10 @@ class TrainConfig:
     frame_cache_mb: int = 2048
     #: channels-last memory format (faster convolutions on CPU)
     channels_last: bool = True
-    #: bfloat16 autocast for the forward pass (about 2x faster on CPUs with AMX/AVX-512 bf16;
-    #: weights, optimiser state and the loss stay float32)
+    #: bfloat16 autocast for the forward pass where the hardware computes bf16 natively (about
+    #: 2x faster on CPUs with AMX or AVX-512 BF16, and on CUDA); weights, optimiser state and
+    #: the loss stay float32. Elsewhere it is ignored (:func:`native_bf16`): emulated bf16 on an
+    #: AVX2 CPU made a quick-profile training step 12x slower and inference 12x slower too
     bf16: bool = False
     #: network input (see MODALITIES): the paper's ``rgb``, or ``gray_diff`` / ``rgb_diff`` for
     #: CPU training from scratch
@@ -178,6 +180,24 @@ def default_device() -> torch.device:
     return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bfloat16 in hardware: a CUDA GPU that supports it, or a CPU
+    with AMX tiles or AVX-512 BF16 (elsewhere torch emulates bf16, far slower than fp32)."""
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if device.type != "cpu":
+        return False
+    checks = [getattr(torch.cpu, name, None)
+              for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    return any(bool(check()) for check in checks if check is not None)
+
+
+def use_bf16(config: TrainConfig, device: torch.device) -> bool:
+    """``config.bf16`` where the device has native bf16 (:func:`native_bf16`), else False."""
+    return bool(config.bf16) and native_bf16(device)
+
+
 def autocast(config: TrainConfig, device: torch.device):
-    """bf16 autocast context when ``config.bf16`` (a no-op context otherwise)."""
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=config.bf16)
+    """bf16 autocast context when ``config.bf16`` and the device computes bf16 natively (a
+    no-op context otherwise)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16(config, device))

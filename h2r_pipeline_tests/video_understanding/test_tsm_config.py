@@ -49,3 +49,26 @@ def test_profile_registry_names_every_run_profile_and_sets_only_trainconfig_fiel
         assert all(getattr(config, k) == getattr(reference, k) for k in unset), name
     with pytest.raises(TypeError):
         TSM_PROFILES["quick"]["epochs"] = 3  # type: ignore[index]
+
+
+def test_bf16_autocast_runs_only_where_the_hardware_computes_bf16(monkeypatch):
+    import torch
+
+    from h2r_pipeline.video_understanding import tsm_config
+
+    cpu = torch.device("cpu")
+    quick, paper = TrainConfig.profile("quick"), TrainConfig.profile("paper")
+    assert quick.bf16 and not paper.bf16
+    net = torch.nn.Linear(4, 2)
+    x = torch.ones(1, 4)
+    for native in (False, True):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda n=native: n)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: False)
+        assert tsm_config.native_bf16(cpu) is native
+        assert tsm_config.use_bf16(quick, cpu) is native and not tsm_config.use_bf16(paper, cpu)
+        with tsm_config.autocast(quick, cpu):
+            # emulated bf16 (no AMX, no AVX-512 BF16) is far slower than fp32: stay in fp32
+            assert net(x).dtype == (torch.bfloat16 if native else torch.float32)
+        with tsm_config.autocast(paper, cpu):
+            assert net(x).dtype == torch.float32
+    assert not tsm_config.native_bf16(torch.device("meta"))
