@@ -389,7 +389,9 @@ def _parse_args(argv: Sequence[str] | None):
 
     ap = argparse.ArgumentParser(prog=f"python -m {CLI_MODULE}",
                                  description="Train a TSM on a synthetic batch, report Table 3.")
-    ap.add_argument("--batch", required=True, help="synthetic batch folder (train + test split)")
+    ap.add_argument("--batch", required=True, nargs="+",
+                    help="synthetic batch folders (train + test split); with several, the "
+                         "model trains on all their train splits, each test split is measured")
     ap.add_argument("--novel", help="optional novel-object batch folder (test set 2)")
     ap.add_argument("--frames", required=True, help="folder for extracted 8 fps frames")
     ap.add_argument("--out", required=True, help="run folder (checkpoints; resumes if present)")
@@ -431,13 +433,29 @@ def _export(args, info: dict[str, Any], overrides: dict[str, Any], config: Train
         **info, "profile": args.profile, "overrides": overrides, "seed": config.seed,
         "epochs": result.epochs_completed, "steps": result.steps,
         "history": result.history, "torch": torch.__version__, "cpu_count": os.cpu_count(),
-        "datasets": {name: _batch_description(path) for name, path in
-                     (("train_and_test", args.batch), ("novel", args.novel)) if path},
+        "datasets": {**{Path(path).name: _batch_description(path) for path in args.batch},
+                     **({"novel": _batch_description(args.novel)} if args.novel else {})},
         "file_bytes": out.stat().st_size,
+        "trained_on": _trained_on(args.batch),
     }
     atomic_write_bytes(out.parent / "manifest.json",
                        json.dumps(manifest, indent=2, sort_keys=True).encode())
     return out
+
+
+def _trained_on(batch_dirs: Sequence[str | Path]) -> dict[str, Any]:
+    """The held-out check's ``trained_on`` record: the train splits of these batches, with
+    the generator seeds of their train videos (``annotations.csv``'s ``seed``)."""
+    import pandas as pd
+
+    from h2r_pipeline.splits import video_trained_on
+
+    seeds = {}
+    for b in batch_dirs:
+        ann = pd.read_csv(Path(b) / "annotations.csv", keep_default_na=False)
+        train = ann[ann["split"] == "train"]
+        seeds[Path(b).name] = [int(x) for x in train["seed"]] if "seed" in train else []
+    return video_trained_on(seeds, ["train"])
 
 
 def _batch_description(batch_dir: str | Path) -> dict[str, Any]:
@@ -460,9 +478,16 @@ def main(argv: Sequence[str] | None = None) -> None:
     overrides = _parse_overrides(args.set)
     config = TrainConfig.profile(args.profile, **overrides)
     t0 = time.perf_counter()
-    records = records_from_batch(args.batch, Path(args.frames) / Path(args.batch).name)
+    per_batch = {Path(b).name: records_from_batch(b, Path(args.frames) / Path(b).name)
+                 for b in args.batch}
+    if len(per_batch) != len(args.batch):
+        raise SystemExit(f"--batch: two folders share a name ({', '.join(args.batch)})")
+    records = [r for recs in per_batch.values() for r in recs]
     train, val = holdout_split([r for r in records if r.split == "train"], args.val_fraction)
     sets = {"synthetic standard test": [r for r in records if r.split == "test"]}
+    if len(per_batch) > 1:
+        sets.update({f"synthetic standard test ({name})": [r for r in recs if r.split == "test"]
+                     for name, recs in per_batch.items()})
     print(f"frames ready in {time.perf_counter() - t0:.0f} s: {len(train)} train, {len(val)} "
           f"validation, {len(sets['synthetic standard test'])} test", flush=True)
     result = train_tsm(train, val, config, args.out,

@@ -114,3 +114,34 @@ def test_training_caches_frames_only_in_its_own_process():
     assert isinstance(_frame_cache(smoke()), FrameCache)
     assert _frame_cache(smoke(frame_cache_mb=0)) is None
     assert _frame_cache(smoke(num_workers=2)) is None  # a worker's cache dies with its epoch
+
+
+def test_the_command_line_trains_on_several_batches_and_measures_each(tmp_path, capsys):
+    """``python -m ...tsm_training --batch A B --export``: one model from both train splits,
+    each batch's test split measured, what trained it in the manifest for the held-out check."""
+    import json
+
+    from h2r_pipeline.splits import read_trained_on
+    from h2r_pipeline.synthetic import SynthConfig, generate_batch
+    from h2r_pipeline.video_understanding.tsm_training import main
+
+    batches = []
+    for name, seed in (("first", 201), ("second", 202)):
+        generate_batch(tmp_path / name, SynthConfig(
+            n_videos=4, seed=seed, size=(96, 72), fps=6, duration_s=1.0,
+            actions=("pick", "move"), test_fraction=0.5))
+        batches.append(str(tmp_path / name))
+    out = tmp_path / "model" / "model.pt"
+    main(["--batch", *batches, "--frames", str(tmp_path / "frames"), "--out",
+          str(tmp_path / "run"), "--profile", "smoke", "--val-fraction", "0", "--export", str(out)])
+    printed = capsys.readouterr().out
+    assert "synthetic standard test (first)" in printed and "(second)" in printed
+    manifest = json.loads(out.with_name("manifest.json").read_text())
+    assert set(manifest["datasets"]) == {"first", "second"}
+    assert {"synthetic standard test (first)", "synthetic standard test (second)"} <= set(
+        manifest["evaluation"])
+    assert read_trained_on(out) == {"batches": {
+        "first": {"seeds": [201], "splits": ["train"]},
+        "second": {"seeds": [202], "splits": ["train"]}}}
+    model, meta = load_tsm(out, device="cpu")
+    assert meta["config"].n_segments == 4
