@@ -79,7 +79,7 @@ def clip_list(folder: Path) -> pd.DataFrame:
     return pd.DataFrame({"file": files, "action": "", "command": "", "truth": False})
 
 
-def load_models(namer: str, head: Path | None = None):
+def load_models(namer: str, head: Path | None = None, tsm: Path = TSM):
     """(TSM model, its TrainConfig, namer) for the chain."""
     import torch
 
@@ -87,7 +87,7 @@ def load_models(namer: str, head: Path | None = None):
     from h2r_pipeline.video_understanding.tsm_inference import load_tsm
 
     torch.set_num_threads(1)
-    model, meta = load_tsm(TSM, device="cpu")
+    model, meta = load_tsm(tsm, device="cpu")
     if namer == "embedded":
         return model, meta["config"], AttributeNamer.load(NAMER)
     if namer == "pretrained":
@@ -185,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--namer", default=NamerParams().namer, help="pretrained (default) or embedded")
     ap.add_argument("--head", type=Path, default=None,
                     help="catalogue head of the pretrained namer (default: the committed one)")
+    ap.add_argument("--tsm", type=Path, default=TSM,
+                    help="TSM checkpoint (default: the committed quick model)")
     ap.add_argument("--trajectory", type=Path, default=None,
                     help="fuse the TSM with this hand-trajectory model")
     ap.add_argument("--trajectory-weight", type=float, default=0.25)
@@ -195,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
     if clips.empty:
         raise SystemExit(f"{args.folder}: no videos")
     args.out.mkdir(parents=True, exist_ok=True)
-    tsm, tsm_config, namer = load_models(args.namer, args.head)
+    tsm, tsm_config, namer = load_models(args.namer, args.head, args.tsm)
     detector = make_detector(HOIParams(backend=args.detector))
     trajectory = None
     if args.trajectory:

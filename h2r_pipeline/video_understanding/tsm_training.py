@@ -427,16 +427,17 @@ def _evaluate(model: TSM, sets: dict[str, list[ClipRecord]], config: TrainConfig
 
 def _export(args, info: dict[str, Any], overrides: dict[str, Any], config: TrainConfig,
             result: TrainResult) -> Path:
-    """The compact fp16 model at ``args.export`` with a ``manifest.json`` beside it."""
-    out = export_compact(result.last_checkpoint, args.export, info)
+    """The compact fp16 model of the best validation epoch at ``args.export``, with a
+    ``manifest.json`` beside it."""
+    out = export_compact(result.best_checkpoint, args.export, info)
     manifest = {
         **info, "profile": args.profile, "overrides": overrides, "seed": config.seed,
         "epochs": result.epochs_completed, "steps": result.steps,
         "history": result.history, "torch": torch.__version__, "cpu_count": os.cpu_count(),
         "datasets": {**{Path(path).name: _batch_description(path) for path in args.batch},
                      **({"novel": _batch_description(args.novel)} if args.novel else {})},
-        "file_bytes": out.stat().st_size,
-        "trained_on": _trained_on(args.batch),
+        "asset": "tsm_model", "file": out.name, "file_bytes": out.stat().st_size,
+        "sha256": sha256_file(out), "trained_on": _trained_on(args.batch),
     }
     atomic_write_bytes(out.parent / "manifest.json",
                        json.dumps(manifest, indent=2, sort_keys=True).encode())
@@ -492,7 +493,7 @@ def main(argv: Sequence[str] | None = None) -> None:
           f"validation, {len(sets['synthetic standard test'])} test", flush=True)
     result = train_tsm(train, val, config, args.out,
                        progress=lambda e: print(json.dumps(e), flush=True))
-    model, _ = load_tsm(result.last_checkpoint)
+    model, _ = load_tsm(result.best_checkpoint)  # the epoch validation chose (the last without)
     if args.novel:
         sets["synthetic novel objects"] = records_from_batch(
             args.novel, Path(args.frames) / Path(args.novel).name)

@@ -144,4 +144,4 @@ def test_the_command_line_trains_on_several_batches_and_measures_each(tmp_path, 
         "first": {"seeds": [201], "splits": ["train"]},
         "second": {"seeds": [202], "splits": ["train"]}}}
     model, meta = load_tsm(out, device="cpu")
-    assert meta["config"].n_segments == 4
+    assert meta["config"].n_segments == 4 and manifest["sha256"] and manifest["file"] == "model.pt"
