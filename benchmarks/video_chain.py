@@ -9,9 +9,10 @@ The chain after keyframes (issue 5's speed goal: <= 3x decode, >= 10x real time,
 <= 1 GiB on a 10-minute video) is the per-batch asset chain in one process: the reduced clip
 F~ is kept as JPEG (as ``downsampled_clips`` stores it) while keyframes are scored in the same
 pass, then hand-object detection on the keyframes (the default backend of ``HOIParams``), object
-selection, naming with the committed namer (``data/models/namer_quick``), TSM (ResNet-18,
-112 px, 8 segments: the quick profile) on 8 frames of F~, and the fused command (Eq. 3). TSM
-runs with random weights: its speed does not depend on them.
+selection, naming with the committed namer (``data/models/namer_quick``), TSM (the quick
+profile's network: EfficientNet-Lite0, 112 px, 8 segments, rgb_diff) on 8 frames of F~, and the
+fused command (Eq. 3). TSM runs with the profile's initial weights: its speed does not depend
+on them.
 
 ``--long-minutes 10`` writes a 10-minute video and reports the peak RSS of plain decoding and of
 the whole chain on it, each measured in a fresh subprocess. Rendering 18000 demonstration
@@ -96,7 +97,7 @@ class ChainModels:
         threads = torch_threads or cfg.num_threads
         if threads:
             torch.set_num_threads(threads)
-        model = aum.build_model(cfg).eval()  # random weights: the timing does not depend on them
+        model = aum.build_model(cfg).eval()  # the timing does not depend on the weights
         if cfg.channels_last:
             model = model.to(memory_format=torch.channels_last)
         return cls(AttributeNamer.load(namer_path), model, cfg,

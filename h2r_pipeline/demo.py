@@ -49,7 +49,7 @@ DEMO_BATCHES = (
 
 
 #: epochs of the demo's TSM when no checkpoint is committed for the profile (the quick profile's
-#: own 14 epochs take about 23 minutes on 2 cores; `h2r train-models` trains the full profile)
+#: own 10 epochs take about 22 minutes on 2 cores; `h2r train-models` trains the full profile)
 DEMO_TSM_EPOCHS = 2
 
 

@@ -125,8 +125,11 @@ class TSMProfile(TypedDict, total=False):
     A profile names only what it changes; every other field keeps ``TrainConfig``'s default,
     the paper's reference recipe, which is written there and nowhere else."""
 
-    #: torchvision ResNet depth (Table 3 compares resnet34/50/101).
+    #: torchvision ResNet depth (Table 3 compares resnet34/50/101), or ``efficientnet_lite0``.
     backbone: str
+    #: ImageNet weights: a local torchvision state dict, or ``imagenet`` for EfficientNet-Lite0's
+    #: packaged ones; None trains from scratch.
+    pretrained_path: str | None
     #: Frames per clip T (the paper samples 8).
     n_segments: int
     #: Square input side in pixels.
@@ -181,20 +184,22 @@ _TSM_PROFILES: dict[str, TSMProfile] = {
     # tests: a tiny network that trains in seconds
     "smoke": TSMProfile(backbone="resnet18", n_segments=4, size=32, epochs=1, batch_size=4,
                         base_lr=0.05, schedule="cosine", num_threads=1, channels_last=False),
-    # from scratch on a 2-core CPU (no ImageNet weights here), deviating from the reference
-    # recipe where measurements said so: the gray_diff input (on RGB frames every recipe tried
-    # stayed at chance for the first 4-9 epochs; with gray_diff the same run reached 59%
-    # validation top-1 after 7 epochs on 320 clips), AdamW (SGD at lr 0.006-0.02 per 8 clips
-    # stayed at chance or diverged), bf16 autocast (2x faster on AMX CPUs, skipped where the CPU
-    # lacks native bf16: see TrainConfig.bf16), lighter crops,
-    # dropout 0.2; 4 of the 14 epochs coarse (4 frames of 80 px: half the time of a full
-    # epoch), 2 threads (22-23 min measured on 2 cores)
-    "quick": TSMProfile(backbone="resnet18", n_segments=8, size=112, epochs=14, batch_size=8,
-                        optimizer="adamw", base_lr=0.008, weight_decay=0.01, schedule="cosine",
-                        warmup_epochs=1.0, dropout=0.2, min_crop_area=0.85,
-                        max_aspect_jitter=1.15, colour_jitter=0.2, num_threads=2, bf16=True,
-                        modality="gray_diff", zero_init_residual=True, coarse_epochs=4,
-                        coarse_shape=(4, 80)),
+    # a 2-core CPU: temporal shift in the inverted-residual blocks of ImageNet EfficientNet-Lite0
+    # (the packaged weights, as the TSM paper does for MobileNetV2) on the rgb_diff input (the
+    # colour of frame t and two luma differences; ImageNet fills the RGB filters of the widened
+    # stem), AdamW with a cosine schedule, 10 epochs of which 3 coarse (4 frames of 80 px).
+    # On the 1155 train clips of std400 + std1200 its best epoch (9th, 94.4% validation top-1,
+    # after 19.2 min) scores 92.8% on the 320 test clips; the 10 epochs took 22.0 min with 2
+    # threads (data/models/tsm_quick/manifest.json). The ResNet-18 from scratch on gray_diff
+    # that this profile trained before scores 75.3% on the same clips (14 epochs, 24 min).
+    # bf16 autocast where the CPU has it natively (see TrainConfig.bf16), lighter crops,
+    # dropout 0.2
+    "quick": TSMProfile(backbone="efficientnet_lite0", pretrained_path="imagenet", n_segments=8,
+                        size=112, epochs=10, batch_size=8, optimizer="adamw", base_lr=0.008,
+                        weight_decay=0.01, schedule="cosine", warmup_epochs=1.0, dropout=0.2,
+                        min_crop_area=0.85, max_aspect_jitter=1.15, colour_jitter=0.2,
+                        num_threads=2, bf16=True, modality="rgb_diff", zero_init_residual=True,
+                        coarse_epochs=3, coarse_shape=(4, 80)),
     # the paper's settings on a GPU: ResNet-50 8 x 224, SGD, step schedule, 8 clips x 3 crops
     "paper": TSMProfile(backbone="resnet50", n_segments=8, size=224, epochs=50, batch_size=64,
                         base_lr=0.01, schedule="step", lr_steps=(20, 40), test_clips=8,

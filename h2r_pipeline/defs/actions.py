@@ -43,7 +43,8 @@ class TSMParams(dg.Config):
     val_fraction: float = 0.1
     #: override the profile's epoch count (0 keeps it)
     epochs: int = 0
-    #: local torchvision ImageNet weights for the backbone (no download ever)
+    #: local torchvision ImageNet weights for a ResNet backbone (no download ever); empty keeps
+    #: the profile's (``imagenet``: the packaged EfficientNet-Lite0 weights of ``quick``)
     pretrained_path: str = ""
     #: central share of each frame the network sees, for a camera that frames the workspace
     #: (0 keeps the profile's whole frame)

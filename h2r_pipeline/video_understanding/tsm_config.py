@@ -3,8 +3,8 @@
 Defaults are the TSM reference recipe (SGD, lr 0.01 per 64 clips scaled linearly, weight decay
 1e-4, dropout 0.5, gradient clip 20, step or cosine schedule). The named run sizes (``smoke``,
 ``quick``, ``paper``) live in :data:`h2r_pipeline.settings.TSM_PROFILES`; the ``quick`` CPU
-profile trains from scratch and deviates where measurements said so (AdamW, bf16 autocast,
-lighter augmentation, the gray_diff input).
+profile fine-tunes ImageNet EfficientNet-Lite0 and deviates where measurements said so (AdamW,
+coarse-to-fine epochs, lighter augmentation, the rgb_diff input).
 """
 
 from __future__ import annotations
@@ -28,7 +28,8 @@ class TrainConfig:
     tests, ``quick`` for a CPU demo, ``paper`` for the paper's settings on a GPU).
     """
 
-    #: torchvision ResNet depth (Table 3 compares resnet34/50/101)
+    #: torchvision ResNet depth (Table 3 compares resnet34/50/101), or ``efficientnet_lite0``
+    #: (temporal shift in its inverted-residual blocks)
     backbone: str = "resnet50"
     #: frames per clip T (the paper samples 8)
     n_segments: int = 8
@@ -42,7 +43,8 @@ class TrainConfig:
     shift_every_other_in_layer3: bool = False
     #: dropout before the classifier
     dropout: float = 0.5
-    #: local torchvision ImageNet state dict; None trains from scratch
+    #: local torchvision ImageNet state dict, or ``imagenet`` for EfficientNet-Lite0's packaged
+    #: weights; None trains from scratch
     pretrained_path: str | None = None
     #: zero-initialise the last BN of each residual branch (helps training from scratch)
     zero_init_residual: bool = False

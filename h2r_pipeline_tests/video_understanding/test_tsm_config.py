@@ -12,7 +12,8 @@ from h2r_pipeline.video_understanding.tsm_config import TrainConfig
 
 def test_profiles_follow_the_issue_and_scale_lr_with_the_batch():
     quick = TrainConfig.profile("quick")
-    assert (quick.backbone, quick.size, quick.n_segments) == ("resnet18", 112, 8)
+    assert (quick.backbone, quick.size, quick.n_segments) == ("efficientnet_lite0", 112, 8)
+    assert (quick.pretrained_path, quick.modality) == ("imagenet", "rgb_diff")
     paper = TrainConfig.profile("paper")
     assert (paper.backbone, paper.size, paper.n_segments) == ("resnet50", 224, 8)
     assert paper.lr == pytest.approx(0.01) and paper.lr_steps == (20, 40) and paper.epochs == 50
@@ -28,7 +29,7 @@ def test_profiles_follow_the_issue_and_scale_lr_with_the_batch():
 
 
 def test_an_epochs_override_keeps_the_profiles_share_of_coarse_epochs():
-    assert TrainConfig.profile("quick").coarse_epochs == 4
+    assert TrainConfig.profile("quick").coarse_epochs == 3
     assert TrainConfig.profile("quick", epochs=2).coarse_epochs == 1  # the demo's short run
     assert TrainConfig.profile("quick", epochs=1).coarse_epochs == 0
     assert TrainConfig.profile("quick", epochs=28).coarse_epochs == 8
