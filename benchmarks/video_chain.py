@@ -340,8 +340,8 @@ def long_video_report(source: Path, minutes: float, fps: float, target_fps: floa
     from h2r_pipeline.defs.object_backends import resolve_backend
 
     backend = resolve_backend(detector or HOIParams().backend)
-    print(f"(chain: F~ held as JPEG, {backend} HOI, committed namer, TSM ResNet-18 112 px x 8 "
-          "with random weights, fused command. 'at start': peak RSS once imports and models "
+    print(f"(chain: F~ held as JPEG, {backend} HOI, committed namer, TSM of the quick profile 112 px x 8 "
+          "with an untrained head, fused command. 'at start': peak RSS once imports and models "
           "are loaded, before the video is opened)")
 
 
@@ -407,7 +407,7 @@ def short_video_report(paths: list[Path], args: argparse.Namespace) -> None:
     print(f"{len(videos)} videos, {frames} frames, {video_s:.1f} s of video ({', '.join(sizes)}); "
           f"median of {args.repeat} alternating repetitions; cv2 threads {cv2.getNumThreads()}"
           + ("" if models is None else f"; torch threads {args.torch_threads or 'profile'}; "
-             f"TSM ({models.tsm_config.modality} input) with random weights (timing only)"))
+             f"TSM ({models.tsm_config.modality} input), untrained head (timing only)"))
     base = statistics.median(times[stages[0].name])
     print(f"{'stage':<32}{'seconds':>9}{'x decode':>10}{'x real time':>13}{'frames/s':>10}"
           f"{'step s':>9}")
