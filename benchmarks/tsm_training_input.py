@@ -4,10 +4,11 @@ Measured side by side in one run, so machine load hits every variant alike:
 
 1. Reading one training clip (8 segments, 112 px, training augmentation) from 8 fps JPEG frames:
    decoded on every read, or served by the :class:`FrameCache` from the second epoch on; for the
-   ``gray_diff`` input (the quick profile, which keeps one luma channel) and for ``rgb``.
-2. One training step of the quick network (ResNet-18 TSM, batch 8, AdamW, bf16 autocast where
-   the CPU has native bf16): at the
-   full shape (8 frames of 112 px) and at the coarse shape of the first epochs (4 frames of 80 px).
+   quick profile's ``rgb_diff`` input, for ``gray_diff`` (which keeps one luma channel) and for
+   ``rgb``.
+2. One training step of the quick network (the profile's TSM, EfficientNet-Lite0; batch 8, AdamW,
+   bf16 autocast where the CPU has native bf16): at the full shape (8 frames of 112 px) and at
+   the coarse shape of the first epochs (4 frames of 80 px).
 
 Without ``--frames`` the clips are written first: 22 JPEG frames of 160 x 120 each, like a
 3-second demonstration at 8 fps. Run:
@@ -27,7 +28,12 @@ import cv2
 import numpy as np
 import torch
 
-from h2r_pipeline.video_understanding.clip_dataset import ClipDataset, FrameCache
+from h2r_pipeline.video_understanding.clip_dataset import (
+    MODALITIES,
+    MODALITY_CHANNELS,
+    ClipDataset,
+    FrameCache,
+)
 from h2r_pipeline.video_understanding.clip_records import ClipRecord
 from h2r_pipeline.video_understanding.tsm import set_segments
 from h2r_pipeline.video_understanding.tsm_config import TrainConfig, autocast, build_model
@@ -81,7 +87,8 @@ def step_seconds(shape: tuple[int, int], rounds: int) -> float:
     model = build_model(cfg).to(memory_format=torch.channels_last)
     set_segments(model, shape[0])
     opt = make_optimiser(model, cfg)
-    x = torch.randn(cfg.batch_size * shape[0], 3, shape[1], shape[1]).contiguous(
+    x = torch.randn(cfg.batch_size * shape[0], MODALITY_CHANNELS[cfg.modality], shape[1],
+                    shape[1]).contiguous(
         memory_format=torch.channels_last)
     y = torch.randint(0, 10, (cfg.batch_size,))
 
@@ -118,24 +125,24 @@ def main() -> None:
         steps: dict[tuple[int, int], list[float]] = {}
         full, coarse = (cfg.n_segments, cfg.size), cfg.coarse_shape
         for _ in range(args.rounds):
-            for modality in ("gray_diff", "rgb"):
+            for modality in MODALITIES:
                 for cached in (False, True):
                     reads.setdefault((modality, cached), []).append(
                         read_seconds(records, modality, cached))
             for shape in (full, coarse):
                 steps.setdefault(shape, []).append(step_seconds(shape, 5))
     med = {k: statistics.median(v) for k, v in reads.items()}
-    for modality in ("gray_diff", "rgb"):
+    for modality in MODALITIES:
         plain, cached = med[(modality, False)], med[(modality, True)]
         print(f"read a training clip, {modality:9s}: decoded {plain * 1e3:5.1f} ms, cached "
               f"{cached * 1e3:5.1f} ms, ratio {cached / plain:.2f}")
     s_full, s_coarse = statistics.median(steps[full]), statistics.median(steps[coarse])
     print(f"training step, batch {cfg.batch_size}: {full[0]} x {full[1]} px {s_full * 1e3:.0f} ms, "
           f"{coarse[0]} x {coarse[1]} px {s_coarse * 1e3:.0f} ms, ratio {s_coarse / s_full:.2f}")
-    clip = med[("gray_diff", True)]
+    clip = med[(cfg.modality, True)]
     share = cfg.batch_size * clip / (cfg.batch_size * clip + s_full)
-    print(f"cached gray_diff reading is {share:.0%} of a full-shape step "
-          f"(decoded: {cfg.batch_size * med[('gray_diff', False)] / s_full:.0%} of the step time)")
+    print(f"cached {cfg.modality} reading is {share:.0%} of a full-shape step (decoded: "
+          f"{cfg.batch_size * med[(cfg.modality, False)] / s_full:.0%} of the step time)")
     print(f"load average after: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 
