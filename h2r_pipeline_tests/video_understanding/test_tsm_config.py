@@ -73,3 +73,19 @@ def test_bf16_autocast_runs_only_where_the_hardware_computes_bf16(monkeypatch):
         with tsm_config.autocast(paper, cpu):
             assert net(x).dtype == torch.float32
     assert not tsm_config.native_bf16(torch.device("meta"))
+
+
+def test_the_quick_profile_builds_its_lite0_tsm_for_the_rgb_diff_input():
+    import torch
+
+    from h2r_pipeline.video_understanding.clip_dataset import MODALITY_CHANNELS
+    from h2r_pipeline.video_understanding.tsm_config import build_model
+
+    cfg = TrainConfig.profile("quick")
+    model = build_model(cfg).eval()
+    assert (model.backbone, model.shift) == ("efficientnet_lite0", True)
+    x = torch.zeros(2 * cfg.n_segments, MODALITY_CHANNELS[cfg.modality], 64, 64)
+    with torch.no_grad():
+        assert model(x).shape == (2, len(cfg.class_names))
+    with pytest.raises(RuntimeError):  # a 3-channel clip does not fit the widened stem
+        model(torch.zeros(cfg.n_segments, 3, 64, 64))
