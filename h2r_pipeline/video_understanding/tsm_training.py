@@ -479,10 +479,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     overrides = _parse_overrides(args.set)
     config = TrainConfig.profile(args.profile, **overrides)
     t0 = time.perf_counter()
+    if len({Path(b).name for b in args.batch}) != len(args.batch):  # their frames would mix
+        raise SystemExit(f"--batch: two folders share a name ({', '.join(args.batch)})")
     per_batch = {Path(b).name: records_from_batch(b, Path(args.frames) / Path(b).name)
                  for b in args.batch}
-    if len(per_batch) != len(args.batch):
-        raise SystemExit(f"--batch: two folders share a name ({', '.join(args.batch)})")
     records = [r for recs in per_batch.values() for r in recs]
     train, val = holdout_split([r for r in records if r.split == "train"], args.val_fraction)
     sets = {"synthetic standard test": [r for r in records if r.split == "test"]}

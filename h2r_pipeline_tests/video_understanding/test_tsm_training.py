@@ -145,3 +145,12 @@ def test_the_command_line_trains_on_several_batches_and_measures_each(tmp_path, 
         "second": {"seeds": [202], "splits": ["train"]}}}
     model, meta = load_tsm(out, device="cpu")
     assert meta["config"].n_segments == 4 and manifest["sha256"] and manifest["file"] == "model.pt"
+
+
+def test_the_command_line_refuses_two_batches_of_one_name_before_extracting_frames(tmp_path):
+    from h2r_pipeline.video_understanding.tsm_training import main
+
+    with pytest.raises(SystemExit, match="share a name"):
+        main(["--batch", str(tmp_path / "a" / "std400"), str(tmp_path / "b" / "std400"),
+              "--frames", str(tmp_path / "frames"), "--out", str(tmp_path / "run")])
+    assert not (tmp_path / "frames").exists()
