@@ -12,6 +12,9 @@ from h2r_pipeline.console import print_frame, progress_bar
 from h2r_pipeline.settings import DataPaths, data_root
 
 SAMPLE_BATCH = "sample"
+#: ``h2r query --timeout``'s default (``storage.catalog.DEFAULT_QUERY_TIMEOUT_S``, kept here so
+#: that ``h2r --help`` imports no DuckDB)
+DEFAULT_QUERY_TIMEOUT_S = 300.0
 
 #: The summary ``h2r demo`` prints; each entry is (title, SQL). Views that do not exist yet
 #: (an asset not materialised) are skipped.
@@ -99,12 +102,17 @@ def cmd_query(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     cat = Catalog(paths.duckdb, paths.warehouse)
+    timeout = args.timeout if args.timeout > 0 else None
     try:
-        df = cat.query(args.sql)
+        results = cat.query_all(args.sql, timeout_s=timeout)
     except Exception as exc:  # duckdb raises many error types; show the message, not a trace
         print(f"query failed: {exc}", file=sys.stderr)
         return 1
-    print_frame(df, args.format)
+    for i, (statement, df) in enumerate(results, start=1):
+        if len(results) > 1:  # several statements: each result, headed by its statement
+            print(("" if i == 1 else "\n") + f"-- [{i}/{len(results)}] "
+                  + " ".join(statement.split()))
+        print_frame(df, args.format)
     return 0
 
 
@@ -295,9 +303,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--fps", type=int, default=30)
     s.set_defaults(func=cmd_synth)
 
-    q = sub.add_parser("query", help="read-only SQL against data/h2r.duckdb")
+    q = sub.add_parser("query", help="read-only SQL against the warehouse's views and lineage "
+                       "(each statement's result is printed)")
     q.add_argument("sql")
-    q.add_argument("--format", choices=["table", "csv"], default="table")
+    q.add_argument("--format", choices=["table", "csv"], default="table",
+                   help="csv cells starting with = + - @ get a leading ' (spreadsheet-safe)")
+    q.add_argument("--timeout", type=float, default=DEFAULT_QUERY_TIMEOUT_S,
+                   help="seconds before the query is interrupted (0: no limit; default "
+                   f"{DEFAULT_QUERY_TIMEOUT_S:g})")
     q.set_defaults(func=cmd_query)
 
     d = sub.add_parser("demo", help="generate the sample batch if missing and run the chain")

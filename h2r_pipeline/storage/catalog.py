@@ -4,6 +4,11 @@ Tabular truth lives in Parquet (one file per asset partition); DuckDB only holds
 ``lineage`` table. DuckDB allows one writing process per file, so every connection here is short
 and taken under a file lock (``h2r.duckdb.lock``): concurrent runs on different batches queue for
 a few milliseconds instead of failing with a lock error.
+
+Queries (``h2r query``, the demo's summary) never hold that lock while they run: they copy the
+lineage rows out in one short locked read, then run in an in-memory sandbox whose views are
+Arrow datasets over the Parquet files and which has no file-system access at all
+(``Catalog.reader``).
 """
 
 from __future__ import annotations
@@ -11,7 +16,9 @@ from __future__ import annotations
 import json
 import os
 import re
+import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -36,8 +43,90 @@ QUERY_CONFIG = {
 }
 
 
+#: settings of the sandbox a query runs in (``Catalog.reader``): no file access at all (the
+#: views are Arrow datasets that PyArrow reads), no spilling to a temporary directory
+SANDBOX_CONFIG = {
+    **QUERY_CONFIG,
+    "enable_external_access": False,
+    "temp_directory": "",
+}
+#: what ``h2r query`` allows a query by default before interrupting it
+DEFAULT_QUERY_TIMEOUT_S = 300.0
+
+_EXPLAIN_PREFIX = re.compile(r"^\s*EXPLAIN\s+(?:ANALY[SZ]E\s+)?(?:\([^()]*\)\s*)?",
+                             re.IGNORECASE)
+
+
 class ReadOnlyQueryError(ValueError):
     """A statement ``h2r query`` refuses because it could change or read outside the warehouse."""
+
+
+class QueryTimeout(ReadOnlyQueryError):
+    """A query interrupted because it ran past its timeout."""
+
+
+def read_statements(sql: str) -> list[str]:
+    """The statements of ``sql``, each a read (``SELECT``, ``PIVOT``, or ``EXPLAIN [ANALYZE]``
+    of one of those); anything else refuses the whole text before any of it runs.
+
+    The sandbox (``Catalog.reader``) would stop a write anyway; this check gives the refusal a
+    clear message. ``EXPLAIN ANALYZE`` runs the statement it explains, so that statement must
+    itself be a read.
+    """
+    statements = duckdb.extract_statements(sql)
+    if not statements:
+        raise ReadOnlyQueryError("no statement given")
+    refused = set()
+    for st in statements:
+        if st.type not in READ_STATEMENTS:
+            refused.add(st.type.name)
+        elif st.type == duckdb.StatementType.EXPLAIN:
+            inner = _EXPLAIN_PREFIX.sub("", st.query, count=1)
+            try:
+                inner_types = [s.type for s in duckdb.extract_statements(inner)]
+            except duckdb.Error:
+                inner_types = []
+            if (inner == st.query or len(inner_types) != 1
+                    or inner_types[0] == duckdb.StatementType.EXPLAIN
+                    or inner_types[0] not in READ_STATEMENTS):
+                refused.add("EXPLAIN of " + (inner_types[0].name if len(inner_types) == 1
+                                             else "a statement that is not a SELECT"))
+    if refused:
+        raise ReadOnlyQueryError(
+            f"{', '.join(sorted(refused))} statements are refused: the query path is read-only "
+            "(SELECT, PIVOT, and EXPLAIN [ANALYZE] of those only)")
+    return [st.query.strip().rstrip(";").strip() for st in statements]
+
+
+def _run_with_timeout(con: duckdb.DuckDBPyConnection, sql: str, left_s: float | None,
+                      timeout_s: float | None) -> pd.DataFrame:
+    """``con.execute(sql).fetch_df()``, interrupted once ``left_s`` seconds have passed."""
+    if left_s is None:
+        return con.execute(sql).fetch_df()
+    if left_s <= 0:
+        raise QueryTimeout(f"query interrupted: the timeout of {timeout_s:g} s ran out before "
+                           "this statement started")
+    timer = threading.Timer(left_s, con.interrupt)
+    timer.daemon = True
+    timer.start()
+    try:
+        return con.execute(sql).fetch_df()
+    except duckdb.InterruptException as exc:
+        raise QueryTimeout(f"query interrupted after its timeout of {timeout_s:g} s "
+                           "(h2r query --timeout SECONDS allows more)") from exc
+    finally:
+        timer.cancel()
+
+
+def _dataset(files: Sequence[Path]):
+    """One Arrow dataset over an asset's Parquet files, columns united by name (as DuckDB's
+    ``union_by_name``): a column a file lacks reads as null."""
+    import pyarrow as pa
+    import pyarrow.dataset as ds
+    import pyarrow.parquet as pq
+
+    schema = pa.unify_schemas([pq.read_schema(f) for f in files], promote_options="permissive")
+    return ds.dataset([str(f) for f in files], schema=schema, format="parquet")
 
 
 LINEAGE_DDL = """
@@ -200,70 +289,95 @@ class Catalog:
             for asset in refresh:
                 self.refresh_view(asset, con)
 
-    def query(self, sql: str) -> pd.DataFrame:
-        """Run read-only SQL (``SELECT``, ``EXPLAIN``, ``PIVOT``) and return a frame.
+    def query(self, sql: str, timeout_s: float | None = None) -> pd.DataFrame:
+        """Run one read-only statement (``SELECT``, ``EXPLAIN`` of one, ``PIVOT``) and return a
+        frame; more than one statement is refused (:meth:`query_all` runs each).
 
-        Nothing is written, and nothing outside the warehouse is read: only read statements are
-        accepted; the database file is opened read-only; every asset's view is a temporary view
-        over the Parquet files on disk now (journalled lineage rows included), and then the
-        connection loses file-system access except to exactly those files
-        (``enable_external_access=false`` with ``allowed_paths``), cannot install or load
-        extensions, and its configuration is locked so the query cannot undo any of it.
+        The statement runs in a sandbox (:meth:`reader`) that can neither write nor read a file,
+        and without holding the catalog's lock, so writers never wait for it. ``timeout_s``
+        interrupts it (:class:`QueryTimeout`).
         """
-        statements = duckdb.extract_statements(sql)
-        refused = sorted({s.type.name for s in statements if s.type not in READ_STATEMENTS})
-        if refused:
-            raise ReadOnlyQueryError(
-                f"{', '.join(refused)} statements are refused: the query path is read-only "
-                "(SELECT, EXPLAIN and PIVOT only)")
+        statements = read_statements(sql)
+        if len(statements) > 1:
+            raise ReadOnlyQueryError(f"{len(statements)} statements given; Catalog.query runs "
+                                     "one (query_all runs each)")
+        return self.query_all(sql, timeout_s)[0][1]
+
+    def query_all(self, sql: str, timeout_s: float | None = None
+                  ) -> list[tuple[str, pd.DataFrame]]:
+        """Run each read-only statement of ``sql`` in order: ``[(statement, frame), ...]``.
+
+        Every statement is checked before the first runs (see :func:`read_statements`);
+        ``timeout_s`` bounds them all together.
+        """
+        statements = read_statements(sql)
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        out = []
+        with self.reader() as con:
+            for text in statements:
+                left = None if deadline is None else deadline - time.monotonic()
+                out.append((text, _run_with_timeout(con, text, left, timeout_s)))
+        return out
+
+    @contextmanager
+    def reader(self) -> Iterator[duckdb.DuckDBPyConnection]:
+        """A sandboxed in-memory connection over a snapshot of the warehouse, lock-free.
+
+        The lineage table (with journalled rows) is copied out of ``h2r.duckdb`` under the lock,
+        in one short read; then the lock is released, and the query runs while writers go on.
+        Each asset's view is an Arrow dataset over its Parquet files (read by PyArrow, so DuckDB
+        itself needs no file access): the connection is in memory, has
+        ``enable_external_access=false`` with no allowed path, no temporary directory (nothing
+        spills to disk), cannot install or load extensions, and its configuration is locked.
+        It can neither read nor write a file, whatever the statement; what a statement creates
+        lives in memory and is gone with the connection.
+        """
+        lineage = self._lineage_snapshot()
+        datasets = {name: _dataset(found) for name in self._asset_folders()
+                    if (found := parquet_files(self.warehouse / name))}
+        con = duckdb.connect(":memory:", config=SANDBOX_CONFIG)
+        try:
+            con.execute("SET lock_configuration = true")
+            for name, data in datasets.items():
+                con.register(name, data)
+            if lineage is not None:
+                con.register("lineage", lineage)
+            yield con
+        finally:
+            con.close()
+
+    def _lineage_snapshot(self):
+        """The lineage table and the journalled rows as one Arrow table (None when neither
+        exists), read under the lock from a read-only connection that is closed at once."""
         with self.lock:
-            con = self._query_connection()
+            rows = self._pending_records()
+            if self.db_path.exists():
+                con = duckdb.connect(str(self.db_path), read_only=True, config=QUERY_CONFIG)
+            else:
+                con = duckdb.connect(":memory:", config=QUERY_CONFIG)
             try:
-                return con.execute(sql).fetch_df()
+                has_table = con.execute(
+                    "SELECT count(*) FROM information_schema.tables WHERE table_name = "
+                    "'lineage' AND table_schema = 'main' AND table_catalog = current_database()"
+                ).fetchone()[0]
+                if not has_table and not rows:
+                    return None
+                con.execute(LINEAGE_DDL.replace("CREATE TABLE IF NOT EXISTS lineage",
+                                                "CREATE TEMP TABLE pending_lineage"))
+                self._insert(con, rows, table="pending_lineage")
+                db = con.execute("SELECT current_database()").fetchone()[0]
+                stored = f'SELECT * FROM "{db}".main.lineage UNION ALL ' if has_table else ""
+                result = con.execute(f"{stored}SELECT * FROM pending_lineage")
+                with warnings.catch_warnings():  # "an extra copy": a small table, read once
+                    warnings.simplefilter("ignore", UserWarning)
+                    return result.to_arrow_table()
             finally:
                 con.close()
-
-    def _query_connection(self) -> duckdb.DuckDBPyConnection:
-        """A read-only, sandboxed connection with a temporary view per asset (see ``query``)."""
-        files = {name: parquet_files(self.warehouse / name) for name in self._asset_folders()}
-        files = {name: found for name, found in files.items() if found}
-        if self.db_path.exists():
-            con = duckdb.connect(str(self.db_path), read_only=True, config=QUERY_CONFIG)
-        else:
-            con = duckdb.connect(":memory:", config=QUERY_CONFIG)
-        try:
-            allowed = [str(p) for found in files.values() for p in found]
-            con.execute(f"SET allowed_paths = [{_sql_strings(allowed)}]")
-            con.execute("SET enable_external_access = false")
-            con.execute("SET lock_configuration = true")
-            for name, found in files.items():
-                con.execute(f'CREATE TEMP VIEW "{name}" AS SELECT * FROM '
-                            f"read_parquet([{_sql_strings(found)}], union_by_name = true)")
-            self._pending_lineage_view(con)
-        except BaseException:
-            con.close()
-            raise
-        return con
 
     def _asset_folders(self) -> list[str]:
         if not self.warehouse.is_dir():
             return []
         return sorted(p.name for p in self.warehouse.iterdir() if p.is_dir() and _IDENT.match(p.name))
-
-    def _pending_lineage_view(self, con: duckdb.DuckDBPyConnection) -> None:
-        """Make journalled lineage rows visible as part of ``lineage`` without writing them."""
-        rows = self._pending_records()
-        if not rows:
-            return
-        has_table = con.execute(
-            "SELECT count(*) FROM information_schema.tables WHERE table_name = 'lineage' "
-            "AND table_schema = 'main' AND table_catalog = current_database()").fetchone()[0]
-        con.execute(LINEAGE_DDL.replace("CREATE TABLE IF NOT EXISTS lineage",
-                                        "CREATE TEMP TABLE pending_lineage"))
-        self._insert(con, rows, table="pending_lineage")
-        db = con.execute("SELECT current_database()").fetchone()[0]
-        stored = (f'SELECT * FROM "{db}".main.lineage UNION ALL ' if has_table else "")
-        con.execute(f"CREATE TEMP VIEW lineage AS {stored}SELECT * FROM pending_lineage")
 
     def tables(self) -> list[str]:
         with self.connect(read_only=True) as con:
