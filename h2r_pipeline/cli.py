@@ -222,7 +222,9 @@ def _check_batch(paths: DataPaths, name: str) -> str | None:
     if not paths.batch_dir(name).is_dir():
         return (f"{paths.batch_dir(name)} does not exist: copy the batch's videos into that "
                 "folder first")
-    return None
+    from h2r_pipeline.ingest import batch_folder_problem
+
+    return batch_folder_problem(paths.batch_dir(name), paths.root)
 
 
 def cmd_batch(args: argparse.Namespace) -> int:

@@ -9,12 +9,15 @@ ground truth of the accepted videos that have any (``annotations``, read only by
 One bad video never stops the rest.
 
 File-name rule (``check_filename``): a plain name in the batch folder, at most 255 characters,
-made of ASCII letters, digits, ``.``, ``_``, ``-`` and inner spaces, not starting with a dot,
-without ``..``, and ending in one of ``VIDEO_EXTENSIONS`` (any case). Names travel into artifact
+made of ASCII letters, digits, ``.``, ``_``, ``-`` and inner spaces, not starting with a dot
+or ``-`` (an option to a shell, refused as batch names with it are), without ``..``, and ending in one of ``VIDEO_EXTENSIONS`` (any case). Names travel into artifact
 paths, shells and URLs, so anything else is refused rather than guessed at. Files in the folder
 whose suffix marks them as documentation or metadata (``SIDECAR_SUFFIXES``), the ``READY``
-marker and sub-folders are ignored; every other file is a video of the batch or reported. A symbolic link is followed
-only when it points at a file inside the batch folder.
+marker and sub-folders are ignored; every other entry is a video of the batch or reported: a
+dangling or looping link is ``broken_link``, a FIFO, socket, device or a folder named like a
+video is ``not_a_regular_file`` (never opened). A symbolic link is followed only when it points
+at a file inside the batch folder, and a batch folder that is a link to a place outside the data
+root is refused (``batch_folder_problem``).
 
 A video without an annotation row (or in a folder without ``annotations.csv``) is accepted
 unlabelled, with its file name's stem as ``video_id`` (spaces become ``_``) and split ``test``.
@@ -23,11 +26,16 @@ unlabelled, with its file name's stem as ``video_id`` (spaces become ``_``) and 
 ``command``, ``split`` and ``seed`` are optional, other columns are ignored. A column named
 twice refuses the file. Checks run per row, in file order, and the first failing one names the
 rejection: field content (NUL bytes, over ``MAX_FIELD_CHARS``), video id, file name, split,
-labels, duplicate id, duplicate file, file presence, link target, then ``probe_video``. Labels
+duplicate id, duplicate file, file presence, link target, then ``probe_video``. Labels
 are open-vocabulary (``vocabulary.parse_command``): ``put can onto tray`` is accepted verbatim;
 an object or target column may give the command's phrase or its last word (``block`` for
 ``wooden block``); an empty column defers to the command, and a command left empty is rendered
 from the action, object and target columns when they suffice.
+
+A label never rejects a video (``check_labels``): a command as people write it, outside the
+grammar (``move wooden block``, ``put marker next to watch``), is kept as free text for BLEU and
+the UI, parsed as far as the grammar allows, and the row's ``label_note`` says what could not be
+used (codes in ``LABEL_NOTES``); the video is accepted and runs through inference like any other.
 """
 
 from __future__ import annotations
@@ -62,7 +70,8 @@ ACCEPTED_COLUMNS: tuple[str, ...] = (
     "video_id", "file", "path", "sha256", "codec", "fps", "frame_count", "width", "height",
     "duration_s", "split", "size_bytes",
 )
-ANNOTATION_COLUMNS: tuple[str, ...] = ("video_id", *LABEL_COLUMNS, "split", "seed")
+#: ``label_note``: why some label of the row could not be used as given (empty when all could)
+ANNOTATION_COLUMNS: tuple[str, ...] = ("video_id", *LABEL_COLUMNS, "split", "seed", "label_note")
 REJECTED_COLUMNS: tuple[str, ...] = ("file", "video_id", "reason", "detail")
 #: files in a batch folder that are not videos and are not reported (notes, manifests)
 SIDECAR_SUFFIXES: tuple[str, ...] = (".csv", ".json", ".md", ".txt", ".yaml", ".yml", ".parquet")
@@ -89,20 +98,34 @@ REJECTION_REASONS: dict[str, str] = {
     "duplicate_annotation_columns": f"{ANNOTATIONS_FILE} names a column twice (which one "
     "holds the labels is unknowable), so the file is refused",
     "bad_annotation": "an annotation row with an unsafe video_id, a NUL byte or an over-long "
-    "field, or labels that disagree with each other",
+    "field",
     "bad_filename": "a file name that is not a plain, safe video file name (see ingest docs)",
-    "unknown_action": "the action column is not one of the vocabulary's action classes",
-    "unknown_action_word": "the command starts with a word that starts no command template",
-    "bad_command": "the command has a known action word but not the form of its template, or "
-    "an object phrase that is not 1-3 plain words",
     "unknown_split": f"the split is not one of {', '.join(SPLITS)} (or empty)",
     "link_outside_batch": "a symbolic link to a file outside the batch folder",
+    "broken_link": "a symbolic link whose target does not exist, or a link that loops",
+    "not_a_regular_file": "a FIFO (named pipe), socket, device or folder where a video file "
+    "was expected (a folder is reported only when named like a video)",
     "duplicate_video_id": "a video_id already used by an earlier annotation row or video",
     "duplicate_file": "a file already claimed by an earlier annotation row",
 }
 
+#: What a label problem is called in ``annotations.label_note``. None rejects the video: the
+#: labels that can be used are kept (a command outside the grammar as free text).
+LABEL_NOTES: dict[str, str] = {
+    "unknown_action": "the action column is not one of the vocabulary's action classes; "
+    "left empty",
+    "unknown_action_word": "the command starts with a word that starts no command form; kept "
+    "as free text",
+    "bad_command": "the command has a known action word but not its form, or a phrase that is "
+    "not 1-3 plain words; kept as free text, its action taken from the first word when that "
+    "word has one form",
+    "bad_phrase": "an object or target column that is not 1-3 plain words; left empty",
+    "bad_annotation": "labels that disagree with each other; the command's are kept, a "
+    "disagreeing action column leaves the action empty",
+}
+
 _NAME_CHARS = re.compile(r"^[A-Za-z0-9._\- ]+$")
-_VIDEO_ID = re.compile(r"^[A-Za-z0-9_\-][A-Za-z0-9._\-]*$")
+_VIDEO_ID = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._\-]*$")
 
 
 @dataclass(frozen=True)
@@ -127,6 +150,9 @@ def check_filename(name: str) -> str | None:
         return "contains '..'"
     if name.startswith("."):
         return "starts with a dot (hidden file)"
+    if name.startswith("-"):
+        return ("starts with '-' (a shell would take it for an option, so batch names and "
+                "video ids may not either); rename it")
     if len(name) > 255:
         return "longer than 255 characters"
     if not _NAME_CHARS.match(name):
@@ -148,7 +174,7 @@ def check_video_id(video_id: str) -> str | None:
     """Why ``video_id`` is unsafe, or None."""
     if not _VIDEO_ID.match(video_id) or ".." in video_id or len(video_id) > 128:
         return (f"video_id {video_id!r} must be 1-128 characters of A-Z a-z 0-9 . _ - not "
-                "starting with a dot")
+                "starting with a dot or '-'")
     return None
 
 
@@ -161,37 +187,62 @@ def _phrase_matches(column: str, phrase: str | None) -> bool:
     return column.lower() in (phrase, phrase.split()[-1])
 
 
-def check_labels(row: dict[str, str]) -> tuple[str, str] | dict[str, str]:
+def check_labels(row: dict[str, str]) -> tuple[dict[str, str], str]:
     """The row's labels completed from each other (``action``, ``object``, ``target``,
-    ``command``; empty where unknown), or (reason, detail) when they cannot be ground truth."""
+    ``command``; empty where unknown) and a note, empty when every label could be used.
+
+    A label never removes its video (module rule): a command outside the grammar
+    (``move wooden block``, ``put marker next to watch``) is kept as free text, which BLEU
+    scores and the UI shows, with the action taken from its first word when that word has
+    one action class (``move``); an unknown action or a column that disagrees with the command
+    is left empty; each such case is named in the note (``LABEL_NOTES`` codes first).
+    """
     action, obj, target, command = (row.get(c, "") for c in LABEL_COLUMNS)
+    obj, target = obj.lower(), target.lower()
+    notes: list[str] = []
     if action and action not in vocabulary.ACTIONS:
-        return "unknown_action", (f"action {action!r} is not one of "
-                                  f"{', '.join(vocabulary.ACTION_NAMES)}")
+        notes.append(f"unknown_action: action {action!r} is not one of "
+                     f"{', '.join(vocabulary.ACTION_NAMES)}; left empty")
+        action = ""
     for name, phrase in (("object", obj), ("target", target)):
-        why = phrase and vocabulary.phrase_problem(phrase.lower())
+        why = phrase and vocabulary.phrase_problem(phrase)
         if why:
-            return "bad_annotation", f"{name} column: {why}"
+            notes.append(f"bad_phrase: {name} column: {why}; left empty")
+            obj, target = (("", target) if name == "object" else (obj, ""))
     if not command:
         if action and obj and (bool(target) == vocabulary.ACTIONS[action].needs_target):
-            command = vocabulary.render_command(action, obj.lower(), target.lower() or None,
-                                                max_words=None)
-        return {"action": action, "object": obj.lower(), "target": target.lower(),
-                "command": command}
+            command = vocabulary.render_command(action, obj, target or None, max_words=None)
+        return ({"action": action, "object": obj, "target": target, "command": command},
+                "; ".join(notes))
+    command = " ".join(command.lower().split())
     try:
         parsed = vocabulary.parse_command(command)
     except vocabulary.CommandError as exc:
-        return ("unknown_action_word" if exc.kind == "unknown_action_word" else "bad_command",
-                str(exc))
+        kind = "unknown_action_word" if exc.kind == "unknown_action_word" else "bad_command"
+        templates = vocabulary.ACTION_WORDS.get(command.split()[0], [])
+        word_action = next((a.name for a in vocabulary.ACTIONS.values()
+                            if len(templates) == 1 and a.template == templates[0]), "")
+        if action and word_action and action != word_action:
+            notes.append(f"bad_annotation: the action column says {action!r}, the command's "
+                         f"first word {word_action!r}; action left empty")
+            action = ""
+        notes.append(f"{kind}: {exc}; kept as free text (scored by BLEU, not parsed)"
+                     + (f", action {action or word_action!r} from its first word"
+                        if (action or word_action) and not row.get("action") else ""))
+        return ({"action": action or word_action, "object": obj, "target": target,
+                 "command": command}, "; ".join(notes))
     if action and parsed.action != action:
-        return "bad_annotation", (f"command {command!r} is a {parsed.action!r} command, the "
-                                  f"action column says {action!r}")
+        notes.append(f"bad_annotation: command {command!r} is a {parsed.action!r} command, the "
+                     f"action column says {action!r}; action left empty")
     if not _phrase_matches(obj, parsed.object):
-        return "bad_annotation", f"object {obj!r} disagrees with command {command!r}"
+        notes.append(f"bad_annotation: object {obj!r} disagrees with command {command!r}; the "
+                     "command's object kept")
     if target and not _phrase_matches(target, parsed.target):
-        return "bad_annotation", f"target {target!r} disagrees with command {command!r}"
-    return {"action": parsed.action, "object": parsed.object, "target": parsed.target or "",
-            "command": " ".join(command.lower().split())}
+        notes.append(f"bad_annotation: target {target!r} disagrees with command {command!r}; "
+                     "the command's target kept")
+    agrees = not action or parsed.action == action
+    return ({"action": parsed.action if agrees else "", "object": parsed.object,
+             "target": parsed.target or "", "command": command}, "; ".join(notes))
 
 
 def check_annotation(row: dict[str, str]) -> tuple[str, str] | None:
@@ -255,15 +306,67 @@ def _read_annotations(path: Path) -> tuple[list[dict[str, str]] | None, Rejectio
 
 
 def _folder_files(batch_dir: Path) -> list[str]:
-    """Names of the files (or links to files) in the batch folder that may be videos."""
+    """Names of the entries in the batch folder that are videos or must be reported: files,
+    links (also dangling or looping ones), FIFOs and other special files, and folders named
+    like a video; sidecars, ``annotations.csv``, ``READY`` and other folders are left out."""
     names = []
     for entry in os.scandir(batch_dir):
-        if not entry.is_file() or entry.name in (ANNOTATIONS_FILE, READY_MARKER):
+        if entry.name in (ANNOTATIONS_FILE, READY_MARKER):
             continue
-        if os.path.splitext(entry.name)[1].lower() in SIDECAR_SUFFIXES:
+        ext = os.path.splitext(entry.name)[1].lower()
+        if ext in SIDECAR_SUFFIXES:
             continue
+        try:
+            is_dir = entry.is_dir()  # follows a link; a looping link raises ELOOP
+        except OSError:
+            is_dir = False
+        if is_dir and ext not in VIDEO_EXTENSIONS:
+            continue  # a sub-folder (of notes, say) is not part of the batch
         names.append(entry.name)
     return sorted(names)
+
+
+def entry_problem(path: Path) -> tuple[str, str] | None:
+    """(reason, detail) when ``path`` is no regular file a video can be read from (missing, a
+    dangling or looping link, a folder, a FIFO, socket or device), else None. Never opens it."""
+    import errno
+    import stat
+
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return "missing_file", f"{path} does not exist"
+    if stat.S_ISLNK(st.st_mode):
+        try:
+            st = os.stat(path)
+        except OSError as exc:
+            target = os.readlink(path)
+            if exc.errno == errno.ELOOP:
+                return "broken_link", (f"{path} is a symbolic link that loops ({target!r}); "
+                                       "replace it with the video")
+            return "broken_link", (f"{path} is a symbolic link to {target!r}, which does not "
+                                   "exist; replace it with the video")
+    if stat.S_ISREG(st.st_mode):
+        return None
+    kind = ("a folder" if stat.S_ISDIR(st.st_mode) else "a FIFO (named pipe)"
+            if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+            else "a device")
+    return "not_a_regular_file", f"{path} is {kind}, not a video file"
+
+
+def batch_folder_problem(batch_dir: Path, root: Path) -> str | None:
+    """Why the batch folder ``batch_dir`` may not be read, or None: it (or a folder above it)
+    is a symbolic link to a place outside the data root ``root``. Refused like a video link
+    that leaves its batch folder: the pipeline reads and records only what is under its root."""
+    try:
+        target = batch_dir.resolve(strict=True)
+    except (OSError, RuntimeError) as exc:  # dangling or looping
+        return f"{batch_dir} cannot be resolved ({exc})"
+    real_root = root.resolve()
+    if target != real_root and real_root not in target.parents:
+        return (f"{batch_dir} is a symbolic link to {target}, outside the data root {real_root}; "
+                "move or copy the videos into it instead")
+    return None
 
 
 def _outside_link(batch_dir: Path, file: str) -> str | None:
@@ -278,8 +381,10 @@ def _outside_link(batch_dir: Path, file: str) -> str | None:
 class _Admission:
     """The running state of one scan: what was claimed, accepted and rejected so far."""
 
-    def __init__(self, batch_dir: Path, limits: VideoLimits):
+    def __init__(self, batch_dir: Path, limits: VideoLimits,
+                 known_sha256: dict[str, str] | None = None):
         self.batch_dir, self.limits = batch_dir, limits
+        self.known_sha256 = known_sha256 or {}
         self.rejected: list[Rejection] = []
         self.accepted: list[dict[str, object]] = []
         self.labels: list[dict[str, object]] = []
@@ -292,8 +397,9 @@ class _Admission:
               labels: dict[str, str] | None = None, seed: str = "") -> None:
         """Probe one video and accept it (with its labels, if any) or reject it."""
         path = self.batch_dir / file
-        if not path.is_file():
-            return self.reject(file, video_id, "missing_file", f"{where}{path} does not exist")
+        problem = entry_problem(path)
+        if problem:
+            return self.reject(file, video_id, problem[0], where + problem[1])
         outside = _outside_link(self.batch_dir, file)
         if outside:
             return self.reject(file, video_id, "link_outside_batch",
@@ -309,28 +415,31 @@ class _Admission:
         self.ids.add(video_id)
         self.accepted.append({
             "video_id": video_id, "file": file, "path": str(path.resolve()),
-            "sha256": sha256_file(path), "codec": info.codec, "fps": info.fps,
+            "sha256": self.known_sha256.get(file) or sha256_file(path), "codec": info.codec, "fps": info.fps,
             "frame_count": info.frame_count, "width": info.width, "height": info.height,
             "duration_s": info.duration_s, "split": split, "size_bytes": path.stat().st_size,
         })
-        if labels and any(labels.values()):
-            self.labels.append({"video_id": video_id, **labels, "split": split, "seed": seed})
+        if labels and any(labels.get(c) for c in (*LABEL_COLUMNS, "label_note")):
+            self.labels.append({"label_note": "", **labels, "video_id": video_id,
+                                "split": split, "seed": seed})
 
 
-def scan_batch(batch_dir: Path | str, limits: VideoLimits = VideoLimits()
+def scan_batch(batch_dir: Path | str, limits: VideoLimits = VideoLimits(),
+               known_sha256: dict[str, str] | None = None
                ) -> tuple[pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     """Validate one batch folder; return ``(accepted, rejected, annotations)`` sorted by video_id.
 
     ``accepted`` has ``ACCEPTED_COLUMNS``; ``rejected`` has ``REJECTED_COLUMNS`` with reasons
     from ``REJECTION_REASONS``; ``annotations`` has ``ANNOTATION_COLUMNS``, one row per accepted
     video with any label (empty strings where a label is unknown). Raises FileNotFoundError only
-    when ``batch_dir`` itself is not a folder.
+    when ``batch_dir`` itself is not a folder. ``known_sha256`` ({file name: sha256}, from
+    ``storage.reuse.folder_fingerprint``) saves hashing the regular files a second time.
     """
     batch_dir = Path(batch_dir)
     if not batch_dir.is_dir():
         raise FileNotFoundError(f"{batch_dir}: batch folder does not exist")
     on_disk = _folder_files(batch_dir)
-    scan = _Admission(batch_dir, limits)
+    scan = _Admission(batch_dir, limits, known_sha256)
     rows, batch_problem = _read_annotations(batch_dir / ANNOTATIONS_FILE)
     if batch_problem is not None:
         for name in on_disk:
@@ -350,9 +459,9 @@ def scan_batch(batch_dir: Path | str, limits: VideoLimits = VideoLimits()
         video_id = row.get("video_id") or (video_id_for(file) if file else "")
         where = f"line {line}: "
         problem = check_annotation(row)
-        labels = None if problem else check_labels(row)
-        if isinstance(labels, tuple):
-            problem, labels = labels, None
+        labels, note = check_labels(row) if not problem else (None, "")
+        if note:
+            labels = {**labels, "label_note": f"{where}{note}"}
         if problem:
             scan.reject(_shown(file), _shown(video_id), problem[0], where + problem[1])
             continue

@@ -104,7 +104,8 @@ def test_good_videos_are_accepted_in_video_id_order(scanned, mixed_batch):
     accepted, _, labels = scanned
     assert list(accepted.columns) == list(ACCEPTED_COLUMNS)
     # stray.mp4 has no row: accepted unlabelled, its stem as id, split test
-    assert accepted["video_id"].tolist() == ["stray", "v01", "v02", "v04"]
+    # v03, v06 and v07 have labels that cannot all be used: accepted all the same (issue 29)
+    assert accepted["video_id"].tolist() == ["stray", "v01", "v02", "v03", "v04", "v06", "v07"]
     assert accepted.set_index("video_id").loc["stray", "split"] == "test"
     accepted = accepted[accepted.video_id != "stray"]
     a = accepted.iloc[0]
@@ -115,18 +116,15 @@ def test_good_videos_are_accepted_in_video_id_order(scanned, mixed_batch):
     assert a.sha256 == hashlib.sha256(data).hexdigest() and a.size_bytes == len(data)
     # the labels are not in raw_videos: they are their own table
     assert list(labels.columns) == list(ANNOTATION_COLUMNS)
-    assert labels["video_id"].tolist() == ["v01", "v02", "v04"]
-    b = labels.iloc[1]
+    assert labels["video_id"].tolist() == ["v01", "v02", "v03", "v04", "v06", "v07"]
+    b = labels.set_index("video_id").loc["v02"]
     assert (b.action, b.object, b.target, b.command) == (
         "put_into", "blue ball", "yellow bowl", "put blue ball into yellow bowl")
 
 
 @pytest.mark.parametrize(("key", "reason"), [
-    ("v03|dance.mp4", "unknown_action"),
     ("v01|dup.mp4", "duplicate_video_id"),
     ("v05|shared.mp4", "duplicate_file"),
-    ("v06|badcmd.mp4", "unknown_action_word"),
-    ("v07|mismatch.mp4", "bad_annotation"),
     ("good_b|good_b.mp4", "duplicate_file"),
     ("v08|ghost.mp4", "missing_file"),
     ("v09|../escape.mp4", "bad_filename"),
@@ -146,11 +144,28 @@ def test_each_problem_is_rejected_with_its_reason(scanned, key, reason):
 def test_rejections_are_complete_documented_and_ordered(scanned):
     accepted, rejected, _ = scanned
     assert list(rejected.columns) == list(REJECTED_COLUMNS)
-    assert len(rejected) == 16  # nothing else (sidecars, folders, v04's first claim) reported
+    assert len(rejected) == 13  # nothing else (sidecars, folders, v04's first claim) reported
     assert set(rejected["reason"]) <= set(REJECTION_REASONS)
     assert rejected["detail"].str.len().min() > 0
     keys = list(zip(rejected["video_id"], rejected["file"], strict=True))
     assert keys == sorted(keys)
+
+
+@pytest.mark.parametrize(("video_id", "labels", "note"), [
+    # the unknown action column is dropped, the command gives the action
+    ("v03", ("pick", "red block", "", "pick red block up"), "unknown_action: action 'dance'"),
+    # the command is kept as free text, beside the valid action and object columns
+    ("v06", ("pick", "red block", "", "juggle red block"), "unknown_action_word"),
+    ("v07", ("", "red block", "", "reach red block"), "bad_annotation: command 'reach red "
+     "block' is a 'reach' command, the action column says 'pick'"),
+])
+def test_labels_that_cannot_all_be_used_keep_their_video_and_say_why(scanned, video_id, labels,
+                                                                      note):
+    _, rejected, table = scanned
+    assert video_id not in set(rejected["video_id"])
+    got = table.set_index("video_id").loc[video_id]
+    assert (got.action, got.object, got.target, got.command) == labels
+    assert note in got.label_note and got.label_note.startswith("line ")
 
 
 def test_first_claim_on_a_shared_file_is_judged_on_its_own(scanned):
@@ -213,19 +228,21 @@ def test_free_noun_phrase_ground_truth_is_accepted_verbatim(tmp_path, command):
     assert rejected.empty and labels["command"].tolist() == [command]
 
 
-@pytest.mark.parametrize(("command", "reason", "message"), [
-    ("grab can", "unknown_action_word", "unknown action word 'grab'"),
-    ("put can tray", "bad_command", "expected put X into Y | put X onto Y"),
-    ("pick up can", "bad_command", "expected pick X up"),
-    ("move big red wooden block to tray", "bad_command", "has 4 words; at most 3"),
+@pytest.mark.parametrize(("command", "reason", "message", "action"), [
+    ("grab can", "unknown_action_word", "unknown action word 'grab'", ""),
+    ("put can tray", "bad_command", "expected put X into Y | put X onto Y", ""),
+    ("pick up can", "bad_command", "expected pick X up", "pick"),
+    ("move big red wooden block to tray", "bad_command", "has 4 words; at most 3", "move"),
 ])
-def test_grammar_errors_and_unknown_action_words_have_distinct_messages(tmp_path, command,
-                                                                          reason, message):
+def test_grammar_errors_and_unknown_action_words_have_distinct_notes(tmp_path, command,
+                                                                     reason, message, action):
     video(tmp_path / "a.mp4")
     write_annotations(tmp_path, [{"file": "a.mp4", "command": command}], columns=("file", "command"))
-    accepted, rejected, _ = scan_batch(tmp_path)
-    assert accepted.empty and rejected["reason"].tolist() == [reason]
-    assert message in rejected["detail"][0] and "line 2" in rejected["detail"][0]
+    accepted, rejected, labels = scan_batch(tmp_path)
+    assert rejected.empty and accepted["video_id"].tolist() == ["a"]
+    note = labels["label_note"][0]
+    assert note.startswith(f"line 2: {reason}: ") and message in note
+    assert labels["command"][0] == command and labels["action"][0] == action
 
 
 def test_unknown_split_is_rejected_with_the_known_ones(tmp_path):
@@ -319,12 +336,8 @@ def test_unreadable_annotations_file_rejects_every_video(tmp_path):
 @pytest.mark.parametrize("bad", [
     dict(video_id="a/b"),                       # unsafe id: it becomes part of artifact paths
     dict(video_id=".v1"),
-    dict(target="green bowl"),                  # pick takes no target
-    dict(obj="blue block"),                     # disagrees with "pick red block up"
-    dict(obj="red block into"),                 # a template word in a phrase
-    dict(action="put_into", target="yellow bowl", command="put red block onto yellow bowl"),
 ])
-def test_row_that_cannot_be_ground_truth_is_bad_annotation(tmp_path, bad):
+def test_row_with_an_unsafe_id_is_bad_annotation(tmp_path, bad):
     video(tmp_path / "a.mp4")
     video(tmp_path / "b.mp4")
     args = {"video_id": "v1", "command": "pick red block up", **bad}
@@ -332,3 +345,26 @@ def test_row_that_cannot_be_ground_truth_is_bad_annotation(tmp_path, bad):
     accepted, rejected, _ = scan_batch(tmp_path)
     assert accepted["video_id"].tolist() == ["v2"]
     assert rejected["reason"].tolist() == ["bad_annotation"]
+
+
+@pytest.mark.parametrize(("bad", "note", "labels"), [
+    (dict(target="green bowl"), "target 'green bowl' disagrees",   # pick takes no target
+     ("pick", "red block", "", "pick red block up")),
+    (dict(obj="blue block"), "object 'blue block' disagrees",      # not "pick red block up"
+     ("pick", "red block", "", "pick red block up")),
+    (dict(obj="red block into"), "bad_phrase: object column",     # a template word in it
+     ("pick", "red block", "", "pick red block up")),
+    (dict(action="put_into", target="yellow bowl", command="put red block onto yellow bowl"),
+     "the action column says 'put_into'", ("", "red block", "yellow bowl",
+                                           "put red block onto yellow bowl")),
+])
+def test_labels_that_disagree_keep_the_video_and_the_command(tmp_path, bad, note, labels):
+    video(tmp_path / "a.mp4")
+    video(tmp_path / "b.mp4")
+    args = {"video_id": "v1", "command": "pick red block up", **bad}
+    write_annotations(tmp_path, [row(file="a.mp4", **args), row("v2", "b.mp4")])
+    accepted, rejected, table = scan_batch(tmp_path)
+    assert accepted["video_id"].tolist() == ["v1", "v2"] and rejected.empty
+    got = table.set_index("video_id").loc["v1"]
+    assert note in got.label_note
+    assert (got.action, got.object, got.target, got.command) == labels

@@ -37,7 +37,8 @@ INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_underst
         ),
         "annotations": dg.AssetOut(
             description="Ground truth of the batch: one row per accepted video that has any label "
-            "in annotations.csv (action, object, target, command; empty where unknown). Read only "
+            "in annotations.csv (action, object, target, command; empty where unknown; label_note "
+            "says what of a row's labels could not be used). Read only "
             "by the evaluation assets and by model training, never by inference.",
             group_name=GROUP_INGEST,
             code_version=INGEST_VERSION,
@@ -68,18 +69,25 @@ def ingest_batch(context: dg.AssetExecutionContext, paths: H2RPaths):
     batch_dir = paths.data.batch_dir(batch)
     if not batch_dir.is_dir():
         raise dg.Failure(f"{batch_dir}: batch folder does not exist")
+    outside = ingest.batch_folder_problem(batch_dir, paths.data.root)
+    if outside:
+        raise dg.Failure(f"batch {batch!r} refused: {outside}")
     selected = [n for n in OUTPUTS if n in context.selected_output_names]
-    # an unchanged folder (names, sizes, mtimes) is not probed or hashed again
-    sources = {str(batch_dir.resolve()): folder_fingerprint(batch_dir)}
+    # an unchanged folder (names, sizes, file contents) is not probed again
+    hashes: dict[str, str] = {}
+    sources = {str(batch_dir.resolve()): folder_fingerprint(batch_dir, hashes)}
     hits = {name: reuse_stored(context, sources=sources, output_name=name) for name in selected}
     if all(h is not None for h in hits.values()):
         yield from hits.values()
         if "raw_videos" in hits:
             yield from _checks(hits["raw_videos"].value)
         return
-    accepted, rejected, labels = ingest.scan_batch(batch_dir)
+    accepted, rejected, labels = ingest.scan_batch(batch_dir, known_sha256=hashes)
     for row in rejected.itertuples():
         context.log.warning(f"rejected {row.file or row.video_id}: {row.reason} ({row.detail})")
+    for row in labels[labels["label_note"] != ""].itertuples():
+        context.log.warning(f"{row.video_id}: label kept as far as it could be used, video "
+                            f"accepted ({row.label_note})")
     context.log.info(f"batch {batch}: {len(accepted)} accepted ({len(labels)} with labels), "
                      f"{ingest.rejection_summary(rejected)}")
     outputs = _outputs(accepted, rejected, labels)
@@ -121,6 +129,7 @@ def _outputs(accepted: pd.DataFrame, rejected: pd.DataFrame,
             "labelled_videos": len(labels),
             "unlabelled_videos": len(accepted) - len(labels),
             "with_command": int((labels["command"] != "").sum()),
+            "label_notes": int((labels["label_note"] != "").sum()),
             "actions": dg.MetadataValue.json(
                 labels.loc[labels["action"] != "", "action"].value_counts().to_dict()),
             "preview": markdown_preview(labels),

@@ -12,9 +12,17 @@ be the signal. A folder is **ready** when either
 Status-change times cannot be set back by ``cp -p`` or ``rsync -a``, and the folder's own
 times change whenever a file is created or renamed in it, so a copy in progress (also one
 writing hidden temporary files) keeps the folder not ready. Folders whose name is no valid
-batch name are skipped and named in the sensor's skip message.
+batch name, and folders that are links to a place outside the data root, are skipped and named
+in the sensor's skip message.
+
+A ready folder the sensor already ran is run again when it changed since (its
+``stat_fingerprint`` differs from the one kept in the sensor's cursor): a folder taken while a
+slow copy paused is re-run once the copy completes. A run is requested once per fingerprint
+(the run key), so a folder whose run fails is not requested again until it changes.
 """
 
+import hashlib
+import json
 import os
 import time
 from pathlib import Path
@@ -22,7 +30,7 @@ from pathlib import Path
 import dagster as dg
 
 from h2r_pipeline.defs.common import H2RPaths, video_batches
-from h2r_pipeline.ingest import READY_MARKER
+from h2r_pipeline.ingest import READY_MARKER, batch_folder_problem
 from h2r_pipeline.storage.names import is_batch_name
 
 #: how long a folder without READY must stay unchanged before it is a batch
@@ -40,10 +48,30 @@ def last_change(folder: Path) -> float | None:
     return newest if files else None
 
 
-def folder_state(folder: Path, now: float, settle_s: float = SETTLE_SECONDS) -> str | None:
-    """None when ``folder`` is a ready batch (module rule), else why it is not (yet)."""
+def stat_fingerprint(folder: Path) -> str:
+    """A cheap fingerprint of what ``folder`` holds: each entry's name, type, size and
+    modification and status-change times (no file is read, a link is not followed); the
+    sensor compares it between ticks to see that a folder changed."""
+    h = hashlib.sha256()
+    for entry in sorted(os.scandir(folder), key=lambda e: e.name):
+        try:
+            st = entry.stat(follow_symlinks=False)
+            h.update(f"{entry.name}\0{st.st_mode}\0{st.st_size}\0{st.st_mtime_ns}\0"
+                     f"{st.st_ctime_ns}\n".encode())
+        except OSError:  # removed since the listing
+            h.update(f"{entry.name}\0gone\n".encode())
+    return h.hexdigest()
+
+
+def folder_state(folder: Path, now: float, settle_s: float = SETTLE_SECONDS,
+                 root: Path | None = None) -> str | None:
+    """None when ``folder`` is a ready batch (module rule), else why it is not (yet).
+    ``root`` (the data root) refuses a folder that is a link to a place outside it."""
     if not is_batch_name(folder.name):
         return "not a batch name (A-Z a-z 0-9 _ -, at most 64, starting with a letter or digit)"
+    outside = batch_folder_problem(folder, root) if root is not None else None
+    if outside:
+        return f"refused: {outside}"
     if (folder / READY_MARKER).is_file():
         return None
     changed = last_change(folder)
@@ -67,7 +95,7 @@ def discover_batches(paths: H2RPaths, now: float | None = None,
     for folder in sorted(p for p in raw.iterdir() if p.is_dir()):
         if folder.name.startswith("."):
             continue
-        why = folder_state(folder, now, settle_s)
+        why = folder_state(folder, now, settle_s, root=paths.data.root)
         if why is None:
             ready.append(folder.name)
         else:
@@ -90,14 +118,36 @@ def make_batch_sensor(job) -> dg.SensorDefinition:
     def new_video_batch_sensor(context: dg.SensorEvaluationContext, paths: H2RPaths):
         ready, waiting = discover_batches(paths)
         known = set(context.instance.get_dynamic_partitions(video_batches.name))
+        seen = _cursor_fingerprints(context.cursor)
+        now = {b: stat_fingerprint(paths.data.batch_dir(b)) for b in ready}
         new = [b for b in ready if b not in known]
-        if not new:
-            return dg.SkipReason("no new batch folders" + (
+        # a batch first seen already known (added by hand, or before this cursor existed) is
+        # remembered, not run; one the sensor saw before is run again when it changed
+        changed = [b for b in ready if b in known and b in seen and seen[b] != now[b]]
+        cursor = {b: fp for b, fp in {**seen, **now}.items()
+                  if (paths.data.raw / b).exists()}
+        if cursor != seen:
+            context.update_cursor(json.dumps(cursor, sort_keys=True))
+        if not new and not changed:
+            return dg.SkipReason("no new or changed batch folders" + (
                 f" (not ready: {'; '.join(f'{k}: {v}' for k, v in waiting.items())})"
                 if waiting else ""))
+        for b in changed:
+            context.log.info(f"batch folder {b} changed since its last run: running it again")
         return dg.SensorResult(
-            run_requests=[dg.RunRequest(run_key=b, partition_key=b) for b in new],
-            dynamic_partitions_requests=[video_batches.build_add_request(new)],
+            run_requests=[dg.RunRequest(run_key=f"{b}:{now[b][:16]}", partition_key=b,
+                                        tags={"h2r/folder_fingerprint": now[b][:16]})
+                          for b in new + changed],
+            dynamic_partitions_requests=[video_batches.build_add_request(new)] if new else [],
         )
 
     return new_video_batch_sensor
+
+
+def _cursor_fingerprints(cursor: str | None) -> dict[str, str]:
+    """The sensor cursor's ``{batch: stat_fingerprint}`` (empty when unset or unreadable)."""
+    try:
+        value = json.loads(cursor) if cursor else {}
+    except json.JSONDecodeError:
+        return {}
+    return {str(k): str(v) for k, v in value.items()} if isinstance(value, dict) else {}

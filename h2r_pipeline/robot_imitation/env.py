@@ -244,6 +244,8 @@ class UR5eSuctionEnv(gym.Env):
         self.layout = Layout()
         self.joint_targets = self.home.copy()
         self._reset_episode_state()
+        #: why the current episode ended (a termination reason), None while it runs
+        self._episode_over: str | None = None
 
     def _build_world(self) -> None:
         """Empty the physics world and build table, object pool and robot afresh.
@@ -298,10 +300,12 @@ class UR5eSuctionEnv(gym.Env):
 
     # -- gym API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        self._check_open("reset")
         super().reset(seed=seed)
         options = options or {}
         c = self.config
         self._reset_episode_state()
+        self._episode_over = None
         if self._world_used:
             self._build_world()
         self._world_used = True
@@ -326,10 +330,20 @@ class UR5eSuctionEnv(gym.Env):
         return self._observation(state), self._info(state, None, {}, False)
 
     def step(self, action):
+        """One control step. A non-finite action (inf or NaN) raises ValueError, before any
+        clipping; stepping an episode that ended (terminated or truncated) raises RuntimeError
+        until ``reset`` (gymnasium leaves that undefined; here it is an error, so a loop that
+        forgot to reset fails instead of scoring steps past the end)."""
+        self._check_open("step")
+        if self._episode_over:
+            raise RuntimeError(f"step() after the episode ended ({self._episode_over}); call "
+                               "reset() first")
         c = self.config
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(7), -1.0, 1.0)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action has non-finite values: {a}")
+        raw = np.asarray(action, dtype=np.float64).reshape(7)
+        if not np.all(np.isfinite(raw)):
+            raise ValueError(f"action has non-finite values (inf or NaN): {raw}; an action is "
+                             "7 finite numbers in [-1, 1]")
+        a = np.clip(raw, -1.0, 1.0)
         self.joint_targets = np.clip(self.joint_targets + a[:6] * c.action_scale,
                                      self.robot.lower, self.robot.upper)
         self.robot.command_joints(self.joint_targets)
@@ -376,6 +390,7 @@ class UR5eSuctionEnv(gym.Env):
         self.prev_actions = [a, self.prev_actions[0]]
         terminated = reason is not None and reason != "timeout"
         truncated = reason == "timeout"
+        self._episode_over = reason
         obs = self._observation(state)
         info = self._info(state, reason, terms, success, collision)
         return obs, float(reward), terminated, truncated, info
@@ -395,6 +410,11 @@ class UR5eSuctionEnv(gym.Env):
         rgba = np.reshape(np.asarray(img[2], dtype=np.uint8),
                           (c.render_height, c.render_width, 4))
         return rgba[:, :, :3].copy()
+
+    def _check_open(self, call: str) -> None:
+        if getattr(self, "client", None) is None:
+            raise RuntimeError(f"{call}() on a closed UR5eSuctionEnv: close() disconnected its "
+                               "physics server; make a new env")
 
     def close(self):
         if getattr(self, "client", None) is not None and p.isConnected(self.client):

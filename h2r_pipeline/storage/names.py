@@ -16,8 +16,9 @@ import re
 #: then up to 63 ASCII letters, digits, ``_`` or ``-``
 BATCH_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$")
 #: a video id (a folder under an artifact partition): as a batch name, and also ``.`` inside,
-#: never ``..``; up to 128 characters
-VIDEO_ID = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9._-]{0,127}$")
+#: never ``..``, and ``_`` first; never ``-`` first (a shell would read an option); up to 128
+#: characters
+VIDEO_ID = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9._-]{0,127}$")
 #: an asset name (a warehouse folder and a DuckDB view): a Python/SQL identifier
 ASSET_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,127}$")
 #: multi-dimensional partition keys join one key per dimension with this character
@@ -29,8 +30,8 @@ RULES = {
     "batch name": "1-64 ASCII letters, digits, '_' or '-', starting with a letter or digit",
     "partition key": "one batch-name-like key per dimension (1-64 ASCII letters, digits, '_' or "
                      "'-', starting with a letter or digit), joined by '|'",
-    "video id": "1-128 ASCII letters, digits, '.', '_' or '-', not starting with '.' and "
-                "without '..'",
+    "video id": "1-128 ASCII letters, digits, '.', '_' or '-', not starting with '.' or '-' "
+                "and without '..'",
     "asset name": "an identifier: ASCII letters, digits and '_', not starting with a digit",
 }
 

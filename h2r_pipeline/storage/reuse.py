@@ -86,19 +86,54 @@ def file_sha256(path: str | os.PathLike[str]) -> str:
     return h.hexdigest()
 
 
-def folder_fingerprint(folder: str | os.PathLike[str]) -> str:
-    """A cheap fingerprint of a source folder: every entry's name, type, size and mtime.
+def folder_fingerprint(folder: str | os.PathLike[str],
+                       hashes: dict[str, str] | None = None) -> str:
+    """An exact fingerprint of a source folder: every entry's name and type, and the size and
+    sha256 of every regular file's content.
 
-    Used for raw batch folders, whose videos are large: an unchanged folder is recognised
-    without reading (or hashing) any video, while adding, removing, replacing or touching a
-    file changes the fingerprint.
+    Used for raw batch folders. A file replaced in place with the same size and modification
+    time (``cp -p``, ``rsync --inplace -t``) changes it, as do adding, removing or renaming a
+    file. Times are left out: they neither prove nor disprove a change of content. Entries that
+    cannot be read as files never stop it: a symbolic link contributes its target text and
+    what ``stat`` says about the target (or the error: missing, a loop), a FIFO, socket or
+    device only its type (it is never opened), a folder its name. ``hashes``, when given, is
+    filled with ``{file name: sha256}`` of the regular files, so a scan need not read them again.
     """
     h = hashlib.sha256()
     for entry in sorted(os.scandir(folder), key=lambda e: e.name):
-        st = entry.stat()
-        kind = "d" if entry.is_dir() else "f"
-        h.update(f"{entry.name}\0{kind}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+        h.update(_entry_fingerprint(entry, hashes).encode() + b"\n")
     return h.hexdigest()
+
+
+def _entry_fingerprint(entry: os.DirEntry, hashes: dict[str, str] | None) -> str:
+    import stat
+
+    try:
+        st = entry.stat(follow_symlinks=False)
+    except OSError as exc:  # removed since the listing
+        return f"{entry.name}\0gone\0{exc.errno}"
+    if stat.S_ISLNK(st.st_mode):
+        try:
+            target = os.readlink(entry.path)
+        except OSError as exc:
+            target = f"error {exc.errno}"
+        try:
+            t = os.stat(entry.path)
+            seen = f"{stat.S_IFMT(t.st_mode)}\0{t.st_size}\0{t.st_mtime_ns}\0{t.st_ctime_ns}"
+        except OSError as exc:  # dangling (ENOENT) or looping (ELOOP)
+            seen = f"error {exc.errno}"
+        return f"{entry.name}\0l\0{target}\0{seen}"
+    if stat.S_ISDIR(st.st_mode):
+        return f"{entry.name}\0d"
+    if not stat.S_ISREG(st.st_mode):  # FIFO, socket, device: opening one could block
+        return f"{entry.name}\0special {stat.S_IFMT(st.st_mode)}"
+    try:
+        digest = sha256_file(entry.path)
+    except OSError as exc:  # unreadable (permissions) or removed meanwhile
+        return f"{entry.name}\0f\0{st.st_size}\0error {exc.errno}"
+    if hashes is not None:
+        hashes[entry.name] = digest
+    return f"{entry.name}\0f\0{st.st_size}\0{digest}"
 
 
 def extra_inputs(files: list | tuple = (), sources: dict[str, str] | None = None) -> list[dict]:

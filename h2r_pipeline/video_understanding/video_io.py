@@ -143,6 +143,66 @@ def container_kind(path: str | os.PathLike[str]) -> str | None:
     return None
 
 
+#: file signatures of still-image formats; such a file renamed to .mp4 is no video
+IMAGE_SIGNATURES: tuple[tuple[bytes, str], ...] = (
+    (b"\x89PNG\r\n\x1a\n", "PNG"), (b"\xff\xd8\xff", "JPEG"), (b"GIF87a", "GIF"),
+    (b"GIF89a", "GIF"), (b"BM", "BMP"), (b"II*\x00", "TIFF"), (b"MM\x00*", "TIFF"),
+)
+
+
+def image_kind(path: str | os.PathLike[str]) -> str | None:
+    """The still-image format the file's signature names (``PNG``, ``JPEG``, ...), or None."""
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+    if head[:4] == b"RIFF" and head[8:12] == b"WEBP":
+        return "WebP"
+    return next((name for sig, name in IMAGE_SIGNATURES if head.startswith(sig)), None)
+
+
+def mp4_zero_timescale(path: str | os.PathLike[str]) -> str | None:
+    """Where an ISO-BMFF file's track header (``mdhd``) declares a time scale of 0, or None.
+
+    A time scale is the number of ticks per second every frame time is counted in; 0 times no
+    frame (FFmpeg substitutes 1, giving a frame rate near zero and frames that do not decode).
+    """
+    size = os.path.getsize(path)
+    with open(path, "rb") as fh:
+        def boxes(start: int, end: int):
+            offset = start
+            while offset + 8 <= end:
+                fh.seek(offset)
+                header = fh.read(16)
+                box_size, box_type = struct.unpack(">I4s", header[:8])
+                body = offset + 8
+                if box_size == 1 and len(header) >= 16:
+                    box_size, body = struct.unpack(">Q", header[8:16])[0], offset + 16
+                elif box_size == 0:
+                    box_size = end - offset
+                if box_size < 8 or offset + box_size > end:
+                    return
+                yield box_type, body, offset + box_size
+                offset += box_size
+
+        for kind, body, end in boxes(0, size):
+            if kind != b"moov":
+                continue
+            for n, (tkind, tbody, tend) in enumerate(
+                    (b for b in boxes(body, end) if b[0] == b"trak"), start=1):
+                for mkind, mbody, mend in boxes(tbody, tend):
+                    if mkind != b"mdia":
+                        continue
+                    for hkind, hbody, _ in boxes(mbody, mend):
+                        if hkind != b"mdhd":
+                            continue
+                        fh.seek(hbody)
+                        version = fh.read(1)
+                        fh.seek(hbody + 4 + (8 if version == b"\x00" else 16))
+                        scale = fh.read(4)
+                        if len(scale) == 4 and struct.unpack(">I", scale)[0] == 0:
+                            return f"track {n}'s media header (mdhd) declares a time scale of 0"
+    return None
+
+
 def container_truncation(path: str | os.PathLike[str], kind: str | None) -> str | None:
     """Why the container's own structure says the file was cut short, or None if it looks whole."""
     size = os.path.getsize(path)
@@ -256,7 +316,13 @@ def probe_video(path: str | os.PathLike[str], limits: VideoLimits = VideoLimits(
     if os.path.getsize(path) == 0:
         raise VideoError(path, "empty_file", "the file has zero bytes")
     kind = container_kind(path)
+    image = None if kind else image_kind(path)
+    if image:
+        raise VideoError(path, "not_a_video", f"a {image} image (a still picture), not a video")
     cut = container_truncation(path, kind)
+    zero_scale = mp4_zero_timescale(path) if kind == "iso_bmff" and not cut else None
+    if zero_scale:
+        raise VideoError(path, "bad_fps", f"{zero_scale}: no frame can be timed")
     cap = cv2.VideoCapture(path, cv2.CAP_FFMPEG)
     try:
         if not cap.isOpened():
