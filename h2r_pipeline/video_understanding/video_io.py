@@ -186,7 +186,7 @@ def mp4_zero_timescale(path: str | os.PathLike[str]) -> str | None:
         for kind, body, end in boxes(0, size):
             if kind != b"moov":
                 continue
-            for n, (tkind, tbody, tend) in enumerate(
+            for n, (_trak, tbody, tend) in enumerate(
                     (b for b in boxes(body, end) if b[0] == b"trak"), start=1):
                 for mkind, mbody, mend in boxes(tbody, tend):
                     if mkind != b"mdia":
