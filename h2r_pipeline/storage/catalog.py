@@ -125,7 +125,11 @@ def _dataset(files: Sequence[Path]):
     import pyarrow.dataset as ds
     import pyarrow.parquet as pq
 
-    schema = pa.unify_schemas([pq.read_schema(f) for f in files], promote_options="permissive")
+    try:
+        schema = pa.unify_schemas([pq.read_schema(f) for f in files],
+                                  promote_options="permissive")
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        schema = None  # a column whose types cannot be united: that view fails when read, alone
     return ds.dataset([str(f) for f in files], schema=schema, format="parquet")
 
 
