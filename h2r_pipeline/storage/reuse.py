@@ -93,7 +93,7 @@ def folder_fingerprint(folder: str | os.PathLike[str],
 
     Used for raw batch folders. A file replaced in place with the same size and modification
     time (``cp -p``, ``rsync --inplace -t``) changes it, as do adding, removing or renaming a
-    file. Times are left out: they neither prove nor disprove a change of content. Entries that
+    file. A file's times are left out: they neither prove nor disprove a change of content. Entries that
     cannot be read as files never stop it: a symbolic link contributes its target text and
     what ``stat`` says about the target (or the error: missing, a loop), a FIFO, socket or
     device only its type (it is never opened), a folder its name. ``hashes``, when given, is
