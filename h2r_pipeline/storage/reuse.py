@@ -93,11 +93,13 @@ def folder_fingerprint(folder: str | os.PathLike[str],
 
     Used for raw batch folders. A file replaced in place with the same size and modification
     time (``cp -p``, ``rsync --inplace -t``) changes it, as do adding, removing or renaming a
-    file. A file's times are left out: they neither prove nor disprove a change of content. Entries that
-    cannot be read as files never stop it: a symbolic link contributes its target text and
-    what ``stat`` says about the target (or the error: missing, a loop), a FIFO, socket or
-    device only its type (it is never opened), a folder its name. ``hashes``, when given, is
-    filled with ``{file name: sha256}`` of the regular files, so a scan need not read them again.
+    file. A file's times are left out: they neither prove nor disprove a change of content.
+    Entries that cannot be read as files never stop it: a symbolic link contributes its target
+    text and what ``stat`` says about the target (or the error: missing, a loop), a FIFO,
+    socket or device only its type (it is never opened), a folder its name. ``hashes``, when
+    given, is filled with ``{file name: sha256}`` of the regular files, so a scan need not read
+    them again. Reading every file costs what the scan's own hashing costs; probing (decoding)
+    is what reuse saves.
     """
     h = hashlib.sha256()
     for entry in sorted(os.scandir(folder), key=lambda e: e.name):
