@@ -1,6 +1,7 @@
 import subprocess
 import sys
 import textwrap
+import time
 
 import pandas as pd
 
@@ -34,24 +35,42 @@ def test_lineage_rows_are_recorded(tmp_path):
     assert '"up"' in df.iloc[0]["inputs"]
 
 
+#: lineage writes per process; both start writing at once (a barrier), so they contend for the
+#: lock from the first write on however fast each process starts
+WRITES = 15
+
+
 def test_two_processes_writing_concurrently_both_succeed(tmp_path):
     code = textwrap.dedent(
         """
-        import sys
+        import sys, time
+        from pathlib import Path
         from h2r_pipeline.storage.catalog import Catalog, LineageRecord
-        cat = Catalog(sys.argv[1] + "/h2r.duckdb", sys.argv[1] + "/warehouse")
-        for i in range(40):
-            cat.record([LineageRecord(run_id=sys.argv[2], asset="a", partition=str(i),
+        root, name, n = Path(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+        cat = Catalog(root / "h2r.duckdb", root / "warehouse")
+        (root / f"ready-{name}").touch()
+        while not (root / "go").exists():  # the barrier: start together
+            time.sleep(0.01)
+        for i in range(n):
+            cat.record([LineageRecord(run_id=name, asset="a", partition=str(i),
                         kind="table", code_version=None, output_path="p", sha256="s",
                         row_count=i, started_at=0.0, finished_at=1.0)])
         """
     )
+    names = ("runA", "runB")
     procs = [
-        subprocess.Popen([sys.executable, "-c", code, str(tmp_path), name], stderr=subprocess.PIPE)
-        for name in ("runA", "runB")
+        subprocess.Popen([sys.executable, "-c", code, str(tmp_path), name, str(WRITES)],
+                         stderr=subprocess.PIPE)
+        for name in names
     ]
+    deadline = time.monotonic() + 120
+    while not all((tmp_path / f"ready-{n}").exists() for n in names):
+        assert time.monotonic() < deadline, "the writers never got ready"
+        assert all(p.poll() is None for p in procs), procs[0].stderr.read().decode()
+        time.sleep(0.05)
+    (tmp_path / "go").touch()
     for p in procs:
         _, err = p.communicate(timeout=120)
         assert p.returncode == 0, err.decode()
     df = _catalog(tmp_path).query("SELECT run_id, count(*) AS n FROM lineage GROUP BY 1 ORDER BY 1")
-    assert df.to_dict("list") == {"run_id": ["runA", "runB"], "n": [40, 40]}
+    assert df.to_dict("list") == {"run_id": ["runA", "runB"], "n": [WRITES, WRITES]}
