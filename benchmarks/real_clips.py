@@ -177,6 +177,92 @@ def run_clip(path: Path, detector, namer, tsm, tsm_config, trajectory=None,
             "command": result.command, "keyframes": len(positions)}
 
 
+def run_clip_physical(path: Path, landmarker, namer) -> dict:
+    """The recorded-footage path: hands tracked over F~, what moved with them, the action
+    from those facts, names from the open vocabulary on the unoccluded crops."""
+    from h2r_pipeline.video_understanding.physical_interaction import physical_command
+
+    frames, _indices, _positions = clip_with_keyframes(path)
+    r = physical_command(frames, landmarker, namer)
+    facts = r.decision.facts
+    return {"command": r.command, "decision": r.decision, "hands": r.hands, "frames": frames,
+            "crops": r.crops, "names": r.names, "hand_frames": facts.hand_frames,
+            "n_frames": len(frames)}
+
+
+def physical_sheet(r: dict, title: str) -> np.ndarray:
+    """Frames (at most 8) with the tracked hands, the object's crop box (green) and the
+    placeable's (yellow), and the per-frame states (c carry, f free, s still, n no hand)."""
+    frames = r["frames"]
+    boxes = {role: (fi, box) for role, (fi, box) in r["crops"].items()}
+    keep = set(np.unique(np.linspace(0, len(frames) - 1, min(6, len(frames))).round().astype(int)))
+    keep |= {fi for fi, _ in boxes.values()}
+    tiles = []
+    for i in sorted(keep)[:8]:
+        im = draw_hands(frames[i], r["hands"][i])
+        for role, (fi, box) in boxes.items():
+            if fi == i:
+                colour = (0, 255, 0) if role == "pickable" else (0, 255, 255)
+                cv2.rectangle(im, _pt(box[:2]), _pt(box[2:]), colour, 2)
+        im = cv2.resize(im, TILE)
+        state = r["decision"].facts.states[i] if i < len(r["decision"].facts.states) else ""
+        cv2.putText(im, f"{i} {state}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(im)
+    while len(tiles) % 4:
+        tiles.append(np.zeros_like(tiles[0]))
+    grid = np.vstack([np.hstack(tiles[k:k + 4]) for k in range(0, len(tiles), 4)])
+    band = np.zeros((40, grid.shape[1], 3), np.uint8)
+    for k, line in enumerate(title.split("\n")[:2]):
+        cv2.putText(band, line[:110], (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+    return np.vstack([band, grid])
+
+
+def load_boxes(path: Path | None) -> dict[str, tuple[float, float, float, float]]:
+    """Hand-drawn object boxes ``file,x1,y1,x2,y2`` (frame pixels), kept outside the repo."""
+    if path is None:
+        return {}
+    df = pd.read_csv(path)
+    missing = {"file", "x1", "y1", "x2", "y2"} - set(df.columns)
+    if missing:
+        raise SystemExit(f"{path}: lacks columns {sorted(missing)}")
+    return {str(r.file): (float(r.x1), float(r.y1), float(r.x2), float(r.y2))
+            for r in df.itertuples()}
+
+
+def object_right(pred, truth) -> bool | None:
+    """The named object's box against the drawn one: its centre inside, or IoU >= 0.3."""
+    if truth is None:
+        return None
+    if pred is None:
+        return False
+    from h2r_pipeline.video_understanding.hoi import box_iou
+
+    cx, cy = (pred[0] + pred[2]) / 2, (pred[1] + pred[3]) / 2
+    inside = truth[0] <= cx <= truth[2] and truth[1] <= cy <= truth[3]
+    return bool(inside or box_iou(pred, truth) >= 0.3)
+
+
+def stage_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per-stage figures of the positives (clips with a real command), the look-alikes and
+    negatives, and all clips: hand found, object right (when boxes were drawn), action type,
+    BLEU-1..4."""
+    groups = {"positives": df[df["reference"] != NONE_COMMAND],
+              "look-alikes/negatives": df[df["reference"] == NONE_COMMAND], "all": df}
+    rows = []
+    for name, g in groups.items():
+        if not len(g):
+            continue
+        row = {"clips": name, "n": len(g), "hand found": g["with_hand"].mean()}
+        if "object_ok" in g and g["object_ok"].notna().any():
+            row["object right"] = g["object_ok"].dropna().astype(float).mean()
+        row["action type"] = g["type_ok"].mean()
+        row.update({f"BLEU-{n}": g[f"bleu{n}"].mean() for n in range(1, 5)})
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("folder", type=Path)
@@ -192,7 +278,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--trajectory-weight", type=float, default=0.25)
     ap.add_argument("--out", type=Path, default=Path("/tmp/real_clips"),
                     help="folder for the contact sheets")
+    ap.add_argument("--action", default="physical", choices=("physical", "tsm"),
+                    help="physical (default for recorded footage: the action from what the "
+                         "hand and the object did, names from the open vocabulary) or tsm "
+                         "(the paper's chain: keyframe detections, selection, TSM)")
+    ap.add_argument("--boxes", type=Path, default=None,
+                    help="CSV file,x1,y1,x2,y2 of the manipulated object drawn on one frame "
+                         "per clip (kept outside the repository) for the 'object right' stage")
     args = ap.parse_args(argv)
+    if args.action == "physical":
+        return main_physical(args)
     clips = clip_list(args.folder)
     if clips.empty:
         raise SystemExit(f"{args.folder}: no videos")
@@ -228,6 +323,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{rows[-1]['clip']}: {pred or 'none'} (TSM {tsm_top1}) | hands {rows[-1]['hands']} | {sel or '-'} | "
               f"{r['command']!r} vs {ref!r}", flush=True)
     df = pd.DataFrame(rows)
+    if clips["truth"].all():
+        print(stage_table(df).to_string(index=False, float_format="%.3f"))
     pd.set_option("display.width", 250)
     pd.set_option("display.max_colwidth", 40)
     print()
@@ -244,6 +341,61 @@ def main(argv: list[str] | None = None) -> int:
             print(f"clips with a command ({len(real)}): action-type top-1 "
                   f"{real['type_ok'].mean():.3f}, "
                   + ", ".join(f"BLEU-{n} {real[f'bleu{n}'].mean():.3f}" for n in range(1, 5)))
+    print(f"contact sheets: {args.out}")
+    return 0
+
+
+def main_physical(args) -> int:
+    """The benchmark of the recorded-footage path (``--action physical``)."""
+    import torch
+
+    from h2r_pipeline.video_understanding.hands import HandLandmarker, HandLandmarkerConfig
+    from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
+
+    torch.set_num_threads(1)
+    clips = clip_list(args.folder)
+    if clips.empty:
+        raise SystemExit(f"{args.folder}: no videos")
+    args.out.mkdir(parents=True, exist_ok=True)
+    boxes = load_boxes(args.boxes)
+    landmarker = HandLandmarker(HandLandmarkerConfig(tiles=True))
+    namer = (PretrainedNamer.load(args.head, open_weight=1.0) if args.head
+             else PretrainedNamer.load_default(open_weight=1.0))
+    rows = []
+    t0 = time.perf_counter()
+    for c in clips.itertuples():
+        r = run_clip_physical(args.folder / c.file, landmarker, namer)
+        pred = command_action(r["command"])
+        ref = c.command or NONE_COMMAND
+        bleu = sentence_bleu_scores([ref], [r["command"]]) if c.truth else {}
+        facts = r["decision"].facts
+        crop = r["crops"].get("pickable")
+        names = "; ".join(f"{k}={v[0][0]}" for k, v in r["names"].items() if v)
+        title = (f"{Path(c.file).stem}  truth: {ref}\npred: {r['command']}  "
+                 f"({r['decision'].reason})")
+        cv2.imwrite(str(args.out / f"{Path(c.file).stem}.png"), physical_sheet(r, title))
+        rows.append({"clip": Path(c.file).stem[:30], "truth_action": c.action or "none",
+                     "pred_action": pred or "none",
+                     "type_ok": action_type(c.action) == action_type(pred),
+                     "hands": f"{r['hand_frames']}/{r['n_frames']}",
+                     "with_hand": r["hand_frames"] > 0,
+                     "object_ok": object_right(crop[1] if crop else None, boxes.get(c.file)),
+                     "facts": (f"in{facts.share_in:.2f}/{facts.moving_in} "
+                               f"out{facts.share_out:.2f}/{facts.moving_out} "
+                               f"chg{facts.place_change:.0f} {facts.relation}"),
+                     "names": names or "-", "command": r["command"], "reference": ref, **bleu})
+        print(f"{rows[-1]['clip']}: {pred or 'none'} | hands {rows[-1]['hands']} | "
+              f"{rows[-1]['facts']} | {names or '-'} | {r['command']!r} vs {ref!r} | "
+              f"{''.join(x[0] for x in facts.states)}", flush=True)
+    df = pd.DataFrame(rows)
+    pd.set_option("display.width", 250)
+    pd.set_option("display.max_colwidth", 40)
+    print()
+    print(df.drop(columns=["reference", "with_hand"]).to_string(index=False,
+                                                                 float_format="%.3f"))
+    if clips["truth"].all():
+        print(f"\nper stage (action physical, {time.perf_counter() - t0:.0f} s):")
+        print(stage_table(df).to_string(index=False, float_format="%.3f"))
     print(f"contact sheets: {args.out}")
     return 0
 

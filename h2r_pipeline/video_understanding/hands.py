@@ -301,6 +301,12 @@ class HandLandmarker:
     def landmarks(self, frame_bgr: np.ndarray, palm: PalmDetection) -> Hand | None:
         """The hand of one palm detection, or None when the landmark model sees no hand there."""
         centre, side, angle = self.hand_region(palm)
+        return self.landmarks_in_region(frame_bgr, centre, side, angle, palm)
+
+    def landmarks_in_region(self, frame_bgr: np.ndarray, centre: np.ndarray, side: float,
+                            angle: float, palm: PalmDetection) -> Hand | None:
+        """The hand in a square region (centre, side, rotation that turns the hand upright),
+        or None when the landmark model sees no hand there."""
         n = LANDMARK_INPUT
         # affine map from the hand region (rotated by ``angle``) to the n x n model input
         c, s = np.cos(angle), np.sin(angle)
@@ -326,6 +332,68 @@ class HandLandmarker:
         """All hands found in one BGR frame (at most ``max_hands``), best first."""
         hands = [self.landmarks(frame_bgr, p) for p in self.palms(frame_bgr)]
         return [h for h in hands if h is not None]
+
+    def track(self, frames: Sequence[np.ndarray]) -> list[list[Hand]]:
+        """The hands of consecutive frames of one clip, tracked as MediaPipe's hand-tracking
+        graph does: palms are detected in every frame, and a hand of the previous frame that
+        no palm of this frame found is looked for again in the region its landmarks give
+        (:func:`landmark_region`). The palm detector misses hands that hold something, are
+        side-on or motion-blurred far more often than the landmark model loses a hand it
+        was shown where to look."""
+        out: list[list[Hand]] = []
+        previous: list[Hand] = []
+        for frame in frames:
+            hands = self(frame)
+            for old in previous:
+                if len(hands) >= self.config.max_hands:
+                    break
+                if any(_box_iou(old.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+                    continue  # found again by a palm
+                centre, side, angle = landmark_region(old)
+                found = self.landmarks_in_region(frame, centre, side, angle, old.palm)
+                if found is not None and not any(_box_iou(found.box(0.0), h.box(0.0)) > 0.2
+                                                 for h in hands):
+                    hands.append(found)
+            out.append(hands)
+            previous = hands
+        return out
+
+
+#: MediaPipe's landmarks -> next-frame region: the landmarks used for the box, its scale and
+#: its shift towards the fingers (in box heights)
+_REGION_LANDMARKS = (0, 1, 2, 3, 5, 6, 9, 10, 13, 14, 17, 18)
+_REGION_SCALE = 2.0
+_REGION_SHIFT = -0.1
+
+
+def landmark_region(hand: Hand) -> tuple[np.ndarray, float, float]:
+    """(centre, side, angle) of the square region where a hand seen in one frame is looked for
+    in the next: the box of its palm and finger-base landmarks in the hand's own upright frame
+    (wrist -> middle of the index, middle and ring finger joints pointing up), grown 2x,
+    shifted a tenth of its height towards the fingers (MediaPipe's hand-tracking settings)."""
+    xy = hand.landmarks[:, :2]
+    wrist = xy[0]
+    tip = ((xy[6] + xy[14]) / 2 + xy[10]) / 2
+    angle = np.pi / 2 - np.arctan2(-(tip[1] - wrist[1]), tip[0] - wrist[0])
+    angle = float((angle + np.pi) % (2 * np.pi) - np.pi)
+    pts = xy[list(_REGION_LANDMARKS)]
+    c, s = np.cos(angle), np.sin(angle)
+    rot = np.array([[c, s], [-s, c]])  # frame -> upright hand frame
+    up = pts @ rot.T
+    lo, hi = up.min(axis=0), up.max(axis=0)
+    centre_up = (lo + hi) / 2
+    w, h = hi - lo
+    centre_up = centre_up + np.array([0.0, _REGION_SHIFT * h])
+    centre = centre_up @ rot  # back to the frame (rot is orthonormal)
+    return centre, float(max(w, h) * _REGION_SCALE), angle
+
+
+def _box_iou(a: Sequence[float], b: Sequence[float]) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
 
 
 def _check_frame(frame: np.ndarray) -> None:
