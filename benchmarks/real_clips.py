@@ -177,12 +177,36 @@ def run_clip(path: Path, detector, namer, tsm, tsm_config, trajectory=None,
             "command": result.command, "keyframes": len(positions)}
 
 
+class CachedTracker:
+    """``landmarker.track`` with its hands kept per clip in ``folder`` (pickles), so reruns
+    that change only what follows the hands skip the hand models."""
+
+    def __init__(self, landmarker, folder: Path | None) -> None:
+        self.landmarker, self.folder, self.key = landmarker, folder, ""
+
+    def track(self, frames):
+        import pickle
+
+        path = self.folder / f"{self.key}.hands.pkl" if self.folder else None
+        if path is not None and path.is_file():
+            hands = pickle.loads(path.read_bytes())
+            if len(hands) == len(frames):
+                return hands
+        hands = self.landmarker.track(frames)
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(pickle.dumps(hands))
+        return hands
+
+
 def run_clip_physical(path: Path, landmarker, namer) -> dict:
     """The recorded-footage path: hands tracked over F~, what moved with them, the action
     from those facts, names from the open vocabulary on the unoccluded crops."""
     from h2r_pipeline.video_understanding.physical_interaction import physical_command
 
     frames, _indices, _positions = clip_with_keyframes(path)
+    if isinstance(landmarker, CachedTracker):
+        landmarker.key = path.stem
     r = physical_command(frames, landmarker, namer)
     facts = r.decision.facts
     return {"command": r.command, "decision": r.decision, "hands": r.hands, "frames": frames,
@@ -285,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--boxes", type=Path, default=None,
                     help="CSV file,x1,y1,x2,y2 of the manipulated object drawn on one frame "
                          "per clip (kept outside the repository) for the 'object right' stage")
+    ap.add_argument("--hands-cache", type=Path, default=None,
+                    help="keep each clip's tracked hands here and reuse them on reruns")
     args = ap.parse_args(argv)
     if args.action == "physical":
         return main_physical(args)
@@ -358,7 +384,8 @@ def main_physical(args) -> int:
         raise SystemExit(f"{args.folder}: no videos")
     args.out.mkdir(parents=True, exist_ok=True)
     boxes = load_boxes(args.boxes)
-    landmarker = HandLandmarker(HandLandmarkerConfig(tiles=True))
+    landmarker = CachedTracker(HandLandmarker(HandLandmarkerConfig(tiles=True)),
+                               args.hands_cache)
     namer = (PretrainedNamer.load(args.head, open_weight=1.0) if args.head
              else PretrainedNamer.load_default(open_weight=1.0))
     rows = []

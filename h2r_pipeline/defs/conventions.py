@@ -21,7 +21,7 @@ COMPUTE_KIND = {
     "drl_comparison": ("pytorch", "pybullet"), "drl_comparison_table": "matplotlib",
     "drl_learning_curves": "matplotlib",
     "downsampled_clips": "opencv", "keyframes": "opencv", "hand_object_crops": "opencv",
-    "selected_objects": "opencv", "video_pages": "opencv",
+    "selected_objects": "opencv", "video_pages": "opencv", "physical_interactions": "opencv",
 }
 OWNERS = {GROUP_ROBOT: "team:robot-imitation", GROUP_DRL: "team:robot-imitation"}
 DEFAULT_OWNER = "team:video-understanding"

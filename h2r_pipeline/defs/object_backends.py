@@ -53,6 +53,29 @@ class NamerParams(dg.Config):
     llava_path: str = ""
 
 
+class ActionSourceParams(dg.Config):
+    """Where a batch's actions come from: ``auto`` (the default: ``physical`` for recorded
+    footage, ``tsm`` for a batch rendered by ``h2r synth``), ``physical`` (what the tracked
+    hand and the object did: ``video_understanding/physical_interaction.py``) or ``tsm`` (the
+    paper's action model fused with the keyframe objects, Eq. 3). The render-trained TSM
+    answers "pretending to pick" on most real clips; the physical cues look the same on
+    renders and on real video, but MediaPipe finds the renderer's flat hand in only about a
+    fifth of its frames, so rendered batches keep the TSM until the renderer draws a hand it
+    finds."""
+
+    source: str = "auto"
+
+
+def resolve_action_source(source: str, batch_dir: Path | None = None) -> str:
+    """``physical`` or ``tsm`` for the batch in ``batch_dir`` (see ActionSourceParams)."""
+    if source not in ("auto", "physical", "tsm"):
+        raise dg.Failure(f"unknown action source {source!r}: expected auto, physical or tsm")
+    if source != "auto":
+        return source
+    rendered = batch_dir is not None and (batch_dir / RENDERED_BATCH_MARKER).is_file()
+    return "tsm" if rendered else "physical"
+
+
 class BLEUParams(dg.Config):
     """The backends of the ablations' Algorithm 1: set them as ``hand_object_crops`` and
     ``object_names`` were run (the asset fails when a batch's recorded backend differs)."""

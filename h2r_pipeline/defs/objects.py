@@ -26,6 +26,7 @@ from h2r_pipeline.defs.common import (
 )
 from h2r_pipeline.defs.held_out import HELD_OUT_CHECK, held_out_rows, write_trained_on
 from h2r_pipeline.defs.object_backends import (
+    ActionSourceParams,
     BLEUParams,
     HOIParams,
     NamerParams,
@@ -36,6 +37,7 @@ from h2r_pipeline.defs.object_backends import (
     make_detector,
     make_namer,
     recorded_backends,
+    resolve_action_source,
     resolve_backend,
 )
 from h2r_pipeline.defs.object_models import (
@@ -85,6 +87,14 @@ NAMING_VERSION = code_version("h2r_pipeline.video_understanding.object_naming",
 CAPTION_VERSION = code_version(
     "h2r_pipeline.video_understanding.captioning", "h2r_pipeline.video_understanding.algorithm1",
     "h2r_pipeline.video_understanding.interacted_objects",
+)
+PHYSICAL_VERSION = code_version(
+    "h2r_pipeline.video_understanding.physical_interaction",
+    "h2r_pipeline.video_understanding.hands", "h2r_pipeline.video_understanding.objectness",
+    "h2r_pipeline.video_understanding.landmark_hoi",
+    "h2r_pipeline.video_understanding.captioning",
+    "h2r_pipeline.video_understanding.pretrained_namer",
+    "h2r_pipeline.video_understanding.open_vocabulary",
 )
 BLEU_VERSION = code_version(
     "h2r_pipeline.video_understanding.metrics", "h2r_pipeline.video_understanding.video2command",
@@ -355,10 +365,40 @@ def object_names(
                                    "preview": markdown_preview(df.drop(columns=["candidates"]))})
 
 
+@dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=PHYSICAL_VERSION)
+def physical_interactions(
+    context: dg.AssetExecutionContext, config: ActionSourceParams, paths: H2RPaths,
+    downsampled_clips: pd.DataFrame,
+) -> dg.Output[pd.DataFrame]:
+    """Each row is one video of recorded footage: what the tracked hand and the object did
+    (carried in or out, the touched place changed or not, where it came to rest), the robot
+    action that follows, the command with open-vocabulary names, and why. Empty for a batch
+    whose actions come from the TSM (``config.source``; ``auto``: rendered batches)."""
+    contents = content_digests(downsampled_clips)
+    if (hit := reuse_stored(context, sources={
+            "downsampled_clips frames": cache_key(**contents)})) is not None:
+        return hit
+    from h2r_pipeline.video_understanding.hands import HandLandmarker, HandLandmarkerConfig
+    from h2r_pipeline.video_understanding.physical_interaction import physical_table
+    from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
+
+    source = resolve_action_source(config.source, paths.data.batch_dir(context.partition_key))
+    videos = sorted(downsampled_clips["video_id"].unique()) if source == "physical" else []
+    df = physical_table(
+        videos, lambda v: _clip_frames(downsampled_clips, v)[0],
+        HandLandmarker(HandLandmarkerConfig(tiles=True)) if videos else None,
+        PretrainedNamer.load_default(open_weight=1.0) if videos else None, log=context.log.info)
+    return dg.Output(df, metadata={
+        "source": source, "videos": len(df),
+        "actions": dg.MetadataValue.json(df["action"].fillna("none").value_counts().to_dict()),
+        "preview": markdown_preview(df.drop(columns=["facts"]), 20)})
+
+
 @dg.asset(partitions_def=video_batches, group_name=GROUP_VIDEO, code_version=CAPTION_VERSION)
 def commands(
     context: dg.AssetExecutionContext, raw_videos: pd.DataFrame, action_labels: pd.DataFrame,
     object_names: pd.DataFrame, hand_object_crops: pd.DataFrame,
+    physical_interactions: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """Each row is one video's fused grammar-free command S = A + I (Eq. 3), e.g. ``put red
     block into yellow bowl``, with its score and top-3 alternatives (``none`` with a reason when
@@ -367,7 +407,7 @@ def commands(
     if (hit := reuse_stored(context)) is not None:
         return hit
     df = command_table(list(raw_videos["video_id"]), action_labels, object_names,
-                       hand_object_crops)
+                       hand_object_crops, physical_interactions)
     context.log.info(f"{len(df)} commands, {int((df['command'] == 'none').sum())} none")
     return dg.Output(df, metadata={"commands": len(df),
                                    "none": int((df["command"] == "none").sum()),

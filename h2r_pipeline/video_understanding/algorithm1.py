@@ -86,20 +86,33 @@ COMMAND_COLUMNS = ["video_id", "command", "score", "alternatives", "reason", "ac
 
 
 def command_table(video_ids: Sequence[str], action_labels: pd.DataFrame,
-                  object_names: pd.DataFrame, detections: pd.DataFrame) -> pd.DataFrame:
+                  object_names: pd.DataFrame, detections: pd.DataFrame,
+                  physical: pd.DataFrame | None = None) -> pd.DataFrame:
     """The last step of Algorithm 1 over a batch's materialised steps: one row per video.
 
     ``action_labels`` has ``video_id``, ``action`` and ``p_<action>`` per action (the TSM);
     ``object_names`` ``video_id``, ``role``, ``phrase`` and JSON ``candidates``; ``detections``
     the hand-object boxes (``video_id``, ``kind``). A video without an action label (its clip
-    is missing) gets ``none`` with that reason.
+    is missing) gets ``none`` with that reason. A video with a row in ``physical``
+    (``physical_interaction.physical_table``: recorded footage) takes its command from what
+    physically happened instead, with ``action`` that decision (``none`` for no action).
     """
     import json
 
     probs_by_video = action_labels.set_index("video_id")
     columns = [f"p_{a}" for a in ACTION_NAMES]
+    phys = (physical.set_index("video_id") if physical is not None and len(physical)
+            else None)
     rows = []
     for vid in sorted(video_ids):
+        if phys is not None and vid in phys.index:
+            r = phys.loc[vid]
+            rows.append({"video_id": vid, "command": r["command"], "score": float(r["score"]),
+                         "alternatives": json.dumps([[r["command"], float(r["score"])]]),
+                         "reason": r["reason"],
+                         "action": r["action"] if isinstance(r["action"], str) else "none",
+                         "pickable": r["pickable"], "placeable": r["placeable"]})
+            continue
         names = object_names[object_names["video_id"] == vid]
         if vid not in probs_by_video.index:
             res, action = CommandResult.none("no action label (clip missing)"), None

@@ -27,7 +27,11 @@ from h2r_pipeline.video_understanding.objectness import ObjectnessConfig, Object
 class LandmarkHOIConfig:
     """Settings of :class:`LandmarkHOIDetector`."""
 
-    hands: HandLandmarkerConfig = field(default_factory=HandLandmarkerConfig)
+    #: palms are also looked for in the square tiles of a wide frame: on real-dev's 28 clips
+    #: that found hands in 31% rather than 10% of the frames of a whole-body clip
+    #: (whirl_cup) and in 14% rather than none of a hand-held one (ssv2_151201)
+    hands: HandLandmarkerConfig = field(
+        default_factory=lambda: HandLandmarkerConfig(tiles=True))
     objects: ObjectnessConfig = field(default_factory=ObjectnessConfig)
     #: radius of the contact disc around each fingertip, as a share of the hand's box diagonal
     contact_radius: float = 0.25

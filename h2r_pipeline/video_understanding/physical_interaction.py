@@ -47,6 +47,7 @@ from dataclasses import asdict, dataclass, field
 
 import cv2
 import numpy as np
+import pandas as pd
 
 from h2r_pipeline.video_understanding.hands import Hand
 from h2r_pipeline.video_understanding.landmark_hoi import forearm_mask
@@ -64,6 +65,9 @@ CARRY, FREE, STILL, NO_HAND = "carry", "free", "still", "no_hand"
 class PhysicalConfig:
     """Settings of :func:`analyse_interaction` (sizes at the working resolution unless said)."""
 
+    #: a hand seen in fewer frames than this is taken for a false detection (one-frame palms
+    #: on clutter: real-dev's clip without a hand had one)
+    min_hand_frames: int = 3
     #: longest side of the image the flow and camera motion are computed at
     work_size: int = 160
     #: the ring around the hand where the held object is looked for, in hand-box diagonals
@@ -288,7 +292,7 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
         shares.append(share)
         boxes.append(box)
     facts.states = states
-    if facts.hand_frames == 0:
+    if facts.hand_frames < cfg.min_hand_frames:
         return facts
     _touched(frames, hands, main, states, to_first, facts)
     if facts.contact_frame is None:
@@ -553,8 +557,10 @@ def _inter(a: Box, b: Box) -> float:
 def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
                   ) -> PhysicalDecision:
     """The robot action class of a clip's facts (the module doc lists the rules)."""
-    if facts.hand_frames == 0:
-        return PhysicalDecision(None, "no hand in any frame", facts)
+    cfg = config or PhysicalConfig()
+    if facts.hand_frames < cfg.min_hand_frames:
+        return PhysicalDecision(None, f"a hand in {facts.hand_frames} of {facts.frames} "
+                                      f"frames (fewer than {cfg.min_hand_frames})", facts)
     if facts.contact_box is None:
         return PhysicalDecision(None, "a hand, but nothing it reached", facts)
     if facts.brought and facts.took:
@@ -627,3 +633,38 @@ def physical_command(frames: Sequence[np.ndarray], landmarker, namer,
             res = fuse_command(_one_hot("pick"), names)
     return PhysicalCommand(res.command, res.score, res.reason or decision.reason, decision,
                            names, crops, hands)
+
+
+#: the columns of :func:`physical_table`
+PHYSICAL_COLUMNS = ["video_id", "action", "command", "score", "reason", "pickable", "placeable",
+                    "hand_frames", "frames", "facts"]
+
+
+def physical_table(video_ids: Sequence[str], load_clip, landmarker, namer,
+                   config: PhysicalConfig | None = None, log=None) -> pd.DataFrame:
+    """One row per video of a batch of recorded footage: the action decided from its physical
+    facts (``None``: no robot action), the command, why, the named phrases and the facts as
+    JSON. ``load_clip(video_id)`` gives the clip's F~ frames; a clip that cannot be read or
+    analysed gets ``none`` with the error as its reason, and the rest of the batch goes on."""
+    import json
+
+    rows = []
+    for vid in video_ids:
+        try:
+            frames = load_clip(vid)
+            r = physical_command(frames, landmarker, namer, config)
+        except (ValueError, OSError, cv2.error) as e:
+            rows.append({"video_id": vid, "action": None, "command": NONE_COMMAND, "score": 0.0,
+                         "reason": f"physical analysis failed: {e}", "pickable": None,
+                         "placeable": None, "hand_frames": 0, "frames": 0, "facts": "{}"})
+            continue
+        facts = r.decision.facts
+        phrase = {role: (c[0][0] if c else None) for role, c in r.names.items()}
+        rows.append({"video_id": vid, "action": r.decision.action, "command": r.command,
+                     "score": float(r.score), "reason": r.reason,
+                     "pickable": phrase.get("pickable"), "placeable": phrase.get("placeable"),
+                     "hand_frames": facts.hand_frames, "frames": facts.frames,
+                     "facts": json.dumps(facts.to_dict(), default=float)})
+        if log is not None:
+            log(f"{vid}: {r.command} ({r.reason})")
+    return pd.DataFrame(rows, columns=PHYSICAL_COLUMNS)

@@ -20,7 +20,7 @@ def upright_hand(cx: float, tip_y: float, size: float = 44.0) -> Hand:
     # thumb: out to the left
     for k in range(1, 5):
         pts.append(wrist + np.array([-0.12 * size * k, -0.15 * size * k]))
-    for f, dx in enumerate((-0.18, -0.06, 0.06, 0.18)):  # index, middle, ring, pinky
+    for dx in (-0.18, -0.06, 0.06, 0.18):  # index, middle, ring, pinky
         for k in range(4):
             pts.append(np.array([cx + dx * size, tip_y + size * (0.55 - 0.55 * k / 3)]))
     lm = np.concatenate([np.array(pts), np.zeros((21, 1))], axis=1)
@@ -80,7 +80,7 @@ def clip(kind: str, seed: int = 0):
 def test_no_hand_gives_none():
     frames, hands = clip("none")
     d = pi.decide_action(pi.analyse_interaction(frames, hands))
-    assert d.action is None and "no hand" in d.reason
+    assert d.action is None and "a hand in 0 of" in d.reason
     assert not d.probabilities().any()
 
 
@@ -156,3 +156,64 @@ def test_physical_command_names_the_object_with_the_decided_verb():
     r = pi.physical_command(frames, Tracker(), Namer())
     assert r.command == "pick blue block up"
     assert r.decision.action == "pick" and "pickable" in r.crops
+
+
+def test_a_hand_in_one_frame_is_taken_for_a_false_detection():
+    frames, hands = clip("reach")
+    seen = [i for i, h in enumerate(hands) if h]
+    lone = [h if i == seen[5] else [] for i, h in enumerate(hands)]
+    d = pi.decide_action(pi.analyse_interaction(frames, lone))
+    assert d.action is None and "a hand in 1 of" in d.reason
+
+
+class _Tracker:
+    def __init__(self, hands):
+        self.hands = hands
+
+    def track(self, frames):
+        return self.hands
+
+
+class _Namer:
+    def candidates(self, crops, k=3, roles=None):
+        return [[("blue block", 0.8)] if r == "pickable" else [("green tray", 0.6)]
+                for r in roles]
+
+
+def test_physical_table_keeps_the_batch_when_one_clip_fails():
+    import json
+
+    frames, hands = clip("put")
+
+    def load(vid):
+        if vid == "broken":
+            raise ValueError("broken.mp4: no frames could be decoded")
+        return frames
+
+    df = pi.physical_table(["a", "broken"], load, _Tracker(hands), _Namer())
+    assert list(df.columns) == pi.PHYSICAL_COLUMNS
+    a, broken = df.iloc[0], df.iloc[1]
+    assert a["command"] in ("put blue block onto green tray", "put blue block into green tray")
+    assert a["pickable"] == "blue block" and a["placeable"] == "green tray"
+    assert json.loads(a["facts"])["brought"] is True
+    assert broken["command"] == "none" and "broken.mp4" in broken["reason"]
+
+
+def test_command_table_takes_recorded_videos_from_the_physical_table():
+    import pandas as pd
+
+    from h2r_pipeline.video_understanding.algorithm1 import command_table
+    from h2r_pipeline.vocabulary import ACTION_NAMES
+
+    frames, hands = clip("pick")
+    phys = pi.physical_table(["rec"], lambda v: frames, _Tracker(hands), _Namer())
+    labels = pd.DataFrame([{"video_id": v, "action": "pretend_pick",
+                            **{f"p_{a}": float(a == "pretend_pick") for a in ACTION_NAMES}}
+                           for v in ("rec", "tsm")])
+    names = pd.DataFrame([{"video_id": "tsm", "role": "pickable", "phrase": "red ball",
+                           "candidates": '[["red ball", 0.9]]'}])
+    dets = pd.DataFrame([{"video_id": v, "kind": "hand"} for v in ("rec", "tsm")])
+    out = command_table(["rec", "tsm"], labels, names, dets, phys).set_index("video_id")
+    assert out.loc["rec", "command"] == "pick blue block up"
+    assert out.loc["rec", "action"] == "pick"
+    assert out.loc["tsm", "command"] == "pretend to pick red ball up"
