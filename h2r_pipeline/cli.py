@@ -256,7 +256,8 @@ def _run_batch(paths: DataPaths, instance, batch: str, detector: str = "") -> in
         if not res.success:
             print(f"h2r batch run: models_job failed: {_failure_messages(res)}", file=sys.stderr)
             return 1
-    run_config = ({"ops": {"hand_object_crops": {"config": {"backend": detector}}}}
+    run_config = ({"ops": {"hand_object_crops": {"config": {"backend": detector}},
+                           "physical_interactions": {"config": {"detector": detector}}}}
                   if detector else {})
     res = defs.resolve_job_def("video_batch_job").execute_in_process(
         instance=instance, partition_key=batch, run_config=run_config, raise_on_error=False)

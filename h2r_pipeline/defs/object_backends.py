@@ -61,19 +61,22 @@ class ActionSourceParams(dg.Config):
     answers "pretending to pick" on most real clips; the physical cues look the same on
     renders and on real video, but MediaPipe finds the renderer's flat hand in only about a
     fifth of its frames, so rendered batches keep the TSM until the renderer draws a hand it
-    finds."""
+    finds. ``detector`` is the hand-object detector the batch runs with (``HOIParams``):
+    ``auto`` is physical only where that resolves to the pretrained landmark models, whose
+    hands the physical path follows."""
 
     source: str = "auto"
+    detector: str = "auto"
 
 
-def resolve_action_source(source: str, batch_dir: Path | None = None) -> str:
+def resolve_action_source(source: str, batch_dir: Path | None = None,
+                          detector: str = "auto") -> str:
     """``physical`` or ``tsm`` for the batch in ``batch_dir`` (see ActionSourceParams)."""
     if source not in ("auto", "physical", "tsm"):
         raise dg.Failure(f"unknown action source {source!r}: expected auto, physical or tsm")
     if source != "auto":
         return source
-    rendered = batch_dir is not None and (batch_dir / RENDERED_BATCH_MARKER).is_file()
-    return "tsm" if rendered else "physical"
+    return "physical" if resolve_backend(detector, batch_dir) == "landmarks" else "tsm"
 
 
 class BLEUParams(dg.Config):

@@ -382,7 +382,8 @@ def physical_interactions(
     from h2r_pipeline.video_understanding.physical_interaction import physical_table
     from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
 
-    source = resolve_action_source(config.source, paths.data.batch_dir(context.partition_key))
+    source = resolve_action_source(config.source, paths.data.batch_dir(context.partition_key),
+                                   config.detector)
     videos = sorted(downsampled_clips["video_id"].unique()) if source == "physical" else []
     df = physical_table(
         videos, lambda v: _clip_frames(downsampled_clips, v)[0],

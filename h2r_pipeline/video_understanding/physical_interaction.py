@@ -92,9 +92,6 @@ class PhysicalConfig:
     #: a placeable at least this many times the object's box area that holds the object's end
     #: centre receives it "in"; otherwise "on"
     into_area: float = 2.0
-    #: probability mass of the decided action; the rest is spread over the other robot verbs
-    #: (so Eq. 3 can fall back to another verb when the decided one lacks a target phrase)
-    confidence: float = 0.9
 
 
 @dataclass
@@ -145,8 +142,9 @@ class PhysicalDecision:
     facts: InteractionFacts
 
     def probabilities(self, confidence: float = 0.9) -> np.ndarray:
-        """An action distribution over ``ACTION_NAMES`` for Eq. (3): ``confidence`` on the
-        decided action, the rest over the other robot verbs (all zero for ``none``)."""
+        """An action distribution over ``ACTION_NAMES``: ``confidence`` on the decided action,
+        the rest over the other robot verbs (all zero for ``none``), for fusing the decision
+        with another cue (the TSM); the command itself uses the decision alone."""
         p = np.zeros(len(ACTION_NAMES))
         if self.action is None:
             return p
