@@ -318,6 +318,7 @@ def main(argv: list[str] | None = None) -> int:
     if clips.empty:
         raise SystemExit(f"{args.folder}: no videos")
     args.out.mkdir(parents=True, exist_ok=True)
+    boxes = load_boxes(args.boxes)
     tsm, tsm_config, namer = load_models(args.namer, args.head, args.tsm)
     detector = make_detector(HOIParams(backend=args.detector))
     trajectory = None
@@ -342,7 +343,9 @@ def main(argv: list[str] | None = None) -> int:
         title = f"{Path(c.file).stem}  truth: {ref}\npred: {r['command']}  (TSM {tsm_top1})  {sel}"
         sheet = contact_sheet(r["frames"], r["dets"], r["hands"], r["selected"], title)
         cv2.imwrite(str(args.out / f"{Path(c.file).stem}.png"), sheet)
-        rows.append({"clip": Path(c.file).stem[:34], "truth_action": c.action or "none",
+        pickable = next((s.box for s in r["selected"] if s.role == "pickable"), None)
+        rows.append({"object_ok": object_right(pickable, boxes.get(c.file)),
+                     "clip": Path(c.file).stem[:34], "truth_action": c.action or "none",
                      "pred_action": pred or "none", "tsm_top1": tsm_top1, "type_ok": action_type(c.action) == action_type(pred),
                      "hands": f"{with_hand}/{r['keyframes']}", "with_hand": with_hand > 0, "selected": sel or "-",
                      "command": r["command"], "reference": ref, **bleu})
