@@ -219,3 +219,20 @@ def test_missing_model_wheel_names_the_install_step(monkeypatch):
 
 def test_fingertip_indices():
     assert FINGERTIPS == (4, 8, 12, 16, 20)
+
+
+def test_tracking_follows_the_hand_between_detections(rendered, landmarker):
+    """Followed from frame to frame, the hand is found in at least the frames the palm
+    detector finds it in, and where the renderer's truth has a hand box the tracked hand
+    lies on it."""
+    frames, hand = rendered
+    single = [bool(landmarker(f)) for f in frames]
+    tracked = landmarker.track(frames)
+    assert sum(bool(h) for h in tracked) >= sum(single) > 0
+    for i, hands in enumerate(tracked):
+        if hands and i in hand.index:
+            t = hand.loc[i]
+            t = t.iloc[0] if getattr(t, "ndim", 1) > 1 else t
+            cx, cy = hands[0].landmarks[:, :2].mean(axis=0)
+            pad = 0.5 * max(t["x2"] - t["x1"], t["y2"] - t["y1"])
+            assert t["x1"] - pad <= cx <= t["x2"] + pad and t["y1"] - pad <= cy <= t["y2"] + pad
