@@ -335,26 +335,25 @@ class HandLandmarker:
 
     def track(self, frames: Sequence[np.ndarray]) -> list[list[Hand]]:
         """The hands of consecutive frames of one clip, tracked as MediaPipe's hand-tracking
-        graph does: each hand of the previous frame is looked for again in the region its
-        landmarks give (:func:`landmark_region`), and palms are detected only in frames where
-        no hand was followed. The palm detector misses hands that hold something, are
-        side-on or motion-blurred far more often than the landmark model loses a hand it was
-        shown where to look, and it costs several landmark runs (more with ``tiles``). A
-        second hand entering while one is followed is found once the first is lost."""
+        graph does: palms are detected in every frame, and a hand of the previous frame that
+        no palm of this frame found is looked for again in the region its landmarks give
+        (:func:`landmark_region`). The palm detector misses hands that hold something, are
+        side-on or motion-blurred far more often than the landmark model loses a hand it
+        was shown where to look."""
         out: list[list[Hand]] = []
         previous: list[Hand] = []
         for frame in frames:
-            hands: list[Hand] = []
+            hands = self(frame)
             for old in previous:
+                if len(hands) >= self.config.max_hands:
+                    break
+                if any(_box_iou(old.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+                    continue  # found again by a palm
                 centre, side, angle = landmark_region(old)
                 found = self.landmarks_in_region(frame, centre, side, angle, old.palm)
                 if found is not None and not any(_box_iou(found.box(0.0), h.box(0.0)) > 0.2
                                                  for h in hands):
                     hands.append(found)
-            if not hands:
-                # the palm detector (the costly part, over the tiles too) only where no hand
-                # was followed from the previous frame
-                hands = self(frame)
             out.append(hands)
             previous = hands
         return out
