@@ -55,13 +55,17 @@ def _text(img: np.ndarray, text: str, org: tuple[int, int], colour=CAPTION_FG,
 
 def _caption_bar(width: int, lines: Sequence[str | tuple[str, tuple[int, int, int]]],
                  line_height: int = 18) -> np.ndarray:
-    """A dark bar with one line of text per entry (a string, or (text, BGR colour))."""
-    bar = np.full((line_height * len(lines) + 6, width, 3), CAPTION_BG, np.uint8)
+    """A dark bar with the text of each entry (a string, or (text, BGR colour)), wrapped at
+    word boundaries to the bar's width rather than cut."""
+    import textwrap
+
     max_chars = max(8, width // 8)
-    for i, line in enumerate(lines):
+    rows: list[tuple[str, tuple[int, int, int]]] = []
+    for line in lines:
         text, colour = (line, CAPTION_FG) if isinstance(line, str) else line
-        if len(text) > max_chars:
-            text = text[: max_chars - 1] + "~"
+        rows += [(t, colour) for t in textwrap.wrap(text, max_chars) or [""]]
+    bar = np.full((line_height * len(rows) + 6, width, 3), CAPTION_BG, np.uint8)
+    for i, (text, colour) in enumerate(rows):
         _text(bar, text, (4, line_height * (i + 1)), colour)
     return bar
 
@@ -114,8 +118,8 @@ def keyframe_contact_sheet(
     names: dict[str, str] | None = None,
     title: Sequence[str] = (),
     read=None,
-    width: int = 230,
-    columns: int = 3,
+    width: int = 250,
+    columns: int = 2,
 ) -> np.ndarray:
     """One video's keyframes side by side, each with its hand boxes (blue), object boxes (green,
     ``*`` when in contact) and, thick red, the selected pickable/placeable object with its name.
@@ -174,21 +178,32 @@ def video_frames(path: str | Path, count: int) -> list[np.ndarray]:
     return frames
 
 
-def rollout_filmstrip(video: str | Path, command: str, success: bool, detail: str,
-                      frames: int = 5, width: int = 140) -> np.ndarray:
-    """A robot rollout as one strip of evenly spaced frames under its command and outcome."""
-    tiles = [_fit(f, width)[0] for f in video_frames(video, frames)]
-    strip = grid(tiles, len(tiles))
-    outcome = ("success" if success else "failure") + (f": {detail}" if detail else "")
-    return with_title(strip, [command, (outcome, SUCCESS_FG if success else FAILURE_FG)])
+#: what a rollout's outcome line says about its command, and its colour: green only where the
+#: ground truth confirms the command (``ground_truth.verified_success``)
+TONES = {"verified": SUCCESS_FG, "wrong": FAILURE_FG, "unverified": (90, 200, 240)}
+#: widest picture an asset page's cell shows whole (the cell is about 540 px at 1280 px)
+CELL_WIDTH = 520
+
+
+def rollout_filmstrip(video: str | Path, command: str, outcome: str, tone: str,
+                      frames: int = 6, width: int = 168, columns: int = 3) -> np.ndarray:
+    """A robot rollout as evenly spaced frames, ``columns`` a row (so that it fits an asset
+    page's cell), under its command and its outcome line coloured by ``tone`` (``TONES``)."""
+    tiles = [with_title(_fit(f, width)[0], [f"{k + 1}/{frames}"])
+             for k, f in enumerate(video_frames(video, frames))]
+    strip = grid(tiles, columns)
+    return with_title(strip, [command, (outcome, TONES[tone])])
 
 
 def outcome_bars(labels: Sequence[str], successes: Sequence[int], totals: Sequence[int],
-                 width: int = 480, bar_height: int = 22) -> np.ndarray:
-    """Horizontal success bars, one per label, each annotated ``k/n``."""
+                 width: int = 480, bar_height: int = 22,
+                 colours: Sequence[tuple[int, int, int]] | None = None) -> np.ndarray:
+    """Horizontal bars, one per label, each annotated ``k/n``; ``colours`` (BGR) per bar,
+    green by default."""
     if not labels:
         raise ValueError("outcome_bars: nothing to draw")
-    label_w = min(200, 8 * max(len(lab) for lab in labels) + 8)
+    colours = list(colours or [(90, 170, 60)] * len(labels))
+    label_w = min(230, 8 * max(len(lab) for lab in labels) + 8)
     img = np.full((bar_height * len(labels) + 8, width, 3), 255, np.uint8)
     room = width - label_w - 70
     for i, (lab, k, n) in enumerate(zip(labels, successes, totals, strict=True)):
@@ -198,7 +213,7 @@ def outcome_bars(labels: Sequence[str], successes: Sequence[int], totals: Sequen
                       (225, 225, 225), -1)
         if n:
             cv2.rectangle(img, (label_w, y + 3), (label_w + round(room * k / n),
-                                                  y + bar_height - 3), (90, 170, 60), -1)
+                                                  y + bar_height - 3), colours[i], -1)
         _text(img, f"{k}/{n}", (label_w + room + 6, y + bar_height - 7), (0, 0, 0))
     return img
 
@@ -226,6 +241,40 @@ def write_png(image: np.ndarray, path: str | Path, max_side: int = 1600) -> Path
     if not ok:
         raise ValueError(f"{path}: PNG encoding failed")
     return atomic_write_bytes(path, buf.tobytes())
+
+
+def rollout_outcome(execution: dict) -> tuple[str, str]:
+    """(outcome line, tone) of a ``command_execution`` row: its ``verdict`` (the command
+    against the ground truth, then the run), green only for a verified success."""
+    from h2r_pipeline import ground_truth
+
+    verdict = ground_truth.command_verdict(execution["command"], execution.get("ground_truth"))
+    ran = execution.get("used") is not None and not pd.isna(execution.get("used"))
+    ok = bool(execution.get("success"))
+    line = execution.get("verdict") or ground_truth.verdict_label(verdict, ran, ok)
+    if ran and execution.get("reason"):
+        line += f" ({execution.get('used')}, {execution['reason']})"
+    if verdict["command_matched"] is None:
+        tone = "unverified"
+    else:
+        tone = "verified" if ground_truth.verified_success(verdict, ran, ok) else "wrong"
+    return line, tone
+
+
+def fit_width_png(data: bytes, width: int) -> bytes:
+    """PNG bytes no wider than ``width`` pixels: ``data`` itself when it fits, else shrunk
+    (aspect kept)."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError("fit_width_png: not a PNG")
+    if img.shape[1] <= width:
+        return data
+    small = cv2.resize(img, (width, max(1, round(img.shape[0] * width / img.shape[1]))),
+                       interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".png", small)
+    if not ok:
+        raise ValueError("fit_width_png: PNG encoding failed")
+    return buf.tobytes()
 
 
 @dataclass(frozen=True)
@@ -256,10 +305,10 @@ def video_pictures(video_id: str, keyframes: pd.DataFrame, detections: pd.DataFr
     if len(selected):
         tiles = [(_read_image(r.crop_path), f"{r.role}\n{names.get(r.role, '?')}")
                  for r in selected.itertuples()]
-        crops = write_png(crop_grid(tiles, width=120), out_dir / f"{video_id}_crops.png")
+        crops = write_png(crop_grid(tiles, width=120, columns=4),
+                          out_dir / f"{video_id}_crops.png")
     video = (execution or {}).get("rollout_video")
     if isinstance(video, str) and video and Path(video).is_file():
-        detail = f"{execution.get('used') or 'not run'}, {execution.get('reason') or ''}"
-        rollout = write_png(rollout_filmstrip(video, command, bool(execution["success"]), detail),
-            out_dir / f"{video_id}_rollout.png")
+        rollout = write_png(rollout_filmstrip(video, command, *rollout_outcome(execution)),
+                            out_dir / f"{video_id}_rollout.png")
     return VideoPictures(video_id, sheet, crops, rollout)

@@ -49,9 +49,28 @@ def test_rollout_filmstrip_reads_frames_from_a_real_video(tmp_path):
     for k in range(20):
         w.write(np.full((48, 64, 3), 10 * k, np.uint8))
     w.release()
-    strip = vis.rollout_filmstrip(path, "pick red block up", True, "policy", frames=4, width=64)
-    assert strip.shape[1] == 4 * 64 + 5 * 4
+    strip = vis.rollout_filmstrip(path, "pick red block up", "command matched; executed: "
+                                  "success", "verified", frames=4, width=64, columns=2)
+    # two rows of two frames: the strip fits an asset page's cell
+    assert strip.shape[1] == 2 * 64 + 3 * 4
     out = vis.write_png(strip, tmp_path / "s.png")
     assert cv2.imread(str(out)).shape == strip.shape
     with pytest.raises(ValueError, match="cannot open"):
         vis.video_frames(tmp_path / "missing.mp4", 3)
+
+
+def test_a_rollout_is_green_only_where_the_ground_truth_confirms_its_command():
+    row = {"command": "pick red block up", "used": "policy", "success": True, "reason": "success"}
+    assert vis.rollout_outcome({**row, "ground_truth": "pick red block up"})[1] == "verified"
+    line, tone = vis.rollout_outcome({**row, "ground_truth": "put red block into blue bowl"})
+    assert tone == "wrong" and line.startswith("command wrong (action wrong, object matched)")
+    line, tone = vis.rollout_outcome({**row, "ground_truth": None})
+    assert tone == "unverified" and line.startswith("unverified")
+    assert vis.TONES["unverified"] != vis.TONES["verified"]
+
+
+def test_a_picture_wider_than_the_cell_is_shrunk_to_it():
+    ok, buf = cv2.imencode(".png", np.zeros((10, 900, 3), np.uint8))
+    small = cv2.imdecode(np.frombuffer(vis.fit_width_png(buf.tobytes(), 500), np.uint8), 1)
+    assert small.shape[:2] == (6, 500)
+    assert vis.fit_width_png(buf.tobytes(), 900) is not None

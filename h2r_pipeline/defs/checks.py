@@ -174,8 +174,21 @@ def command_bleu_checks(paths: H2RPaths, command_bleu: pd.DataFrame):
         f"{r.method} {r.split} {r.style} bleu4": float(r.bleu4) for r in df.itertuples()})
 
 
-#: every policy Table 7 compares: TD3 and the four baselines, per primitive
-EXPECTED_POLICIES = [(alg, a) for alg in ("td3", *robot.BASELINES) for a in PRIMITIVES]
+#: the baselines Table 7 compares, by the name their policies give themselves, per primitive;
+#: beside them each primitive needs the policy of the TD3 slot, whatever it is called (a
+#: cloned policy says so in its name: ``bc+dagger``, ``td3 (from bc+dagger)``)
+EXPECTED_POLICIES = [(alg, a) for alg in robot.BASELINES for a in PRIMITIVES]
+
+
+def _missing_policies(df: pd.DataFrame) -> list[str]:
+    """``algorithm/action`` of each baseline not evaluated, and ``td3 slot/action`` where no
+    policy but the baselines was evaluated for the action."""
+    missing = quality.missing_combinations(df, EXPECTED_POLICIES)
+    for a in PRIMITIVES:
+        names = set(df.loc[df["action"] == a, "algorithm"]) if len(df) else set()
+        if not names - set(robot.BASELINES):
+            missing.append(f"td3 slot/{a}")
+    return missing
 
 
 @dg.multi_asset_check(
@@ -198,11 +211,12 @@ def policy_evaluation_checks(paths: H2RPaths, policy_evaluation: pd.DataFrame):
     yield _in_range("policy_evaluation", df, ["success_rate", "wilson_low", "wilson_high"], 1.0,
                     "episodes", extra_ok=len(episodes) == 1,
                     episode_counts=dg.MetadataValue.json(episodes))
-    missing = quality.missing_combinations(df, EXPECTED_POLICIES)
+    missing = _missing_policies(df)
+    expected = len(EXPECTED_POLICIES) + len(PRIMITIVES)
     yield dg.AssetCheckResult(
         check_name="every_policy_evaluated", asset_key="policy_evaluation", passed=not missing,
-        severity=WARN, metadata={"expected": len(EXPECTED_POLICIES),
-                                 "evaluated": len(EXPECTED_POLICIES) - len(missing),
+        severity=WARN, metadata={"expected": expected,
+                                 "evaluated": expected - len(missing),
                                  "missing": dg.MetadataValue.json(missing)})
     at2 = df[df["threshold_cm"] == 2.0] if len(df) else df
     yield _compare_with_last_run(paths, "policy_evaluation", {

@@ -100,17 +100,21 @@ PICTURES_DIR = "h2r_pictures"
 
 def picture_metadata(context: dg.AssetExecutionContext | dg.OpExecutionContext, png: Path,
                      name: str = "") -> dg.MetadataValue:
-    """A PNG shown inline on the asset page.
+    """A PNG shown inline on the asset page, no wider than the page's cell, and linked to
+    itself at full size.
 
     Dagster 1.13 draws markdown metadata inline only under 1,000 characters, so a picture is
     referenced by URL rather than embedded: it is copied into the instance's local compute-log
-    directory, which the webserver serves under ``/logs/<path>/<extension>``. Without a local
+    directory, which the webserver serves under ``/logs/<path>/<extension>``. A picture wider
+    than ``visualization.CELL_WIDTH`` is shown shrunk to it (the UI does not scale pictures
+    down: it cuts them off), and the full-size copy is the link's target. Without a local
     compute-log manager (e.g. an ephemeral instance) the PNG is embedded as a data URI instead,
     which the UI shows behind "[Show Markdown]".
     """
     import re
 
     from h2r_pipeline.storage.atomic import atomic_write_bytes
+    from h2r_pipeline.visualization import CELL_WIDTH, fit_width_png
 
     png = Path(png)
     manager = context.instance.compute_log_manager
@@ -118,15 +122,25 @@ def picture_metadata(context: dg.AssetExecutionContext | dg.OpExecutionContext, 
     local_path = getattr(manager, "get_captured_local_path", None)
     if local_path is None:
         return image_metadata(png)
-    stem = re.sub(r"[^A-Za-z0-9_-]+", "_", f"{context.op.name}_{name or png.stem}")[:80]
+    stem = re.sub(r"[^A-Za-z0-9_-]+", "_", f"{context.op.name}_{name or png.stem}")[:74]
+    data = png.read_bytes()
+    inline = fit_width_png(data, CELL_WIDTH)
+    full = stem
+    if inline is not data:
+        full = f"{stem}_full"
+        atomic_write_bytes(Path(local_path([PICTURES_DIR, context.run.run_id, full], "png")),
+                           data)
     atomic_write_bytes(Path(local_path([PICTURES_DIR, context.run.run_id, stem], "png")),
-                       png.read_bytes())
-    return dg.MetadataValue.md(picture_markdown(context.run.run_id, stem, name or png.stem))
+                       inline)
+    return dg.MetadataValue.md(picture_markdown(context.run.run_id, stem, name or png.stem,
+                                                full))
 
 
-def picture_markdown(run_id: str, stem: str, alt: str) -> str:
-    """Markdown of a picture stored by :func:`picture_metadata` (under 1,000 characters)."""
-    return f"![{alt}](/logs/{PICTURES_DIR}/{run_id}/{stem}/png)"
+def picture_markdown(run_id: str, stem: str, alt: str, full: str | None = None) -> str:
+    """Markdown of a picture stored by :func:`picture_metadata` (under 1,000 characters),
+    linked to its full-size copy ``full`` (itself when None)."""
+    url = f"/logs/{PICTURES_DIR}/{run_id}"
+    return f"[![{alt}]({url}/{stem}/png)]({url}/{full or stem}/png)"
 
 
 def artifact_metadata(folders: list[Path]) -> dict:

@@ -6,7 +6,7 @@ from pathlib import Path
 import dagster as dg
 import pandas as pd
 
-from h2r_pipeline import visualization
+from h2r_pipeline import ground_truth, visualization
 from h2r_pipeline.defs.common import (
     GROUP_REPORTS,
     H2RPaths,
@@ -17,9 +17,10 @@ from h2r_pipeline.defs.common import (
     video_batches,
 )
 
-REPORT_VERSION = code_version("h2r_pipeline.visualization", "h2r_pipeline.defs.reports")
-PAGE_COLUMNS = ["video_id", "command", "pickable", "placeable", "executed", "success",
-                "contact_sheet", "crops", "rollout"]
+REPORT_VERSION = code_version("h2r_pipeline.visualization", "h2r_pipeline.defs.reports",
+                              "h2r_pipeline.ground_truth")
+PAGE_COLUMNS = ["video_id", "command", "ground_truth", "verdict", "pickable", "placeable",
+                "executed", "success", "contact_sheet", "crops", "rollout"]
 BOX_COLUMNS = ["frame_index", "kind", "x1", "y1", "x2", "y2"]
 
 
@@ -48,7 +49,8 @@ def video_pages(
     out = paths.data.artifact_dir("video_pages", context.partition_key)
     executed = command_execution.set_index("video_id").to_dict("index") \
         if len(command_execution) else {}
-    rows, meta, files = [], {}, []
+    truths = _truths(command_execution)
+    rows, meta, files, verdicts = [], {}, [], []
     for c in commands.sort_values("video_id").itertuples():
         vid = str(c.video_id)
         names_df = _rows_of(object_names, vid, ["role", "phrase"])
@@ -59,8 +61,14 @@ def video_pages(
             _rows_of(hand_object_crops, vid, BOX_COLUMNS),
             _rows_of(selected_objects, vid, ["frame_index", "role", "crop_path", *BOX_COLUMNS[2:]]),
             names, str(c.command), run, out)
-        ran = run is not None and run.get("used") is not None
-        rows.append({"video_id": vid, "command": c.command, "pickable": names.get("pickable"),
+        ran = run is not None and run.get("used") is not None and not pd.isna(run.get("used"))
+        truth = truths.get(vid)
+        verdict = ground_truth.command_verdict(str(c.command), truth)
+        verdicts.append(verdict)
+        rows.append({"video_id": vid, "command": c.command, "ground_truth": truth,
+                     "verdict": ground_truth.verdict_label(
+                         verdict, ran, bool(run["success"]) if ran else False),
+                     "pickable": names.get("pickable"),
                      "placeable": names.get("placeable"), "executed": ran,
                      "success": bool(run["success"]) if ran else None,
                      "contact_sheet": _str(pics.contact_sheet), "crops": _str(pics.crops),
@@ -70,9 +78,17 @@ def video_pages(
     df = pd.DataFrame(rows, columns=PAGE_COLUMNS)
     context.log.info(f"{len(df)} video pages, {len(files)} pictures in {out}")
     return dg.Output(df, metadata={
-        "videos": len(df), "executed": int(df["executed"].sum()) if len(df) else 0,
+        **ground_truth.headline(verdicts, list(df["executed"])), "videos": len(df),
         "pages": markdown_preview(df.drop(columns=["contact_sheet", "crops", "rollout"]), 50),
         **meta, **file_artifact_metadata(files)})
+
+
+def _truths(command_execution: pd.DataFrame) -> dict[str, str]:
+    """Video id -> labelled command, from the execution table (which scores against it)."""
+    if "ground_truth" not in command_execution or command_execution.empty:
+        return {}
+    gt = command_execution.dropna(subset=["ground_truth"])
+    return {str(v): str(t) for v, t in zip(gt["video_id"], gt["ground_truth"], strict=True) if t}
 
 
 def _str(p) -> str | None:
@@ -80,12 +96,9 @@ def _str(p) -> str | None:
 
 
 def _page(context, row: dict, pics: visualization.VideoPictures) -> dg.MetadataValue:
-    """One video's entry: command, outcome and its pictures inline."""
-    if not row["executed"]:
-        outcome = "not executed"
-    else:
-        outcome = "**success**" if row["success"] else "**failure**"
-    parts = [f"`{row['command']}` - {outcome}"]
+    """One video's entry: command, its outcome against the ground truth, its pictures."""
+    parts = [f"`{row['command']}` - {row['verdict']}"
+             + (f" (labelled: `{row['ground_truth']}`)" if row["ground_truth"] else "")]
     for label, png in (("keyframes", pics.contact_sheet), ("crops", pics.crops),
                        ("rollout", pics.rollout)):
         if png is not None:
@@ -104,31 +117,50 @@ def named_crops_metadata(context, selected: pd.DataFrame, names: pd.DataFrame,
     tiles = [(visualization._read_image(r.crop_path),
               f"{r.video_id} {r.role}\n{phrase.get((r.video_id, r.role), '?')}")
              for r in selected.head(limit).itertuples()]
-    png = visualization.write_png(visualization.crop_grid(tiles, width=120, columns=6),
+    png = visualization.write_png(visualization.crop_grid(tiles, width=120, columns=4),
                                   f"{out_dir}/named_crops.png")
     return {"named_crops": picture_metadata(context, png)}
 
 
+#: bar colours (BGR): green only for what the ground truth confirms; the simulator's own
+#: counts in blue-grey, since a command that ran may still be the wrong one
+TRUTH_BAR = (90, 170, 60)
+SIM_BAR = (170, 140, 110)
+
+
 def rollout_metadata(context, executions: pd.DataFrame, out_dir) -> dict:
-    """One filmstrip per recorded rollout, under its command and outcome, and success bars
-    whose counts include every command (``k/n``; not executed counts as not succeeded)."""
+    """One filmstrip per recorded rollout, under its command and its outcome against the
+    ground truth, and bars of the batch: command / action / object matched over the labelled
+    videos (green), executed and simulated success over every command (not green)."""
     meta = {}
-    for r in executions.itertuples():
-        video = getattr(r, "rollout_video", None)
+    for r in executions.to_dict("records"):
+        video = r.get("rollout_video")
         if isinstance(video, str) and video and Path(video).is_file():
-            strip = visualization.rollout_filmstrip(video, r.command, bool(r.success),
-                                                    f"{r.used or 'not run'}, {r.reason or ''}")
-            png = visualization.write_png(strip, Path(out_dir) / f"{r.video_id}_filmstrip.png")
-            meta[f"rollout {r.video_id}"] = picture_metadata(context, png)
+            strip = visualization.rollout_filmstrip(video, r["command"],
+                                                    *visualization.rollout_outcome(r))
+            png = visualization.write_png(strip, Path(out_dir) / f"{r['video_id']}_filmstrip.png")
+            meta[f"rollout {r['video_id']}"] = picture_metadata(context, png)
     if len(executions):
+        verdicts = [ground_truth.command_verdict(r.command, r.ground_truth)
+                    for r in executions.itertuples()]
+        labelled = [v for v in verdicts if v["command_matched"] is not None]
         ran = executions["used"].notna()
-        won = executions["success"].astype(bool)
-        labels, ok, total = ["all commands", "executed"], [int(won.sum())] * 2, [len(ran), int(ran.sum())]
-        for prim, g in executions[ran].groupby("primitive"):
-            labels.append(f"  {prim}")
-            ok.append(int(g["success"].astype(bool).sum()))
-            total.append(len(g))
-        png = visualization.write_png(visualization.outcome_bars(labels, ok, total),
-                                      Path(out_dir) / "outcomes.png")
+        won = executions["success"].astype(bool) & ran
+        labels, ok, total, colours = [], [], [], []
+        for field, label in (("command_matched", "command matched"),
+                             ("action_matched", "action matched"),
+                             ("object_matched", "object matched")):
+            labels.append(label if labelled else f"{label}: unverified")
+            ok.append(sum(bool(v[field]) for v in labelled))
+            total.append(len(labelled))
+            colours.append(TRUTH_BAR)
+        labels += ["executed (simulator)", "sim. success, unverified" if not labelled
+                   else "sim. success"]
+        ok += [int(ran.sum()), int(won.sum())]
+        total += [len(ran)] * 2
+        colours += [SIM_BAR] * 2
+        png = visualization.write_png(
+            visualization.outcome_bars(labels, ok, total, colours=colours),
+            Path(out_dir) / "outcomes.png")
         meta["outcome_bars"] = picture_metadata(context, png)
     return meta

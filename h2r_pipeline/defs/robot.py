@@ -5,6 +5,7 @@ from pathlib import Path
 import dagster as dg
 import pandas as pd
 
+from h2r_pipeline import ground_truth
 from h2r_pipeline.defs.common import (
     GROUP_EVAL,
     GROUP_ROBOT,
@@ -34,11 +35,13 @@ RL_VERSION = code_version(
     "h2r_pipeline.robot_imitation.policy", "h2r_pipeline.robot_imitation.policy_cards",
     "h2r_pipeline.robot_imitation.env", "h2r_pipeline.robot_imitation.rewards",
 )
-EVAL_VERSION = code_version("h2r_pipeline.robot_imitation.evaluation")
+EVAL_VERSION = code_version("h2r_pipeline.robot_imitation.evaluation",
+                            "h2r_pipeline.robot_imitation.evaluation_plots")
 # execution falls back to the planner and builds the env: both shape its results
 EXEC_VERSION = code_version(
     "h2r_pipeline.robot_imitation.execution", "h2r_pipeline.robot_imitation.planner",
     "h2r_pipeline.robot_imitation.env", "h2r_pipeline.robot_imitation.rewards",
+    "h2r_pipeline.ground_truth", "h2r_pipeline.visualization", "h2r_pipeline.defs.reports",
 )
 BASELINES = ("sac", "ddpg", "ppo", "asym_ppo")
 baseline_partitions = dg.MultiPartitionsDefinition(
@@ -149,7 +152,7 @@ def policy_evaluation(
     """Each row is one (algorithm, action, threshold 1-4 cm): success held for 10 steps with
     its 95% Wilson interval, the single-step rate beside it, average discounted return and
     episode length, like Table 7 and Fig. 14; ``trained_with`` names the phases that ran."""
-    from h2r_pipeline.robot_imitation import evaluation  # torch: lazy
+    from h2r_pipeline.robot_imitation import evaluation, evaluation_plots  # torch: lazy
 
     n = config.episodes or RL_PROFILES[profile.value].evaluation_episodes
     cards = pd.concat([td3_policies, baseline_policies], ignore_index=True)
@@ -157,7 +160,8 @@ def policy_evaluation(
     result = evaluation.evaluate_policy_cards(cards, n, config.seed, config.n_objects,
                                               log=context.log.info, error=context.log.error,
                                               cache_dir=cache)
-    figures = evaluation.evaluation_figures(result, paths.data.artifact_dir("policy_evaluation"))
+    figures = evaluation_plots.evaluation_figures(result.table, result.returns,
+                                                  paths.data.artifact_dir("policy_evaluation"))
     pictures = {name: picture_metadata(context, png) for name, png in figures.items()}
     yield dg.Output(result.table, metadata={
         **config_lineage(context), "table_7": markdown_preview(evaluation.table_7(result.table), 40),
@@ -177,7 +181,8 @@ class ExecutionParams(dg.Config):
     """Simulation of a batch's commands: objects per scene and rollout videos to keep."""
 
     n_objects: int = N_OBJECTS
-    videos: int = 3
+    #: rollout videos (and filmstrips) to keep; -1 keeps one for every command
+    videos: int = -1
     #: scene of the first command (``splits.ROBOT_EXECUTION``)
     seed: int = ROBOT_EXECUTION.start
 
@@ -208,12 +213,35 @@ def command_execution(
     truth = (annotations.set_index("video_id")["command"].to_dict()
              if "command" in annotations else {})
     out_dir = paths.data.artifact_dir("command_execution", context.partition_key)
+    keep = len(commands) if config.videos < 0 else config.videos
     df, videos = execution.execute_batch(commands, policies.get, truth, out_dir,
                                          seed=config.seed, n_objects=config.n_objects,
-                                         videos=config.videos, log=context.log.info)
+                                         videos=keep, log=context.log.info)
+    df = with_verdicts(df)
     summary = execution.execution_summary(df)
     return dg.Output(df, metadata={
+        **ground_truth.headline(_verdicts(df), list(df["used"].notna())),
         **summary, "outcomes": dg.MetadataValue.json(summary["outcomes"]),
-        "preview": markdown_preview(df.drop(columns=["rollout_video", "grounding"]), 20),
+        "preview": markdown_preview(df[["video_id", "command", "ground_truth", "verdict",
+                                        "primitive", "used", "success", "reason"]], 20),
         **file_artifact_metadata(videos), **rollout_metadata(context, df, out_dir),
     })
+
+
+def _verdicts(df: pd.DataFrame) -> list[dict]:
+    return [ground_truth.command_verdict(r.command, r.ground_truth) for r in df.itertuples()]
+
+
+def with_verdicts(df: pd.DataFrame) -> pd.DataFrame:
+    """The execution table with its outcome against the ground truth: the action and the object
+    matched (empty where the video is unlabelled) and ``verdict``, the line the pages show."""
+    verdicts = _verdicts(df)
+    out = df.copy()
+    out["action_matches_ground_truth"] = pd.array(
+        [v["action_matched"] for v in verdicts], dtype="boolean")
+    out["object_matches_ground_truth"] = pd.array(
+        [v["object_matched"] for v in verdicts], dtype="boolean")
+    out["verdict"] = [ground_truth.verdict_label(v, used is not None and not pd.isna(used),
+                                                 bool(ok))
+                      for v, used, ok in zip(verdicts, df["used"], df["success"], strict=True)]
+    return out

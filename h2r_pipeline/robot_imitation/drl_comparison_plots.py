@@ -25,6 +25,19 @@ from h2r_pipeline.vocabulary import PRIMITIVES
 COLOURS: Mapping[str, str] = {"td3": "tab:red", "sac": "tab:blue", "ddpg": "tab:green",
                               "ppo": "tab:orange", "asym_ppo": "tab:purple",
                               "td3_paper": "tab:brown"}
+#: colours for algorithms ``COLOURS`` does not name (a policy's own name, e.g. ``bc+dagger``)
+_SPARE = ("tab:cyan", "tab:olive", "tab:pink", "tab:gray", "black", "gold")
+#: figure width in inches: at the saved 110 dpi a figure fits an asset page's ~520 px cell
+FIG_WIDTH = 4.6
+
+
+def colour_of(algorithm: str, others: Sequence[str] = ()) -> str:
+    """The algorithm's colour: ``COLOURS``'s, else a spare one by its rank among ``others``
+    (so that two unnamed algorithms of one figure never share a colour)."""
+    if algorithm in COLOURS:
+        return COLOURS[algorithm]
+    rest = sorted(a for a in set(others) | {algorithm} if a not in COLOURS)
+    return _SPARE[rest.index(algorithm) % len(_SPARE)]
 
 
 def binned_curve(curve: pd.DataFrame, x: str, edges: np.ndarray,
@@ -52,22 +65,25 @@ def seed_band(curves: pd.DataFrame, x: str, bins: int = 20,
 
 
 def _panels(actions: Sequence[str]):
+    """One panel per action, stacked (a 2x2 grid does not fit an asset page's cell)."""
     plt = _pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6.4), squeeze=False)
+    fig, axes = plt.subplots(len(actions), 1, figsize=(FIG_WIDTH, 2.3 * len(actions) + 1.2),
+                             squeeze=False)
     return plt, fig, {a: axes.flat[i] for i, a in enumerate(actions)}
 
 
 def _finish(plt, fig, axes, title: str, path: Path) -> Path:
-    handles, labels = next(iter(axes.values())).get_legend_handles_labels()
+    """Title, one legend of every algorithm any panel shows (below the panels, outside the
+    axes, so it covers no data), and the PNG."""
+    seen: dict[str, object] = {}
     for ax in axes.values():
-        h, lab = ax.get_legend_handles_labels()
-        if len(h) > len(handles):
-            handles, labels = h, lab
-    if handles:
-        fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8,
-                   frameon=False)
-    fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(lab, h)
+    fig.suptitle(title, fontsize=10, wrap=True)
+    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    if seen:
+        fig.legend(list(seen.values()), list(seen), loc="upper center", ncol=min(3, len(seen)),
+                   fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
     out = _save(fig, path)
     plt.close(fig)
     return out
@@ -80,19 +96,20 @@ def learning_curve_figure(curves: pd.DataFrame, prior: str, path: Path, x: str =
     plt, fig, axes = _panels(PRIMITIVES)
     sub = curves[curves["prior"] == prior]
     for action, ax in axes.items():
-        for alg in algorithms or sorted(sub["algorithm"].unique()):
+        names = list(algorithms or sorted(sub["algorithm"].unique()))
+        for alg in names:
             g = sub[(sub["action"] == action) & (sub["algorithm"] == alg)]
             if g.empty:
                 continue
             centres, mean, lo, hi = seed_band(g, x)
-            colour = COLOURS.get(alg)
+            colour = colour_of(alg, names)
             ax.plot(centres, mean, label=alg, color=colour, linewidth=1.4)
             ax.fill_between(centres, lo, hi, color=colour, alpha=0.15)
         ax.set_title(action)
         ax.set_xlabel("training steps" if x == "steps" else "training episodes")
         ax.set_ylabel("episode return")
         ax.grid(alpha=0.3)
-    return _finish(plt, fig, axes, f"Learning curves, prior: {prior} (mean over seeds, range "
+    return _finish(plt, fig, axes, f"Learning curves, prior: {prior}\n(mean over seeds, range "
                    "shaded)", path)
 
 
@@ -105,12 +122,13 @@ def final_return_figure(episodes: pd.DataFrame, prior: str, path: Path) -> Path:
         g = sub[sub["action"] == action]
         algs = sorted(g["algorithm"].unique())
         if algs:
+            # horizontal boxes: the algorithms' names read on the y axis, never overlapping
             ax.boxplot([g.loc[g["algorithm"] == a, "discounted_return"].to_numpy() for a in algs],
-                       tick_labels=algs)
+                       tick_labels=algs, orientation="horizontal")
         ax.set_title(action)
-        ax.set_ylabel("discounted return")
-        ax.grid(alpha=0.3, axis="y")
-    return _finish(plt, fig, axes, f"Final returns on held-out scenes, prior: {prior}", path)
+        ax.set_xlabel("discounted return")
+        ax.grid(alpha=0.3, axis="x")
+    return _finish(plt, fig, axes, f"Final returns on held-out scenes,\nprior: {prior}", path)
 
 
 def threshold_figure(table: pd.DataFrame, prior: str, path: Path,
@@ -119,11 +137,12 @@ def threshold_figure(table: pd.DataFrame, prior: str, path: Path,
     Wilson interval) against the threshold, per action and algorithm."""
     plt, fig, axes = _panels(PRIMITIVES)
     sub = table[table["prior"] == prior]
+    names = sorted(map(str, sub["algorithm"].unique()))
     for action, ax in axes.items():
         for alg, g in sub[sub["action"] == action].groupby("algorithm"):
             g = g.sort_values("threshold_cm")
             y = g[value].to_numpy(dtype=float)
-            colour = COLOURS.get(str(alg))
+            colour = colour_of(str(alg), names)
             if value == "success_rate":
                 err = np.vstack([y - g["wilson_low"].to_numpy(), g["wilson_high"].to_numpy() - y])
                 ax.errorbar(g["threshold_cm"], y * 100, yerr=err * 100, label=alg, capsize=3,
@@ -135,7 +154,7 @@ def threshold_figure(table: pd.DataFrame, prior: str, path: Path,
         ax.set_ylabel("success (%)" if value == "success_rate" else "average discounted return")
         ax.grid(alpha=0.3)
     what = "Success (Wilson 95%)" if value == "success_rate" else "Average return"
-    return _finish(plt, fig, axes, f"{what} against the threshold, prior: {prior}", path)
+    return _finish(plt, fig, axes, f"{what} against the threshold,\nprior: {prior}", path)
 
 
 def paper_td3_figure(curves: pd.DataFrame, path: Path, window: int = 100) -> Path | None:
@@ -146,9 +165,10 @@ def paper_td3_figure(curves: pd.DataFrame, path: Path, window: int = 100) -> Pat
         return None
     plt = _pyplot()
     actions = sorted(paper["action"].unique())
-    fig, axes = plt.subplots(1, 2 * len(actions), figsize=(10, 3.6), squeeze=False)
+    fig, axes = plt.subplots(2 * len(actions), 1, figsize=(FIG_WIDTH, 3.0 * len(actions) + 1.0),
+                             squeeze=False)
     for i, action in enumerate(actions):
-        ax_r, ax_s = axes[0, 2 * i], axes[0, 2 * i + 1]
+        ax_r, ax_s = axes[2 * i, 0], axes[2 * i + 1, 0]
         for alg, label in (("td3_paper", "TD3, Table 4 (paper)"), ("td3", "TD3, protocol")):
             g = curves[(curves["algorithm"] == alg) & (curves["action"] == action)
                        & (curves["prior"] == "none")]
@@ -164,8 +184,11 @@ def paper_td3_figure(curves: pd.DataFrame, path: Path, window: int = 100) -> Pat
         for ax in (ax_r, ax_s):
             ax.set_xlabel("training steps")
             ax.grid(alpha=0.3)
-        ax_r.legend(fontsize=8)
     fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    if handles:  # below the panels: outside every axes
+        fig.legend(handles, labels, loc="upper center", ncol=2, fontsize=8, frameon=False,
+                   bbox_to_anchor=(0.5, 0.0))
     out = _save(fig, path)
     plt.close(fig)
     return out

@@ -57,7 +57,10 @@ def policy_card(action: str, algorithm: str, *, profile: str, configuration: str
         row = {"source": "trained", "policy_path": str(result.policy_path), "steps": result.steps,
                "episodes": result.episodes, "train_seconds": result.seconds,
                "curve_path": str(result.curve_path), "configuration": name}
-    row.update(action=action, algorithm=algorithm, policy_sha256=policy.sha256, profile=profile)
+    # the name the policy gives itself (policy.json's ``algorithm``: what ran, e.g. a cloned
+    # policy is not called after the RL slot it fills); the slot's when it gives none
+    shown = policy.algorithm if policy.algorithm != "unknown" else algorithm
+    row.update(action=action, algorithm=shown, policy_sha256=policy.sha256, profile=profile)
     return pd.DataFrame([row], columns=POLICY_COLUMNS)
 
 
