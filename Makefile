@@ -57,9 +57,12 @@ sysdeps:
 test: $(TEST_STAMP) sysdeps $(DAGSTER_HOME)/dagster.yaml
 	$(BIN)/python -m pytest -q h2r_pipeline_tests
 
-## ui: the Dagster web UI on http://127.0.0.1:3000
+## ui: the Dagster web UI on http://127.0.0.1:$(PORT) (`make ui PORT=3130`); stop it with Ctrl-C,
+## or with `kill -TERM -- -<pgid>` (its process group) when it runs in the background
+PORT ?= 3000
+HOST ?= 127.0.0.1
 ui: $(STAMP) $(DAGSTER_HOME)/dagster.yaml
-	$(BIN)/dagster dev -m h2r_pipeline.definitions -h 127.0.0.1 -p 3000
+	exec $(BIN)/python -m h2r_pipeline.dev_server $(PORT) $(HOST)
 
 lint: $(STAMP)
 	$(BIN)/ruff check h2r_pipeline h2r_pipeline_tests benchmarks
