@@ -24,6 +24,24 @@ COMPUTE_KIND = {
     "selected_objects": "opencv", "video_pages": "opencv",
 }
 OWNERS = {GROUP_ROBOT: "team:robot-imitation", GROUP_DRL: "team:robot-imitation"}
+#: the groups the asset graph shows, numbered in the order of the chain (the UI sorts groups
+#: by name): raw -> clips, keyframes -> crops, objects, names -> actions -> commands ->
+#: execution -> evaluation -> pages; the models and policies they run on beside them. Short
+#: names: the graph's folded group boxes cut long ones off.
+STORY_GROUPS = {
+    "1_ingest": ("raw_videos", "rejected_videos", "annotations"),
+    "2_frames": ("downsampled_clips", "keyframes"),
+    "3_objects": ("hand_object_crops", "selected_objects", "object_names"),
+    "4_actions": ("action_labels",),
+    "5_commands": ("commands",),
+    "6_execution": ("command_execution",),
+    "7_evaluation": ("detection_ap", "action_accuracy", "command_bleu", "policy_evaluation"),
+    "8_pages": ("video_pages",),
+    "models": ("tsm_model", "object_namer_model", "video2command_model", "hoi_detector_model"),
+    "policies": ("td3_policies", "baseline_policies"),
+    "drl_compare": ("drl_comparison", "drl_comparison_table", "drl_learning_curves"),
+}
+GROUP_OF = {asset: group for group, assets in STORY_GROUPS.items() for asset in assets}
 DEFAULT_OWNER = "team:video-understanding"
 #: assets that train for minutes to hours: kept to their own jobs (README "Jobs")
 HEAVY = {"tsm_model", "object_namer_model", "video2command_model", "hoi_detector_model",
@@ -66,6 +84,8 @@ def _spec(spec: dg.AssetSpec) -> dg.AssetSpec:
     spec = spec.merge_attributes(
         kinds=kinds, owners=[OWNERS.get(spec.group_name, DEFAULT_OWNER)],
         tags={"stage": stage, "cost": "heavy" if name in HEAVY else "light"})
+    if name in GROUP_OF:
+        spec = spec.replace_attributes(group_name=GROUP_OF[name])
     if name in AUTOMATION:
         spec = spec.replace_attributes(automation_condition=AUTOMATION[name])
     return spec

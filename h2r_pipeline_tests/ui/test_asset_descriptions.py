@@ -1,10 +1,9 @@
 """What the UI shows beside every node: a description, and a stage group instead of ``default``."""
 
 from h2r_pipeline.definitions import defs
-from h2r_pipeline.defs import common
+from h2r_pipeline.defs.conventions import STORY_GROUPS
 
-STAGE_GROUPS = {common.GROUP_INGEST, common.GROUP_VIDEO, common.GROUP_ACTION, common.GROUP_ROBOT,
-                common.GROUP_DRL, common.GROUP_EVAL, common.GROUP_REPORTS}
+STAGE_GROUPS = set(STORY_GROUPS)
 
 
 def _check_specs():
@@ -33,3 +32,14 @@ def test_every_asset_check_has_a_description():
     assert specs, "the pipeline defines asset checks; none were found"
     undescribed = [s.key.to_user_string() for s in specs if not (s.description or "").strip()]
     assert not undescribed, f"asset checks without a description: {undescribed}"
+
+
+def test_the_groups_tell_the_chain_in_order_and_hold_every_asset():
+    specs = {s.key.to_user_string(): s.group_name for s in defs.resolve_all_asset_specs()}
+    assert {a for assets in STORY_GROUPS.values() for a in assets} == set(specs)
+    chain = ["raw_videos", "downsampled_clips", "keyframes", "hand_object_crops",
+             "selected_objects", "object_names", "action_labels", "commands",
+             "command_execution", "command_bleu", "video_pages"]
+    groups = [specs[a] for a in chain]
+    assert groups == sorted(groups), groups  # the UI lists groups by name: the chain's order
+    assert max(map(len, STORY_GROUPS)) <= 12  # a folded group box shows about 12 characters
