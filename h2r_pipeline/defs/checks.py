@@ -9,8 +9,8 @@ import dagster as dg
 import pandas as pd
 
 from h2r_pipeline import quality
-from h2r_pipeline.defs import actions, objects, robot
-from h2r_pipeline.defs.common import H2RPaths, robot_actions, video_batches
+from h2r_pipeline.defs import actions, drl_comparison, objects, reports, robot
+from h2r_pipeline.defs.common import H2RPaths, H2RProfile, robot_actions, video_batches
 from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
 from h2r_pipeline.vocabulary import PRIMITIVES
 
@@ -18,6 +18,10 @@ from h2r_pipeline.vocabulary import PRIMITIVES
 #: 0.05 BLEU-4, 0.10 success rate at 2 cm
 REGRESSION_TOLERANCE = {"action_accuracy": 5.0, "command_bleu": 0.05, "policy_evaluation": 0.10}
 WARN = dg.AssetCheckSeverity.WARN
+#: a check that runs whenever its asset is materialised, by hand or by the automation sensor
+#: (which otherwise requests only the asset and its blocking checks, leaving these "Not
+#: Evaluated")
+WITH_ASSET = dg.AutomationCondition.eager()
 # checks of partitioned assets run per partition; Dagster 1.13 marks that "preview"
 warnings.filterwarnings("ignore", category=dg.PreviewWarning,
                         message="Specifying a partitions_def on an AssetCheckSpec")
@@ -141,10 +145,10 @@ def _in_range(asset: str, df: pd.DataFrame, columns: list[str], high: float, cou
 
 @dg.multi_asset_check(
     specs=[
-        dg.AssetCheckSpec("rates_in_range", asset="action_accuracy",
+        dg.AssetCheckSpec("rates_in_range", asset="action_accuracy", automation_condition=WITH_ASSET,
                           description="Top-1 and top-5 are within [0, 100] and every row has "
                           "clips."),
-        dg.AssetCheckSpec("no_regression", asset="action_accuracy",
+        dg.AssetCheckSpec("no_regression", asset="action_accuracy", automation_condition=WITH_ASSET,
                           description=f"Top-1 fell by at most "
                           f"{REGRESSION_TOLERANCE['action_accuracy']} points since the last run."),
     ],
@@ -159,9 +163,9 @@ def action_accuracy_checks(paths: H2RPaths, action_accuracy: pd.DataFrame):
 
 @dg.multi_asset_check(
     specs=[
-        dg.AssetCheckSpec("rates_in_range", asset="command_bleu",
+        dg.AssetCheckSpec("rates_in_range", asset="command_bleu", automation_condition=WITH_ASSET,
                           description="BLEU-1..4 are within [0, 1] and every row has videos."),
-        dg.AssetCheckSpec("no_regression", asset="command_bleu",
+        dg.AssetCheckSpec("no_regression", asset="command_bleu", automation_condition=WITH_ASSET,
                           description=f"BLEU-4 fell by at most "
                           f"{REGRESSION_TOLERANCE['command_bleu']} since the last run."),
     ],
@@ -241,6 +245,109 @@ def every_command_accounted(command_execution: pd.DataFrame, commands: pd.DataFr
         "missing": dg.MetadataValue.json(missing), "success_without_run": claimed})
 
 
+THRESHOLDS_CM = {1.0, 2.0, 3.0, 4.0}
+RATE_COLUMNS = ["success_rate", "wilson_low", "wilson_high"]
+
+
+def _cells_missing_thresholds(df: pd.DataFrame, keys: list[str]) -> list[str]:
+    """``a/b/c`` of each group of ``keys`` that lacks a threshold of 1-4 cm."""
+    if df.empty:
+        return []
+    return [" / ".join(map(str, k)) for k, g in df.groupby(keys)
+            if set(g["threshold_cm"].astype(float)) != THRESHOLDS_CM]
+
+
+@dg.asset_check(asset=drl_comparison.drl_comparison, partitions_def=drl_comparison.drl_partitions,
+                description="The partition holds every cell its profile runs (each prior of "
+                "the algorithm and seed), each at all four thresholds, with rates in [0, 1].")
+def drl_cells_present(profile: H2RProfile, drl_comparison: pd.DataFrame) -> dg.AssetCheckResult:
+    from h2r_pipeline.robot_imitation import drl_comparison as dc
+
+    df = drl_comparison
+    priors = sorted(set(df["prior"])) if len(df) else []
+    missing = _cells_missing_thresholds(df, ["prior", "seed"])
+    bad = quality.values_outside(df, RATE_COLUMNS, 0.0, 1.0) if len(df) else 0
+    expected_rows = 0
+    for action in (sorted(set(df["action"])) if len(df) else []):
+        for run in sorted({f"{a}-s{s}" for a, s in zip(df["algorithm"], df["seed"],
+                                                          strict=True)}):
+            expected_rows += 4 * len(dc.cells_of_partition(
+                action, run, dc.comparison_profile(profile.value)))
+    return dg.AssetCheckResult(passed=not missing and not bad and len(df) >= expected_rows,
+                               metadata={"rows": len(df), "expected_rows": expected_rows,
+                                         "priors": dg.MetadataValue.json(priors),
+                                         "cells_missing_thresholds": dg.MetadataValue.json(
+                                             missing), "outside": bad})
+
+
+@dg.multi_asset_check(
+    specs=[dg.AssetCheckSpec("every_cell_in_range", asset="drl_comparison_table",
+                             description="Every (action, algorithm, prior) of the table has "
+                             "all four thresholds, positive seeds and episodes, and success "
+                             "rates and Wilson bounds within [0, 1]."),
+           dg.AssetCheckSpec("every_run_has_a_curve", asset="drl_learning_curves",
+                             description="Every (action, algorithm, prior) of the comparison "
+                             "table has training episodes in the learning curves.")],
+    ins={"drl_comparison_table": dg.AssetIn("drl_comparison_table"),
+         "drl_learning_curves": dg.AssetIn("drl_learning_curves")},
+)
+def drl_report_checks(drl_comparison_table: pd.DataFrame, drl_learning_curves: pd.DataFrame):
+    table, curves = drl_comparison_table, drl_learning_curves
+    keys = ["action", "algorithm", "prior"]
+    missing = _cells_missing_thresholds(table, keys)
+    bad = quality.values_outside(table, RATE_COLUMNS, 0.0, 1.0) if len(table) else 0
+    empty = int(((table["seeds"] <= 0) | (table["episodes"] <= 0)).sum()) if len(table) else 0
+    yield dg.AssetCheckResult(
+        check_name="every_cell_in_range", asset_key="drl_comparison_table",
+        passed=bool(len(table)) and not missing and not bad and not empty,
+        metadata={"rows": len(table), "cells_missing_thresholds": dg.MetadataValue.json(missing),
+                  "outside": bad, "rows_without_runs": empty})
+    have = set(map(tuple, curves[keys].drop_duplicates().to_numpy())) if len(curves) else set()
+    want = set(map(tuple, table[keys].drop_duplicates().to_numpy())) if len(table) else set()
+    no_curve = sorted(" / ".join(map(str, k)) for k in want - have)
+    yield dg.AssetCheckResult(
+        check_name="every_run_has_a_curve", asset_key="drl_learning_curves",
+        passed=bool(want) and not no_curve,
+        metadata={"runs": len(want), "episodes": len(curves),
+                  "without_curve": dg.MetadataValue.json(no_curve)})
+
+
+@dg.asset_check(asset=objects.object_names, partitions_def=video_batches,
+                additional_ins={"selected_objects": dg.AssetIn("selected_objects")},
+                description="Every selected object has one name, a phrase of 1-3 plain words "
+                "that a command can carry.")
+def every_object_named(object_names: pd.DataFrame, selected_objects: pd.DataFrame
+                       ) -> dg.AssetCheckResult:
+    from h2r_pipeline.vocabulary import phrase_problem
+
+    want = set(zip(selected_objects["video_id"], selected_objects["role"], strict=True)) \
+        if len(selected_objects) else set()
+    have = set(zip(object_names["video_id"], object_names["role"], strict=True)) \
+        if len(object_names) else set()
+    unnamed = sorted(f"{v} {r}" for v, r in want - have)
+    bad = [f"{r.video_id} {r.role}: {why}" for r in object_names.itertuples()
+           if (why := phrase_problem(str(r.phrase)))] if len(object_names) else []
+    return dg.AssetCheckResult(passed=not unnamed and not bad, metadata={
+        "selected": len(want), "named": len(have & want),
+        "unnamed": dg.MetadataValue.json(unnamed), "bad_phrases": dg.MetadataValue.json(bad)})
+
+
+@dg.asset_check(asset=reports.video_pages, partitions_def=video_batches,
+                additional_ins={"commands": dg.AssetIn("commands")},
+                description="Every video with a command has a page, and every picture a page "
+                "names exists.")
+def every_video_has_a_page(video_pages: pd.DataFrame, commands: pd.DataFrame
+                           ) -> dg.AssetCheckResult:
+    missing = sorted(set(commands["video_id"]) - set(video_pages["video_id"])) \
+        if len(commands) else []
+    lost = [str(p) for c in ("contact_sheet", "crops", "rollout") if c in video_pages
+            for p in video_pages[c].dropna() if not Path(str(p)).is_file()]
+    return dg.AssetCheckResult(passed=not missing and not lost, metadata={
+        "videos": len(commands), "pages": len(video_pages),
+        "without_page": dg.MetadataValue.json(missing),
+        "missing_pictures": dg.MetadataValue.json(lost)})
+
+
 all_checks = [
     boxes_inside_frame, commands_parse, every_command_accounted,
     *(_model_check(a) for a in (actions.tsm_model, objects.object_namer_model,
@@ -248,4 +355,5 @@ all_checks = [
     _policy_check(robot.td3_policies, robot_actions),
     _policy_check(robot.baseline_policies, robot.baseline_partitions),
     action_accuracy_checks, command_bleu_checks, policy_evaluation_checks,
+    drl_cells_present, drl_report_checks, every_object_named, every_video_has_a_page,
 ]

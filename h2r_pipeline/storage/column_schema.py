@@ -16,7 +16,11 @@ def _column_type(dtype) -> str:
     return "string"
 
 
-def table_schema(df: pd.DataFrame) -> dg.TableSchema:
-    """One column per DataFrame column, typed bool/int/float/datetime/string."""
-    return dg.TableSchema(columns=[dg.TableColumn(str(c), _column_type(t))
-                                   for c, t in df.dtypes.items()])
+def table_schema(df: pd.DataFrame, asset: str | None = None) -> dg.TableSchema:
+    """One column per DataFrame column, typed bool/int/float/datetime/string, with its
+    description (``column_docs``; ``asset`` picks a table's own meaning of a name)."""
+    from h2r_pipeline.storage.column_docs import column_description
+
+    return dg.TableSchema(columns=[
+        dg.TableColumn(str(c), _column_type(t), description=column_description(str(c), asset))
+        for c, t in df.dtypes.items()])

@@ -174,7 +174,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                 "path": dg.MetadataValue.path(str(path)),
                 "sha256": digest,
                 "dagster/row_count": len(obj),
-                "dagster/column_schema": table_schema(obj),
+                "dagster/column_schema": table_schema(obj, asset),
                 "duckdb_view": asset,
                 # True when the asset handed back the stored table (unchanged inputs) unwritten
                 "reused": not written,
