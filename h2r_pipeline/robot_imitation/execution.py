@@ -12,8 +12,7 @@ instead, and the result says so. Every command gets one of ``OUTCOMES``; only
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import replace
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +40,55 @@ OUTCOMES: dict[str, str] = {
 }
 
 PolicyLookup = Callable[[str], Any]
+
+
+#: the rollout camera: behind the table's near edge, high enough that the whole arm stays in
+#: view (the env's own render camera cuts the UR5e off at the shoulder), looking at a point
+#: between the table's centre and the robot's base
+ROLLOUT_EYE = (0.25, -0.62, 0.78)      # offset from (table centre, table height), metres
+ROLLOUT_LOOK = (0.0, 0.08, 0.28)
+ROLLOUT_FOV = 58.0
+TARGET_MARK = (255, 40, 40)            # RGB: a ring around the object the command names
+GOAL_MARK = (40, 220, 255)             # RGB: a cross on the goal position
+
+
+def _project(xyz: Sequence[float], view: Sequence[float], proj: Sequence[float],
+             size: tuple[int, int]) -> tuple[int, int] | None:
+    """Pixel of a world point in a PyBullet camera image (None when behind the camera)."""
+    v = np.asarray(view, dtype=float).reshape(4, 4).T     # PyBullet's matrices: column-major
+    pr = np.asarray(proj, dtype=float).reshape(4, 4).T
+    clip = pr @ v @ np.array([*xyz, 1.0])
+    if clip[3] <= 0:
+        return None
+    x, y = clip[0] / clip[3], clip[1] / clip[3]
+    return round((x + 1) / 2 * size[0]), round((1 - y) / 2 * size[1])
+
+
+def rollout_frame(env: Any, size: tuple[int, int]) -> np.ndarray:
+    """One RGB frame of a rollout: the whole arm and the table, the target object ringed in
+    red and the goal crossed in cyan, so that a filmstrip shows what the command was about."""
+    import cv2
+    import pybullet as p
+
+    u = env.unwrapped
+    cx, cy = u.scene_config.table_centre
+    th = u.scene_config.table_height
+    eye = [cx + ROLLOUT_EYE[0], cy + ROLLOUT_EYE[1], th + ROLLOUT_EYE[2]]
+    look = [cx + ROLLOUT_LOOK[0], cy + ROLLOUT_LOOK[1], th + ROLLOUT_LOOK[2]]
+    view = p.computeViewMatrix(eye, look, [0, 0, 1], physicsClientId=u.client)
+    proj = p.computeProjectionMatrixFOV(ROLLOUT_FOV, size[0] / size[1], 0.05, 5.0,
+                                        physicsClientId=u.client)
+    img = p.getCameraImage(size[0], size[1], view, proj, renderer=p.ER_TINY_RENDERER,
+                           physicsClientId=u.client)
+    rgb = np.ascontiguousarray(np.reshape(np.asarray(img[2], np.uint8),
+                                          (size[1], size[0], 4))[:, :, :3])
+    pos, _ = p.getBasePositionAndOrientation(u.target, physicsClientId=u.client)
+    if (px := _project(pos, view, proj, size)) is not None:
+        cv2.circle(rgb, px, max(6, size[0] // 28), TARGET_MARK, 2, cv2.LINE_AA)
+    goal = getattr(u, "goal", None)
+    if goal is not None and np.any(goal) and (gx := _project(goal, view, proj, size)):
+        cv2.drawMarker(rgb, gx, GOAL_MARK, cv2.MARKER_CROSS, max(8, size[0] // 22), 2)
+    return rgb
 
 
 def _write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
@@ -112,16 +160,11 @@ def _run_in_simulation(command: str, primitive: str, policy_for_primitive: Polic
                        video_fps: int) -> dict[str, Any]:
     """Run a grounded command's primitive in a scene built for it, by its policy or (none
     available) the scripted planner, optionally recording the rollout; the outcome fields."""
-    from h2r_pipeline.robot_imitation.env import EnvConfig
     from h2r_pipeline.robot_imitation.env_factory import make_env
     from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
 
     record = record_video_path is not None
     env_kwargs: dict[str, Any] = {"command": command, "tau_d": tau_d, "max_steps": max_steps}
-    if record:
-        env_kwargs.update(render_mode="rgb_array",
-                          config=replace(EnvConfig(), render_width=video_size[0],
-                                         render_height=video_size[1]))
     env = make_env(primitive, n_objects=n_objects, **env_kwargs)
     try:
         obs, info = env.reset(seed=seed)
@@ -133,13 +176,13 @@ def _run_in_simulation(command: str, primitive: str, policy_for_primitive: Polic
         else:
             act = policy.act if hasattr(policy, "act") else policy
             used = "policy"
-        frames = [env.render()] if record else []
+        frames = [rollout_frame(env, video_size)] if record else []
         steps = 0
         while True:
             obs, _, terminated, truncated, info = env.step(act(obs))
             steps += 1
             if record:
-                frames.append(env.render())
+                frames.append(rollout_frame(env, video_size))
             if terminated or truncated:
                 break
         video = _write_video(frames, Path(record_video_path), video_fps) if record else None

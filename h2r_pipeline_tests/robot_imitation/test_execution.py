@@ -89,3 +89,20 @@ def test_available_policy_is_used_and_rollout_video_is_written(tmp_path):
         frames += 1
     cap.release()
     assert frames == 7  # the reset frame and one per step
+
+
+def test_a_rollout_frame_shows_the_whole_arm_and_rings_the_target(tmp_path):
+    """The recorded camera marks the command's object (a red ring) in the frame."""
+    import cv2
+
+    from h2r_pipeline.robot_imitation.execution import GOAL_MARK, TARGET_MARK, execute_command
+    from h2r_pipeline.visualization import video_frames
+
+    res = execute_command("pick red block up", lambda _p: None, seed=5, n_objects=4,
+                          record_video_path=tmp_path / "r.mp4", strict=False)
+    assert res["video"]
+    first = cv2.cvtColor(video_frames(res["video"], 1)[0], cv2.COLOR_BGR2RGB)
+    ring = np.all(np.abs(first.astype(int) - TARGET_MARK) < 40, axis=-1)
+    assert ring.sum() > 20  # the ring is drawn (mp4 colours drift a little)
+    cross = np.all(np.abs(first.astype(int) - GOAL_MARK) < 40, axis=-1)
+    assert cross.sum() > 10

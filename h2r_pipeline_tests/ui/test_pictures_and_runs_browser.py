@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import dagster as dg
+import pandas as pd
 import pytest
 from ui_site import REPO, Site, SiteSpec, needs_chromium
 
@@ -26,6 +27,10 @@ sync_api = pytest.importorskip("playwright.sync_api")
 SHOTS = REPO / "test-artifacts" / "ui" / "pictures"
 BATCH = "pics"
 LOCATION = "h2r_pipeline.definitions"
+#: videos of the batch whose labelled command is removed before ingest
+UNLABELLED = (f"{BATCH}_0004", f"{BATCH}_0005")
+#: the window width the pictures must fit at (a laptop's)
+NARROW = 1280
 
 pytestmark = needs_chromium
 
@@ -41,6 +46,10 @@ def _run_chain(home: Path, root: Path) -> dict[str, str]:
     generate_batch(root / "raw" / BATCH, SynthConfig(
         n_videos=6, seed=3, size=(160, 120), fps=10, test_fraction=0.5,
         actions=("reach", "pick", "put_into")))
+    # two videos without a labelled command: their outcomes can only be "unverified"
+    labels = pd.read_csv(root / "raw" / BATCH / "annotations.csv", keep_default_na=False)
+    labels.loc[labels["video_id"].isin(UNLABELLED), "command"] = ""
+    labels.to_csv(root / "raw" / BATCH / "annotations.csv", index=False)
     instance = dg.DagsterInstance.from_config(str(home))
     instance.add_dynamic_partitions(video_batches.name, [BATCH])
     train = {"config": {"train_batches": [BATCH], "reuse_committed": False}}
@@ -50,7 +59,7 @@ def _run_chain(home: Path, root: Path) -> dict[str, str]:
             "tsm_model", "object_namer_model", "video2command_model")}}),
         # the TD3 policies committed in data/policies/ (reused, not trained)
         *(("td3_policies_job", a, None) for a in PRIMITIVES),
-        ("video_batch_job", BATCH, {"ops": {"command_execution": {"config": {"videos": 2}}}}),
+        ("video_batch_job", BATCH, None),
         ("reevaluation_job", None, {"ops": {"policy_evaluation": {"config": {
             "episodes": 2, "n_objects": 4}}}}),
     ]
@@ -109,9 +118,13 @@ def test_each_video_has_its_page_of_pictures(site, page):
 def test_rollouts_show_as_filmstrips_beside_counted_outcomes(site, page):
     page.goto(f"{site.url}/assets/command_execution?partition={BATCH}")
     sync_api.expect(page.get_by_text("outcome_bars", exact=True).first).to_be_visible()
-    sizes = _inline_pictures(page, 2)
+    entries = site.graphql(EXECUTED, {"p": BATCH})["assetNodeOrError"][
+        "latestMaterializationByPartition"][0]["metadataEntries"]
+    executed = int(next(e["text"] for e in entries if e.get("label") == "executed").split("/")[0])
+    sizes = _inline_pictures(page, executed + 1)
     shot(page, "11_command_execution", page.locator("img[src*='/logs/h2r_pictures/']").first)
-    assert len(sizes) >= 3, sizes  # two filmstrips and the outcome bars
+    # a filmstrip for every executed command, and the outcome bars
+    assert len(sizes) >= executed + 1, sizes
 
 
 def test_confusion_matrices_and_tables_are_inline_and_rounded(site, page):
@@ -134,6 +147,83 @@ def test_demo_runs_are_listed_on_their_job_page(site, page):
     sync_api.expect(page.get_by_text(site.runs["video_batch_job"][:8]).first).to_be_visible()
     shot(page, "14_job_runs")
     assert page.get_by_text("No runs found").count() == 0
+
+
+EXECUTED = """query($p: String!) { assetNodeOrError(assetKey: {path: ["command_execution"]}) {
+    ... on AssetNode { latestMaterializationByPartition(partitions: [$p]) { metadataEntries {
+    ... on TextMetadataEntry { label text } } } } } }"""
+OUTCOME = re.compile(r"command matched|command wrong \(action (matched|wrong), object "
+                     r"(matched|wrong)\)|unverified \(no ground truth\)")
+
+
+def test_outcomes_are_told_against_the_ground_truth(site, page):
+    for asset in ("command_execution", "video_pages"):
+        page.goto(f"{site.url}/assets/{asset}?partition={BATCH}")
+        headline = page.get_by_text("command_matches_ground_truth", exact=True).first
+        sync_api.expect(headline).to_be_visible()
+        sync_api.expect(page.get_by_text("executed", exact=True).first).to_be_visible()
+        # four of six videos are labelled: k/4 of them match
+        sync_api.expect(page.get_by_text(re.compile(r"^\d/4 \(\d+%\)$")).first).to_be_visible()
+        shot(page, f"19_{asset}_headline", headline)
+    # every page names its outcome against the label; the unlabelled ones are unverified
+    for i in range(6):
+        vid = f"{BATCH}_{i:04d}"
+        entry = page.get_by_text(re.compile(rf"^video {vid}$")).first
+        sync_api.expect(entry).to_be_visible()
+        text = page.locator("tr").filter(has=entry).first.inner_text()
+        assert OUTCOME.search(text), text
+        assert ("unverified" in text) == (vid in UNLABELLED), text
+
+
+def _pictures_wider_than_their_cells(pg) -> list[dict]:
+    """Each inline picture whose drawn box reaches past the box of the cell it is in."""
+    return pg.locator("img[src*='/logs/h2r_pictures/']").evaluate_all("""els => els.map(img => {
+        let cell = img.parentElement;
+        while (cell && !(cell.tagName === 'TD' || getComputedStyle(cell).overflowX !== 'visible'))
+            cell = cell.parentElement;
+        const i = img.getBoundingClientRect(), c = (cell || document.body).getBoundingClientRect();
+        return {src: img.src.split('/').slice(-2)[0], img: Math.round(i.right),
+                natural: img.naturalWidth, shown: Math.round(i.width), cell: Math.round(c.right)};
+    }).filter(p => p.img > p.cell + 1 || p.shown < p.natural - 1)""")
+
+
+@pytest.mark.parametrize("width", [NARROW, 1920])
+def test_no_picture_is_wider_than_its_cell(site, page, width):
+    page.set_viewport_size({"width": width, "height": 1000})
+    try:
+        for asset, n in (("video_pages", 6), ("command_execution", 2), ("object_names", 1),
+                         ("action_accuracy", 1), ("policy_evaluation", 1)):
+            part = f"?partition={BATCH}" if asset in ("video_pages", "command_execution",
+                                                      "object_names") else ""
+            page.goto(f"{site.url}/assets/{asset}{part}")
+            _inline_pictures(page, n)
+            shot(page, f"20_{asset}_{width}", page.locator(
+                "img[src*='/logs/h2r_pictures/']").first)
+            too_wide = _pictures_wider_than_their_cells(page)
+            assert not too_wide, f"{asset} at {width} px: {too_wide}"
+            # each picture links to its full-size PNG
+            links = page.locator("a:has(img[src*='/logs/h2r_pictures/'])")
+            assert links.count() == page.locator("img[src*='/logs/h2r_pictures/']").count()
+    finally:
+        page.set_viewport_size({"width": SITE.viewport[0], "height": SITE.viewport[1]})
+
+
+def test_every_column_has_a_description(site, page):
+    from h2r_pipeline.storage.column_docs import column_description
+
+    undescribed = {}
+    for table in sorted((site.root / "warehouse").glob("*/*.parquet")):
+        asset = table.parent.name
+        columns = pd.read_parquet(table).columns
+        missing = [c for c in columns if not column_description(str(c), asset)]
+        if missing:
+            undescribed[asset] = missing
+    assert not undescribed, undescribed
+    page.goto(f"{site.url}/assets/command_execution?partition={BATCH}")
+    sync_api.expect(page.get_by_text("verdict", exact=True).first).to_be_visible()
+    described = page.get_by_text(column_description("verdict", "command_execution"))
+    sync_api.expect(described.first).to_be_visible()
+    shot(page, "21_column_descriptions", described.first)
 
 
 PARENT = """query($id: ID!) { runOrError(runId: $id) { ... on Run { status parentRunId } } }"""
