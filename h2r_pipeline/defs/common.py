@@ -143,19 +143,33 @@ def picture_markdown(run_id: str, stem: str, alt: str, full: str | None = None) 
     return f"[![{alt}]({url}/{stem}/png)]({url}/{full or stem}/png)"
 
 
+def data_relative(path: str | Path) -> str:
+    """``path`` relative to the data root when it lies inside it (how pages name artifacts, so
+    that they read the same on every machine), else as given."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(data_root().resolve()))
+    except ValueError:
+        return str(p)
+
+
+def _relative_files(files: list[dict]) -> list[dict]:
+    return [{**f, "path": data_relative(f["path"])} for f in files]
+
+
 def artifact_metadata(folders: list[Path]) -> dict:
-    """Metadata listing artifact folders with their manifest hashes (the IO manager's lineage
-    reads the ``artifacts`` key)."""
+    """Metadata listing artifact folders (relative to the data root) with their manifest
+    hashes (the IO manager's lineage reads the ``artifacts`` key)."""
     files = [{"path": str(f), "sha256": manifest_digest(f)} for f in folders if f.exists()]
-    return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": files})}
+    return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": _relative_files(files)})}
 
 
 def file_artifact_metadata(paths: list[Path]) -> dict:
-    """Metadata listing single artifact files with their hashes."""
+    """Metadata listing single artifact files (relative to the data root) with their hashes."""
     from h2r_pipeline.storage.atomic import sha256_file
 
     files = [{"path": str(p), "sha256": sha256_file(p)} for p in paths if p.exists()]
-    return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": files})}
+    return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": _relative_files(files)})}
 
 
 def image_metadata(path: Path) -> dg.MetadataValue:
@@ -192,7 +206,7 @@ def reuse_stored(
         output_name = next(n for n, k in outputs.items() if k == context.asset_key)
     key = outputs[output_name]
     asset = key.to_python_identifier()
-    extra = reuse.extra_inputs(files, sources)
+    extra = _file_inputs(files) + reuse.extra_inputs((), sources)
     config = json_config(context.op_config)
     context.add_output_metadata(
         {LINEAGE_METADATA_KEY: dg.MetadataValue.json({"config": config, "inputs": extra})},
@@ -217,18 +231,42 @@ def reuse_stored(
     origin = getattr(origin, "value", origin) or stored.run_id
     meta.update({
         "reused_from_run": origin,
-        ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": stored.artifacts}),
+        ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": _relative_files(
+            stored.artifacts)}),
     })
     context.log.info(f"{asset}: inputs, code version, config and model files unchanged; "
                      f"reusing {stored.path} from run {origin[:8]}")
     return dg.Output(store.read_stored(stored), output_name=output_name, metadata=meta)
 
 
+def _file_inputs(files: list | tuple) -> list[dict]:
+    """Lineage input records of model/policy files: an ``(asset, partition, path)`` entry
+    under the asset whose card lists the file, a bare path as a ``file``; paths relative to
+    the data root, so that the record reads the same on every machine."""
+    from h2r_pipeline.storage.reuse import file_sha256
+
+    records = []
+    for f in files:
+        if isinstance(f, tuple):
+            asset, partition, path = f
+            records.append({"asset": asset, "partition": partition,
+                            "file": data_relative(path), "sha256": file_sha256(path)})
+        else:
+            records.append({"asset": "file", "partition": data_relative(f),
+                            "sha256": file_sha256(f)})
+    return records
+
+
 def config_lineage(context: dg.AssetExecutionContext) -> dict[str, dg.MetadataValue]:
-    """The step's run config as the output's ``lineage`` metadata, for the lineage row of an
-    asset that does not call :func:`reuse_stored` (which records it itself)."""
+    """The step's run config and the upstream partitions it read as the output's ``lineage``
+    metadata, for an asset that does not call :func:`reuse_stored` (which records it itself)."""
+    from h2r_pipeline.storage import reuse
+
+    store = getattr(context.resources, "io_manager", None)
+    inputs = store.loaded_inputs(context.op_def.name) \
+        if isinstance(store, reuse.OutputStore) else []
     return {LINEAGE_METADATA_KEY: dg.MetadataValue.json(
-        {"config": json_config(context.op_config), "inputs": []})}
+        {"config": json_config(context.op_config), "inputs": inputs})}
 
 
 #: metadata the IO manager adds itself on every write, and the lineage key set above

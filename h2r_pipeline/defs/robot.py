@@ -203,7 +203,8 @@ def command_execution(
     The ground truth only scores: ``matches_ground_truth`` says whether the command executed is
     the labelled one (empty for unlabelled videos)."""
     # no policy materialised yet is an empty table: the planner runs every command
-    policy_dirs = list(td3_policies["policy_path"]) if "policy_path" in td3_policies else []
+    policy_dirs = [("td3_policies", r.action, r.policy_path) for r in td3_policies.itertuples()] \
+        if "policy_path" in td3_policies else []
     if (hit := reuse_stored(context, files=policy_dirs)) is not None:
         return hit
     from h2r_pipeline.robot_imitation import execution  # torch: lazy

@@ -198,7 +198,7 @@ class ParquetIOManager(dg.ConfigurableIOManager):
                                  row_count=row_count, **common)]
         records += [LineageRecord(kind="artifact", output_path=a["path"], sha256=a["sha256"],
                                   row_count=None, **common)
-                    for a in _artifacts_from_metadata(context)]
+                    for a in _artifacts_from_metadata(context, self.paths.root)]
         # a reused table is the file already there: no view to refresh, and its lineage rows
         # are journalled rather than paying for a DuckDB connection
         if publish is None:  # a reused table keeps the latest rows of the run that computed it
@@ -300,11 +300,14 @@ def _metadata_json(context: dg.OutputContext, key: str):
     return json.loads(raw) if isinstance(raw, str) else raw
 
 
-def _artifacts_from_metadata(context: dg.OutputContext) -> list[dict]:
-    """The artifacts the asset listed in its ``Output`` metadata (or the IO manager logged)."""
+def _artifacts_from_metadata(context: dg.OutputContext, root: Path) -> list[dict]:
+    """The artifacts the asset listed in its ``Output`` metadata (or the IO manager logged),
+    paths relative to the data ``root`` (as the asset page shows them) made absolute."""
     raw = _metadata_json(context, ARTIFACTS_METADATA_KEY)
     if raw is None:
         return []
     if isinstance(raw, dict):
         raw = raw.get("files", [])
-    return [a for a in raw if isinstance(a, dict) and "path" in a and "sha256" in a]
+    return [{**a, "path": str(Path(root) / a["path"]) if not Path(a["path"]).is_absolute()
+             else a["path"]}
+            for a in raw if isinstance(a, dict) and "path" in a and "sha256" in a]
