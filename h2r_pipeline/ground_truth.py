@@ -80,6 +80,12 @@ def verified_success(verdict: dict[str, bool | None], executed: bool, success: b
     return bool(verdict.get("command_matched")) and executed and success
 
 
+#: the headline's keys on an asset page: short, since the page's key column takes the width
+#: of its longest key from the pictures beside it
+HEADLINE_MATCHED = "label_match"
+HEADLINE_EXECUTED = "executed"
+
+
 def headline(verdicts: list[dict[str, bool | None]], executed: list[bool]) -> dict[str, str]:
     """The two fractions an asset page leads with: videos whose command matches the ground
     truth (over the labelled ones) and commands the simulator executed (over all)."""
@@ -90,6 +96,6 @@ def headline(verdicts: list[dict[str, bool | None]], executed: list[bool]) -> di
     def frac(k: int, n: int) -> str:
         return f"{k}/{n} ({100 * k / n:.0f}%)" if n else f"{k}/{n}"
 
-    return {"command_matches_ground_truth": frac(matched, len(labelled)) if labelled
+    return {HEADLINE_MATCHED: frac(matched, len(labelled)) if labelled
             else f"{UNVERIFIED}: no video of the batch has a labelled command",
-            "executed": frac(ran, len(executed))}
+            HEADLINE_EXECUTED: frac(ran, len(executed))}

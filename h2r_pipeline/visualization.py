@@ -118,7 +118,7 @@ def keyframe_contact_sheet(
     names: dict[str, str] | None = None,
     title: Sequence[str] = (),
     read=None,
-    width: int = 250,
+    width: int = 172,
     columns: int = 2,
 ) -> np.ndarray:
     """One video's keyframes side by side, each with its hand boxes (blue), object boxes (green,
@@ -181,12 +181,14 @@ def video_frames(path: str | Path, count: int) -> list[np.ndarray]:
 #: what a rollout's outcome line says about its command, and its colour: green only where the
 #: ground truth confirms the command (``ground_truth.verified_success``)
 TONES = {"verified": SUCCESS_FG, "wrong": FAILURE_FG, "unverified": (90, 200, 240)}
-#: widest picture an asset page's cell shows whole (the cell is about 540 px at 1280 px)
-CELL_WIDTH = 520
+#: widest picture an asset page shows whole at a 1280 px window: the metadata table's panel
+#: is 672 px, its timestamp column 150 px and its key column as wide as the longest key
+#: (keys on picture pages are kept to 15 characters, 150 px), so about 370 px are left
+CELL_WIDTH = 360
 
 
 def rollout_filmstrip(video: str | Path, command: str, outcome: str, tone: str,
-                      frames: int = 6, width: int = 168, columns: int = 3) -> np.ndarray:
+                      frames: int = 6, width: int = 172, columns: int = 2) -> np.ndarray:
     """A robot rollout as evenly spaced frames, ``columns`` a row (so that it fits an asset
     page's cell), under its command and its outcome line coloured by ``tone`` (``TONES``)."""
     tiles = [with_title(_fit(f, width)[0], [f"{k + 1}/{frames}"])
@@ -196,7 +198,7 @@ def rollout_filmstrip(video: str | Path, command: str, outcome: str, tone: str,
 
 
 def outcome_bars(labels: Sequence[str], successes: Sequence[int], totals: Sequence[int],
-                 width: int = 480, bar_height: int = 22,
+                 width: int = 360, bar_height: int = 22,
                  colours: Sequence[tuple[int, int, int]] | None = None) -> np.ndarray:
     """Horizontal bars, one per label, each annotated ``k/n``; ``colours`` (BGR) per bar,
     green by default."""
@@ -305,7 +307,7 @@ def video_pictures(video_id: str, keyframes: pd.DataFrame, detections: pd.DataFr
     if len(selected):
         tiles = [(_read_image(r.crop_path), f"{r.role}\n{names.get(r.role, '?')}")
                  for r in selected.itertuples()]
-        crops = write_png(crop_grid(tiles, width=120, columns=4),
+        crops = write_png(crop_grid(tiles, width=112, columns=3),
                           out_dir / f"{video_id}_crops.png")
     video = (execution or {}).get("rollout_video")
     if isinstance(video, str) and video and Path(video).is_file():

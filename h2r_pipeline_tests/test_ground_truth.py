@@ -27,6 +27,6 @@ def test_the_headline_puts_matched_commands_beside_executed_ones():
     verdicts = [gt.command_verdict("reach a", "reach a"), gt.command_verdict("reach a", "reach b"),
                 gt.command_verdict("reach c", None)]
     assert gt.headline(verdicts, [True, True, False]) == {
-        "command_matches_ground_truth": "1/2 (50%)", "executed": "2/3 (67%)"}
-    assert gt.headline([verdicts[2]], [True])["command_matches_ground_truth"].startswith(
+        "label_match": "1/2 (50%)", "executed": "2/3 (67%)"}
+    assert gt.headline([verdicts[2]], [True])["label_match"].startswith(
         "unverified")

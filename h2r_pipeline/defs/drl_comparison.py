@@ -36,6 +36,10 @@ drl_partitions = dg.MultiPartitionsDefinition(
     {"action": robot_actions, "run": dg.StaticPartitionsDefinition(partition_runs())})
 
 
+#: the figures shown on drl_learning_curves (the others on drl_comparison_table)
+CURVE_FIGURES = ("steps_", "episodes_", "paper_td3")
+
+
 class ComparisonParams(dg.Config):
     """Reuse stored cells (the run store, then the committed ones); train only when allowed
     (``drl_comparison_job`` allows it), so that "Materialize all" starts no RL run unasked."""
@@ -119,8 +123,8 @@ def drl_comparison_report(context: dg.AssetExecutionContext, paths: H2RPaths,
                  "wilson_low", "wilson_high", "avg_discounted_return",
                  "train_seconds_mean"]] if len(at2) else at2, 60),
         "best_at_2cm": markdown_preview(best, 10),
-        **{k: v for k, v in pictures.items() if not k.startswith("curves")},
+        **{k: v for k, v in pictures.items() if not k.startswith(CURVE_FIGURES)},
         **(file_artifact_metadata(list(figures.values())) if figures else {})})
     yield dg.Output(curves, output_name="drl_learning_curves", metadata={
-        "episodes": len(curves), **{k: v for k, v in pictures.items() if k.startswith("curves")
-                                    or k == "paper_td3"}})
+        "episodes": len(curves), **{k: v for k, v in pictures.items()
+                                    if k.startswith(CURVE_FIGURES)}})

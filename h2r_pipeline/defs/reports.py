@@ -73,7 +73,8 @@ def video_pages(
                      "success": bool(run["success"]) if ran else None,
                      "contact_sheet": _str(pics.contact_sheet), "crops": _str(pics.crops),
                      "rollout": _str(pics.rollout)})
-        meta[f"video {vid}"] = _page(context, rows[-1], pics)
+        # a short key: the page's key column is as wide as its longest key
+        meta[f"video {len(rows):02d}"] = _page(context, rows[-1], pics)
         files += [p for p in (pics.contact_sheet, pics.crops, pics.rollout) if p is not None]
     df = pd.DataFrame(rows, columns=PAGE_COLUMNS)
     context.log.info(f"{len(df)} video pages, {len(files)} pictures in {out}")
@@ -97,7 +98,7 @@ def _str(p) -> str | None:
 
 def _page(context, row: dict, pics: visualization.VideoPictures) -> dg.MetadataValue:
     """One video's entry: command, its outcome against the ground truth, its pictures."""
-    parts = [f"`{row['command']}` - {row['verdict']}"
+    parts = [f"**{row['video_id']}**: `{row['command']}` - {row['verdict']}"
              + (f" (labelled: `{row['ground_truth']}`)" if row["ground_truth"] else "")]
     for label, png in (("keyframes", pics.contact_sheet), ("crops", pics.crops),
                        ("rollout", pics.rollout)):
@@ -117,7 +118,7 @@ def named_crops_metadata(context, selected: pd.DataFrame, names: pd.DataFrame,
     tiles = [(visualization._read_image(r.crop_path),
               f"{r.video_id} {r.role}\n{phrase.get((r.video_id, r.role), '?')}")
              for r in selected.head(limit).itertuples()]
-    png = visualization.write_png(visualization.crop_grid(tiles, width=120, columns=4),
+    png = visualization.write_png(visualization.crop_grid(tiles, width=112, columns=3),
                                   f"{out_dir}/named_crops.png")
     return {"named_crops": picture_metadata(context, png)}
 
@@ -133,13 +134,14 @@ def rollout_metadata(context, executions: pd.DataFrame, out_dir) -> dict:
     ground truth, and bars of the batch: command / action / object matched over the labelled
     videos (green), executed and simulated success over every command (not green)."""
     meta = {}
-    for r in executions.to_dict("records"):
+    for r in executions.sort_values("video_id").to_dict("records"):
         video = r.get("rollout_video")
         if isinstance(video, str) and video and Path(video).is_file():
-            strip = visualization.rollout_filmstrip(video, r["command"],
+            strip = visualization.rollout_filmstrip(video, f"{r['video_id']}: {r['command']}",
                                                     *visualization.rollout_outcome(r))
             png = visualization.write_png(strip, Path(out_dir) / f"{r['video_id']}_filmstrip.png")
-            meta[f"rollout {r['video_id']}"] = picture_metadata(context, png)
+            # a short key (the key column is as wide as the longest key); the id is on the strip
+            meta[f"rollout {len(meta) + 1:02d}"] = picture_metadata(context, png)
     if len(executions):
         verdicts = [ground_truth.command_verdict(r.command, r.ground_truth)
                     for r in executions.itertuples()]
@@ -150,12 +152,11 @@ def rollout_metadata(context, executions: pd.DataFrame, out_dir) -> dict:
         for field, label in (("command_matched", "command matched"),
                              ("action_matched", "action matched"),
                              ("object_matched", "object matched")):
-            labels.append(label if labelled else f"{label}: unverified")
+            labels.append(label if labelled else f"{label}: n/a")
             ok.append(sum(bool(v[field]) for v in labelled))
             total.append(len(labelled))
             colours.append(TRUTH_BAR)
-        labels += ["executed (simulator)", "sim. success, unverified" if not labelled
-                   else "sim. success"]
+        labels += ["executed (sim.)", "sim. success"]
         ok += [int(ran.sum()), int(won.sum())]
         total += [len(ran)] * 2
         colours += [SIM_BAR] * 2

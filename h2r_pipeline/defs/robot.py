@@ -165,9 +165,9 @@ def policy_evaluation(
     pictures = {name: picture_metadata(context, png) for name, png in figures.items()}
     yield dg.Output(result.table, metadata={
         **config_lineage(context), "table_7": markdown_preview(evaluation.table_7(result.table), 40),
-        "episodes_per_policy": n, "policies": len(cards),
-        "from_evaluation_cache": dg.MetadataValue.json(result.cached),
-        "success_definition": f"within the threshold for {evaluation.SUCCESS_HOLD_STEPS} "
+        "episodes": n, "policies": len(cards),
+        "cached": dg.MetadataValue.json(result.cached),
+        "success_rule": f"within the threshold for {evaluation.SUCCESS_HOLD_STEPS} "
                               "consecutive steps with the sub-goals complete",
         **pictures, **(file_artifact_metadata(list(figures.values())) if figures else {}),
     })
@@ -222,7 +222,10 @@ def command_execution(
     summary = execution.execution_summary(df)
     return dg.Output(df, metadata={
         **ground_truth.headline(_verdicts(df), list(df["used"].notna())),
-        **summary, "outcomes": dg.MetadataValue.json(summary["outcomes"]),
+        # the labelled / matching counts are the headline's; keys kept short (see reports)
+        **{k: v for k, v in summary.items() if k not in ("labelled_commands",
+                                                          "matching_ground_truth")},
+        "outcomes": dg.MetadataValue.json(summary["outcomes"]),
         "preview": markdown_preview(df[["video_id", "command", "ground_truth", "verdict",
                                         "primitive", "used", "success", "reason"]], 20),
         **file_artifact_metadata(videos), **rollout_metadata(context, df, out_dir),

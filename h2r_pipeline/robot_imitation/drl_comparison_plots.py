@@ -27,8 +27,9 @@ COLOURS: Mapping[str, str] = {"td3": "tab:red", "sac": "tab:blue", "ddpg": "tab:
                               "td3_paper": "tab:brown"}
 #: colours for algorithms ``COLOURS`` does not name (a policy's own name, e.g. ``bc+dagger``)
 _SPARE = ("tab:cyan", "tab:olive", "tab:pink", "tab:gray", "black", "gold")
-#: figure width in inches: at the saved 110 dpi a figure fits an asset page's ~520 px cell
-FIG_WIDTH = 4.6
+#: figure width in inches: saved at 110 dpi (tight), a figure is about 350 px wide and fits
+#: the ~360 px an asset page shows whole at a 1280 px window (``visualization.CELL_WIDTH``)
+FIG_WIDTH = 3.3
 
 
 def colour_of(algorithm: str, others: Sequence[str] = ()) -> str:
@@ -82,7 +83,7 @@ def _finish(plt, fig, axes, title: str, path: Path) -> Path:
     fig.suptitle(title, fontsize=10, wrap=True)
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     if seen:
-        fig.legend(list(seen.values()), list(seen), loc="upper center", ncol=min(3, len(seen)),
+        fig.legend(list(seen.values()), list(seen), loc="upper center", ncol=min(2, len(seen)),
                    fontsize=8, frameon=False, bbox_to_anchor=(0.5, 0.0))
     out = _save(fig, path)
     plt.close(fig)
@@ -201,15 +202,16 @@ def comparison_figures(table: pd.DataFrame, curves: pd.DataFrame, episodes: pd.D
     figs: dict[str, Path] = {}
     protocol = curves[curves["algorithm"] != "td3_paper"]
     for prior in sorted(table["prior"].unique()):
-        figs[f"curves_steps_{prior}"] = learning_curve_figure(
+        # short keys: an asset page's key column is as wide as its longest key
+        figs[f"steps_{prior}"] = learning_curve_figure(
             protocol, prior, out_dir / f"curves_steps_{prior}.png", "steps")
-        figs[f"curves_episodes_{prior}"] = learning_curve_figure(
+        figs[f"episodes_{prior}"] = learning_curve_figure(
             protocol, prior, out_dir / f"curves_episodes_{prior}.png", "episode")
-        figs[f"final_returns_{prior}"] = final_return_figure(
+        figs[f"box_{prior}"] = final_return_figure(
             episodes, prior, out_dir / f"final_returns_{prior}.png")
         figs[f"success_{prior}"] = threshold_figure(
             table, prior, out_dir / f"success_{prior}.png", "success_rate")
-        figs[f"return_vs_threshold_{prior}"] = threshold_figure(
+        figs[f"return_{prior}"] = threshold_figure(
             table, prior, out_dir / f"return_vs_threshold_{prior}.png")
     if (paper := paper_td3_figure(curves, out_dir / "paper_td3.png")) is not None:
         figs["paper_td3"] = paper

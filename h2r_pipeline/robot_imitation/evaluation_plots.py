@@ -27,7 +27,7 @@ def _legend_below(fig, axes) -> None:
             seen.setdefault(lab, h)
     if seen:
         fig.legend(list(seen.values()), list(seen), loc="upper center", fontsize=8,
-                   ncol=min(3, len(seen)), frameon=False, bbox_to_anchor=(0.5, 0.0))
+                   ncol=min(2, len(seen)), frameon=False, bbox_to_anchor=(0.5, 0.0))
 
 
 def success_figure(table: pd.DataFrame, path: Path) -> Path:
@@ -100,5 +100,5 @@ def evaluation_figures(table: pd.DataFrame, returns: Mapping[str, Sequence[float
         return {}
     figs = {"success_rates": success_figure(table, out_dir / "success_rates.png")}
     if returns:
-        figs["returns_boxplot"] = returns_figure(returns, out_dir / "returns_boxplot.png")
+        figs["returns"] = returns_figure(returns, out_dir / "returns_boxplot.png")
     return figs

@@ -22,15 +22,15 @@ def plot_confusion_matrix(cm: np.ndarray, class_names: Sequence[str], path: str 
 
     cm = np.asarray(cm)
     rates = cm / np.maximum(cm.sum(axis=1, keepdims=True), 1)
-    # 5.2 x 5 inches at 100 dpi: the whole matrix fits an asset page's ~520 px cell
-    fig, ax = plt.subplots(figsize=(5.2, 5.0))
+    # 3.6 x 3.6 inches at 100 dpi: the whole matrix fits the ~360 px an asset page shows
+    fig, ax = plt.subplots(figsize=(3.6, 3.6))
     ax.imshow(rates, cmap="Blues", vmin=0, vmax=1)
-    ax.set_xticks(range(len(class_names)), class_names, rotation=45, ha="right", fontsize=8)
-    ax.set_yticks(range(len(class_names)), class_names, fontsize=8)
+    ax.set_xticks(range(len(class_names)), class_names, rotation=45, ha="right", fontsize=6)
+    ax.set_yticks(range(len(class_names)), class_names, fontsize=6)
     for i in range(cm.shape[0]):
         for j in range(cm.shape[1]):
             if cm[i, j]:
-                ax.text(j, i, str(cm[i, j]), ha="center", va="center", fontsize=8,
+                ax.text(j, i, str(cm[i, j]), ha="center", va="center", fontsize=6,
                         color="white" if rates[i, j] > 0.5 else "black")
     ax.set_xlabel("predicted")
     ax.set_ylabel("true")
@@ -47,7 +47,7 @@ def plot_training_curve(history: Sequence[dict], path: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     epochs = [h["epoch"] for h in history]
-    fig, (a, b) = plt.subplots(2, 1, figsize=(5.2, 5.0))  # stacked: fits the ~520 px cell
+    fig, (a, b) = plt.subplots(2, 1, figsize=(3.6, 4.4))  # stacked: fits the ~360 px shown
     a.plot(epochs, [h["train_loss"] for h in history], marker="o")
     a.set_xlabel("epoch")
     a.set_ylabel("training loss")

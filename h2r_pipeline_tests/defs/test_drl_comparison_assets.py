@@ -50,9 +50,9 @@ def test_the_report_shows_the_figures_on_the_asset_pages(materialised):
     meta = {e.asset_key.to_user_string(): e.materialization.metadata
             for e in res.get_asset_materialization_events()}
     table_meta, curve_meta = meta["drl_comparison_table"], meta["drl_learning_curves"]
-    for name in ("final_returns_demos", "success_none", "return_vs_threshold_demos"):
+    for name in ("box_demos", "success_none", "return_demos"):
         assert name in table_meta
-    for name in ("curves_steps_demos", "curves_episodes_none"):
+    for name in ("steps_demos", "episodes_none"):
         assert name in curve_meta
     best = [r.data for r in table_meta["best_at_2cm"].value.records]
     assert {r["prior"] for r in best} == {"demos", "none"} and {r["best"] for r in best} == {"ppo"}

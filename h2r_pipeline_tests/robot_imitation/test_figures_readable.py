@@ -122,7 +122,7 @@ def test_the_evaluation_figures_are_readable(figures, tmp_path):
     table = _table(rng)
     returns = {f"{alg} {a}": rng.normal(size=30) for alg in ALGORITHMS for a in PRIMITIVES}
     out = ep.evaluation_figures(table, returns, tmp_path)
-    assert set(out) == {"success_rates", "returns_boxplot"}
+    assert set(out) == {"success_rates", "returns"}
     success, boxes = figures
     _assert_readable(success, ALGORITHMS)
     _assert_readable(boxes, None)

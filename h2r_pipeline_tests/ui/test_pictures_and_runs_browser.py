@@ -27,8 +27,8 @@ sync_api = pytest.importorskip("playwright.sync_api")
 SHOTS = REPO / "test-artifacts" / "ui" / "pictures"
 BATCH = "pics"
 LOCATION = "h2r_pipeline.definitions"
-#: videos of the batch whose labelled command is removed before ingest
-UNLABELLED = (f"{BATCH}_0004", f"{BATCH}_0005")
+#: videos of the batch (the ends of their ids and files) whose labelled command is removed
+UNLABELLED = ("_0004.mp4", "_0005.mp4")
 #: the window width the pictures must fit at (a laptop's)
 NARROW = 1280
 
@@ -48,7 +48,7 @@ def _run_chain(home: Path, root: Path) -> dict[str, str]:
         actions=("reach", "pick", "put_into")))
     # two videos without a labelled command: their outcomes can only be "unverified"
     labels = pd.read_csv(root / "raw" / BATCH / "annotations.csv", keep_default_na=False)
-    labels.loc[labels["video_id"].isin(UNLABELLED), "command"] = ""
+    labels.loc[labels["file"].str.endswith(UNLABELLED), "command"] = ""
     labels.to_csv(root / "raw" / BATCH / "annotations.csv", index=False)
     instance = dg.DagsterInstance.from_config(str(home))
     instance.add_dynamic_partitions(video_batches.name, [BATCH])
@@ -73,7 +73,12 @@ def _run_chain(home: Path, root: Path) -> dict[str, str]:
 
 
 def _serves_assets(site: Site) -> bool:
-    return bool(site.graphql("{ assetNodes { id } }")["assetNodes"])
+    """The code location is loaded (before that the UI shows the instance's materialised
+    assets as external ones, with nothing to launch) and serves assets."""
+    entries = site.graphql("""{ workspaceOrError { ... on Workspace { locationEntries {
+        name loadStatus } } } }""")["workspaceOrError"]["locationEntries"]
+    loaded = bool(entries) and all(e["loadStatus"] == "LOADED" for e in entries)
+    return loaded and bool(site.graphql("{ assetNodes { id } }")["assetNodes"])
 
 
 SITE = SiteSpec(modules=(LOCATION,), shots=SHOTS, prepare=_run_chain, ready=_serves_assets,
@@ -167,12 +172,11 @@ def test_outcomes_are_told_against_the_ground_truth(site, page):
         shot(page, f"19_{asset}_headline", headline)
     # every page names its outcome against the label; the unlabelled ones are unverified
     for i in range(6):
-        vid = f"{BATCH}_{i:04d}"
-        entry = page.get_by_text(re.compile(rf"^video {vid}$")).first
+        entry = page.get_by_text(re.compile(rf"^video \S+_{i:04d}$")).first
         sync_api.expect(entry).to_be_visible()
         text = page.locator("tr").filter(has=entry).first.inner_text()
         assert OUTCOME.search(text), text
-        assert ("unverified" in text) == (vid in UNLABELLED), text
+        assert ("unverified" in text) == (f"_{i:04d}.mp4" in UNLABELLED), text
 
 
 def _pictures_wider_than_their_cells(pg) -> list[dict]:
