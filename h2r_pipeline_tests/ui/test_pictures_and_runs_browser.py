@@ -110,7 +110,7 @@ def _inline_pictures(pg, minimum: int) -> list[tuple[int, int]]:
 
 def test_each_video_has_its_page_of_pictures(site, page):
     page.goto(f"{site.url}/assets/video_pages?partition={BATCH}")
-    sync_api.expect(page.get_by_text(re.compile(r"^video \S+_0000$")).first).to_be_visible()
+    sync_api.expect(page.get_by_text(re.compile(r"^video 01$")).first).to_be_visible()
     # six videos: a contact sheet each, crops where objects were selected, two rollouts
     sizes = _inline_pictures(page, 6)
     images = page.locator("img[src*='/logs/h2r_pictures/']")
@@ -164,7 +164,7 @@ OUTCOME = re.compile(r"command matched|command wrong \(action (matched|wrong), o
 def test_outcomes_are_told_against_the_ground_truth(site, page):
     for asset in ("command_execution", "video_pages"):
         page.goto(f"{site.url}/assets/{asset}?partition={BATCH}")
-        headline = page.get_by_text("command_matches_ground_truth", exact=True).first
+        headline = page.get_by_text("label_match", exact=True).first
         sync_api.expect(headline).to_be_visible()
         sync_api.expect(page.get_by_text("executed", exact=True).first).to_be_visible()
         # four of six videos are labelled: k/4 of them match
@@ -172,23 +172,31 @@ def test_outcomes_are_told_against_the_ground_truth(site, page):
         shot(page, f"19_{asset}_headline", headline)
     # every page names its outcome against the label; the unlabelled ones are unverified
     for i in range(6):
-        entry = page.get_by_text(re.compile(rf"^video \S+_{i:04d}$")).first
+        entry = page.get_by_text(re.compile(rf"^video {i + 1:02d}$")).first
         sync_api.expect(entry).to_be_visible()
         text = page.locator("tr").filter(has=entry).first.inner_text()
         assert OUTCOME.search(text), text
+        # entries follow the video ids: the i-th is video ..._000i
         assert ("unverified" in text) == (f"_{i:04d}.mp4" in UNLABELLED), text
 
 
 def _pictures_wider_than_their_cells(pg) -> list[dict]:
-    """Each inline picture whose drawn box reaches past the box of the cell it is in."""
+    """Each inline picture cut off: reaching past the part of its cell the metadata panel shows
+    (the panel scrolls sideways, so what lies beyond its right edge is hidden), or drawn smaller
+    than it is."""
     return pg.locator("img[src*='/logs/h2r_pictures/']").evaluate_all("""els => els.map(img => {
-        let cell = img.parentElement;
-        while (cell && !(cell.tagName === 'TD' || getComputedStyle(cell).overflowX !== 'visible'))
-            cell = cell.parentElement;
-        const i = img.getBoundingClientRect(), c = (cell || document.body).getBoundingClientRect();
-        return {src: img.src.split('/').slice(-2)[0], img: Math.round(i.right),
-                natural: img.naturalWidth, shown: Math.round(i.width), cell: Math.round(c.right)};
-    }).filter(p => p.img > p.cell + 1 || p.shown < p.natural - 1)""")
+        let panel = img.parentElement;
+        while (panel && getComputedStyle(panel).overflowX === 'visible')
+            panel = panel.parentElement;
+        panel = panel || document.body;
+        panel.scrollLeft = 0;  // as the page opens: not scrolled sideways to the picture
+        const i = img.getBoundingClientRect(), p = panel.getBoundingClientRect();
+        const td = img.closest('td');
+        const cell = td ? td.getBoundingClientRect().right : p.right;
+        return {src: img.src.split('/').slice(-2)[0], right: Math.round(i.right),
+                shown: Math.round(i.width), natural: img.naturalWidth,
+                visible_right: Math.round(Math.min(cell, p.left + panel.clientWidth))};
+    }).filter(p => p.right > p.visible_right + 1 || p.shown < p.natural - 1)""")
 
 
 @pytest.mark.parametrize("width", [NARROW, 1920])
