@@ -48,7 +48,8 @@ def _run_chain(home: Path, root: Path) -> dict[str, str]:
         actions=("reach", "pick", "put_into")))
     # two videos without a labelled command: their outcomes can only be "unverified"
     labels = pd.read_csv(root / "raw" / BATCH / "annotations.csv", keep_default_na=False)
-    labels.loc[labels["file"].str.endswith(UNLABELLED), "command"] = ""
+    # (ingest renders a command from action, object and target: those go too, but the action)
+    labels.loc[labels["file"].str.endswith(UNLABELLED), ["object", "target", "command"]] = ""
     labels.to_csv(root / "raw" / BATCH / "annotations.csv", index=False)
     instance = dg.DagsterInstance.from_config(str(home))
     instance.add_dynamic_partitions(video_batches.name, [BATCH])
