@@ -146,7 +146,27 @@ COLUMN_DOCS: dict[str, str] = {
     "contact_sheet": "Path of the keyframe contact sheet (boxes drawn).",
     "crops": "Path of the picture of the selected objects' crops.",
     "rollout": "Path of the rollout filmstrip.",
+    "frame_count": "Number of frames in the video file.",
+    "size_bytes": "Size of the video file in bytes.",
+    "detail": "What exactly is wrong with the file (the reader's message).",
+    "train_crops": "Crops the namer's head was fitted on.",
+    "seeds_reaching_90": "Seeds whose training reached 90% success.",
+    "steps_to_90_median": "Median over seeds of the steps to 90% training success.",
+    "success_seed_mean": "Mean over seeds of the per-seed held-out success rate.",
+    "success_seed_std": "Standard deviation over seeds of the held-out success rate.",
+    "discounted_return": "Discounted return of the episode (gamma 0.99).",
+    "seconds": "Wall-clock seconds since the training run started.",
 }
+
+
+def _action_probability_docs() -> dict[str, str]:
+    """``p_<action>``: the TSM's probability of each action class (action_labels)."""
+    from h2r_pipeline.vocabulary import ACTION_NAMES
+
+    return {f"p_{a}": f"Softmax probability the TSM gave the action `{a}`." for a in ACTION_NAMES}
+
+
+COLUMN_DOCS.update(_action_probability_docs())
 
 #: (asset, column) -> description, where a column's meaning depends on its table
 ASSET_COLUMN_DOCS: dict[tuple[str, str], str] = {
