@@ -180,11 +180,12 @@ def action_accuracy(
     df, cms = accuracy_table(labelled, str(tsm_model.iloc[0]["backbone"]),
                              paths.data.artifact_dir("action_accuracy"))
     # not evaluated: no action label, a train split, or left out by the held-out check
-    meta = {"table": markdown_preview(df), "videos_evaluated": len(labelled),
-            "videos_not_evaluated": len(action_labels) - len(labelled),
+    # short keys: the page's key column is as wide as its longest key (pictures beside it)
+    meta = {"table": markdown_preview(df), "evaluated": len(labelled),
+            "not_evaluated": len(action_labels) - len(labelled),
             **file_artifact_metadata(cms)}
     for png in cms:
-        meta[png.stem] = picture_metadata(context, png)
+        meta[png.stem.replace("confusion_", "cm_")] = picture_metadata(context, png)
     yield dg.Output(df, metadata=meta)
     yield dg.AssetCheckResult(check_name=HELD_OUT_CHECK, passed=not overlaps,
                               metadata={"overlaps": dg.MetadataValue.json(overlaps)})

@@ -82,8 +82,9 @@ def _serves_assets(site: Site) -> bool:
     return loaded and bool(site.graphql("{ assetNodes { id } }")["assetNodes"])
 
 
+# generous waits on conditions: on a loaded machine a page with pictures took over 30 s
 SITE = SiteSpec(modules=(LOCATION,), shots=SHOTS, prepare=_run_chain, ready=_serves_assets,
-                viewport=(1600, 1100), expect_timeout_ms=30_000)
+                viewport=(1600, 1100), expect_timeout_ms=120_000)
 
 
 def shot(pg, name: str, at=None) -> None:
