@@ -235,7 +235,9 @@ def test_every_column_has_a_description(site, page):
     assert not undescribed, undescribed
     page.goto(f"{site.url}/assets/command_execution?partition={BATCH}")
     sync_api.expect(page.get_by_text("verdict", exact=True).first).to_be_visible()
-    described = page.get_by_text(column_description("verdict", "command_execution"))
+    # the UI renders the description as markdown: look for its plain first clause
+    described = page.get_by_text(column_description("verdict", "command_execution")
+                                 .split(";")[0])
     sync_api.expect(described.first).to_be_visible()
     shot(page, "21_column_descriptions", described.first)
 
