@@ -100,17 +100,21 @@ PICTURES_DIR = "h2r_pictures"
 
 def picture_metadata(context: dg.AssetExecutionContext | dg.OpExecutionContext, png: Path,
                      name: str = "") -> dg.MetadataValue:
-    """A PNG shown inline on the asset page.
+    """A PNG shown inline on the asset page, no wider than the page's cell, and linked to
+    itself at full size.
 
     Dagster 1.13 draws markdown metadata inline only under 1,000 characters, so a picture is
     referenced by URL rather than embedded: it is copied into the instance's local compute-log
-    directory, which the webserver serves under ``/logs/<path>/<extension>``. Without a local
+    directory, which the webserver serves under ``/logs/<path>/<extension>``. A picture wider
+    than ``visualization.CELL_WIDTH`` is shown shrunk to it (the UI does not scale pictures
+    down: it cuts them off), and the full-size copy is the link's target. Without a local
     compute-log manager (e.g. an ephemeral instance) the PNG is embedded as a data URI instead,
     which the UI shows behind "[Show Markdown]".
     """
     import re
 
     from h2r_pipeline.storage.atomic import atomic_write_bytes
+    from h2r_pipeline.visualization import CELL_WIDTH, fit_width_png
 
     png = Path(png)
     manager = context.instance.compute_log_manager
@@ -118,30 +122,54 @@ def picture_metadata(context: dg.AssetExecutionContext | dg.OpExecutionContext, 
     local_path = getattr(manager, "get_captured_local_path", None)
     if local_path is None:
         return image_metadata(png)
-    stem = re.sub(r"[^A-Za-z0-9_-]+", "_", f"{context.op.name}_{name or png.stem}")[:80]
+    stem = re.sub(r"[^A-Za-z0-9_-]+", "_", f"{context.op.name}_{name or png.stem}")[:74]
+    data = png.read_bytes()
+    inline = fit_width_png(data, CELL_WIDTH)
+    full = stem
+    if inline is not data:
+        full = f"{stem}_full"
+        atomic_write_bytes(Path(local_path([PICTURES_DIR, context.run.run_id, full], "png")),
+                           data)
     atomic_write_bytes(Path(local_path([PICTURES_DIR, context.run.run_id, stem], "png")),
-                       png.read_bytes())
-    return dg.MetadataValue.md(picture_markdown(context.run.run_id, stem, name or png.stem))
+                       inline)
+    return dg.MetadataValue.md(picture_markdown(context.run.run_id, stem, name or png.stem,
+                                                full))
 
 
-def picture_markdown(run_id: str, stem: str, alt: str) -> str:
-    """Markdown of a picture stored by :func:`picture_metadata` (under 1,000 characters)."""
-    return f"![{alt}](/logs/{PICTURES_DIR}/{run_id}/{stem}/png)"
+def picture_markdown(run_id: str, stem: str, alt: str, full: str | None = None) -> str:
+    """Markdown of a picture stored by :func:`picture_metadata` (under 1,000 characters),
+    linked to its full-size copy ``full`` (itself when None)."""
+    url = f"/logs/{PICTURES_DIR}/{run_id}"
+    return f"[![{alt}]({url}/{stem}/png)]({url}/{full or stem}/png)"
+
+
+def data_relative(path: str | Path) -> str:
+    """``path`` relative to the data root when it lies inside it (how pages name artifacts, so
+    that they read the same on every machine), else as given."""
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(data_root().resolve()))
+    except ValueError:
+        return str(p)
+
+
+def _relative_files(files: list[dict]) -> list[dict]:
+    return [{**f, "path": data_relative(f["path"])} for f in files]
 
 
 def artifact_metadata(folders: list[Path]) -> dict:
-    """Metadata listing artifact folders with their manifest hashes (the IO manager's lineage
-    reads the ``artifacts`` key)."""
+    """Metadata listing artifact folders (relative to the data root) with their manifest
+    hashes (the IO manager's lineage reads the ``artifacts`` key)."""
     files = [{"path": str(f), "sha256": manifest_digest(f)} for f in folders if f.exists()]
-    return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": files})}
+    return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": _relative_files(files)})}
 
 
 def file_artifact_metadata(paths: list[Path]) -> dict:
-    """Metadata listing single artifact files with their hashes."""
+    """Metadata listing single artifact files (relative to the data root) with their hashes."""
     from h2r_pipeline.storage.atomic import sha256_file
 
     files = [{"path": str(p), "sha256": sha256_file(p)} for p in paths if p.exists()]
-    return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": files})}
+    return {ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": _relative_files(files)})}
 
 
 def image_metadata(path: Path) -> dg.MetadataValue:
@@ -178,7 +206,7 @@ def reuse_stored(
         output_name = next(n for n, k in outputs.items() if k == context.asset_key)
     key = outputs[output_name]
     asset = key.to_python_identifier()
-    extra = reuse.extra_inputs(files, sources)
+    extra = _file_inputs(files) + reuse.extra_inputs((), sources)
     config = json_config(context.op_config)
     context.add_output_metadata(
         {LINEAGE_METADATA_KEY: dg.MetadataValue.json({"config": config, "inputs": extra})},
@@ -203,18 +231,42 @@ def reuse_stored(
     origin = getattr(origin, "value", origin) or stored.run_id
     meta.update({
         "reused_from_run": origin,
-        ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": stored.artifacts}),
+        ARTIFACTS_METADATA_KEY: dg.MetadataValue.json({"files": _relative_files(
+            stored.artifacts)}),
     })
     context.log.info(f"{asset}: inputs, code version, config and model files unchanged; "
                      f"reusing {stored.path} from run {origin[:8]}")
     return dg.Output(store.read_stored(stored), output_name=output_name, metadata=meta)
 
 
+def _file_inputs(files: list | tuple) -> list[dict]:
+    """Lineage input records of model/policy files: an ``(asset, partition, path)`` entry
+    under the asset whose card lists the file, a bare path as a ``file``; paths relative to
+    the data root, so that the record reads the same on every machine."""
+    from h2r_pipeline.storage.reuse import file_sha256
+
+    records = []
+    for f in files:
+        if isinstance(f, tuple):
+            asset, partition, path = f
+            records.append({"asset": asset, "partition": partition,
+                            "file": data_relative(path), "sha256": file_sha256(path)})
+        else:
+            records.append({"asset": "file", "partition": data_relative(f),
+                            "sha256": file_sha256(f)})
+    return records
+
+
 def config_lineage(context: dg.AssetExecutionContext) -> dict[str, dg.MetadataValue]:
-    """The step's run config as the output's ``lineage`` metadata, for the lineage row of an
-    asset that does not call :func:`reuse_stored` (which records it itself)."""
+    """The step's run config and the upstream partitions it read as the output's ``lineage``
+    metadata, for an asset that does not call :func:`reuse_stored` (which records it itself)."""
+    from h2r_pipeline.storage import reuse
+
+    store = getattr(context.resources, "io_manager", None)
+    inputs = store.loaded_inputs(context.op_def.name) \
+        if isinstance(store, reuse.OutputStore) else []
     return {LINEAGE_METADATA_KEY: dg.MetadataValue.json(
-        {"config": json_config(context.op_config), "inputs": []})}
+        {"config": json_config(context.op_config), "inputs": inputs})}
 
 
 #: metadata the IO manager adds itself on every write, and the lineage key set above
