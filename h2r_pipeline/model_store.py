@@ -5,8 +5,9 @@
   clone can run the demo in minutes; ``export_model`` copies a trained one there.
 * Robot policies: ``data/policies/<action>/`` (TD3) and ``data/policies/<algorithm>/<action>/``
   (baselines) hold ``actor.pt`` + ``policy.json`` (``robot_imitation.policy``);
-  ``committed_policy_dir`` finds one, ``write_manifest`` describes it, and ``trained_with``,
-  ``rl_updates`` and ``policy_training_seeds`` read what trained it from its ``policy.json``.
+  ``committed_policy_dir`` finds one, ``write_manifest`` describes it, and ``method_name``,
+  ``trained_with``, ``rl_updates`` and ``policy_training_seeds`` read what trained it from
+  its ``policy.json``.
 
 A manifest beside each model or policy records how it was made (command, seeds, data,
 wall-clock, evaluation) so it can be reproduced and audited. This module imports no torch.
@@ -103,7 +104,8 @@ def write_manifest(policy_dir: str | Path, *, command: str, evaluation: Any,
     d = Path(policy_dir)
     meta = json.loads((d / "policy.json").read_text())
     rows = evaluation.to_dict("records") if hasattr(evaluation, "to_dict") else list(evaluation)
-    doc = {"command": command, "action": meta.get("action"), "algorithm": meta.get("algorithm"),
+    doc = {"command": command, "action": meta.get("action"), "algorithm": method_name(meta),
+           "learner": learner(meta), "rl_updates": meta.get("rl_updates"),
            "config": meta.get("config", {}).get("name"), "seed": meta.get("seed"),
            "steps": meta.get("steps"), "episodes": meta.get("episodes"),
            "wall_clock_s": meta.get("seconds"), "cpu_s": meta.get("cpu_seconds"),
@@ -139,11 +141,46 @@ def policy_training_seeds(meta: dict[str, Any]) -> dict[str, list[int]]:
     return policy_trained_on(meta.get("config", {}), int(meta.get("seed", 0)))
 
 
+#: the RL algorithms a policy can be trained with (``rl_configs.ALGORITHMS``)
+LEARNERS: tuple[str, ...] = ("td3", "sac", "ddpg", "ppo", "asym_ppo")
+
+
+def learner(meta: dict[str, Any]) -> str:
+    """The RL algorithm a policy's run was set up with (``td3``, ``sac``, ...), whether or not
+    it ran an update: ``learner`` in ``policy.json``; older files kept it in ``algorithm``."""
+    if meta.get("learner"):
+        return str(meta["learner"])
+    algorithm = str(meta.get("algorithm", "unknown"))
+    return algorithm if algorithm in LEARNERS else "unknown"
+
+
+def prior_name(meta: dict[str, Any]) -> str:
+    """What trained the actor before RL: ``bc``, ``bc+dagger`` or ``""`` (nothing)."""
+    cfg = meta.get("config", {})
+    if not (int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0)):
+        return ""
+    return "bc+dagger" if int(cfg.get("dagger_rounds", 0) or 0) else "bc"
+
+
+def method_name(meta: dict[str, Any]) -> str:
+    """The one name of what trained a policy, for ``policy.json``'s ``algorithm``, manifests,
+    Table 7 and the UI: ``bc+dagger`` or ``bc`` when the RL algorithm ran no update,
+    ``td3 (from bc+dagger)`` when it fine-tuned a cloned actor, ``td3`` from scratch. A
+    policy is never named after an RL algorithm that did not update it."""
+    if "rl_updates" not in meta and "learning_starts" not in meta.get("config", {}):
+        return str(meta.get("algorithm", "unknown"))  # no record of what ran: as it was named
+    prior, n = prior_name(meta), rl_updates(meta)
+    name = learner(meta)
+    if n == 0:
+        return prior or f"{name} (untrained)"
+    return f"{name} (from {prior})" if prior else name
+
+
 def trained_with(meta: dict[str, Any]) -> str:
     """What ran, phase by phase, e.g. ``bc (20k updates) + td3 (0 updates)``: behaviour
     cloning, DAgger refits and the RL algorithm's own gradient updates (for TD3/DDPG the
     actor moves on every ``policy_delay``-th update after the critic warm-up)."""
-    cfg, algorithm = meta.get("config", {}), str(meta.get("algorithm", "unknown"))
+    cfg, algorithm = meta.get("config", {}), learner(meta)
     parts = []
     if int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0):
         parts.append(f"bc ({_k(int(cfg['bc_updates']))} updates)")

@@ -52,6 +52,33 @@ def test_trained_with_names_the_phases_that_ran():
     assert model_store.rl_updates(old) == 1_000
 
 
+def test_method_name_never_names_an_rl_algorithm_that_did_not_update():
+    bc = {"bc_updates": 20_000, "demo_episodes": 500, "dagger_rounds": 0,
+          "learning_starts": 2_000}
+    meta = {"learner": "td3", "steps": 2_000, "rl_updates": 0, "config": bc}
+    assert model_store.method_name(meta) == "bc"
+    assert model_store.method_name({**meta, "config": {**bc, "dagger_rounds": 2}}) == "bc+dagger"
+    assert model_store.method_name({**meta, "rl_updates": 500}) == "td3 (from bc)"
+    scratch = {**bc, "bc_updates": 0, "demo_episodes": 0}
+    assert model_store.method_name({**meta, "rl_updates": 500, "config": scratch}) == "td3"
+    assert model_store.method_name({**meta, "config": scratch}) == "td3 (untrained)"
+    # an older policy.json kept the RL algorithm in ``algorithm`` and no rl_updates
+    old = {"algorithm": "td3", "steps": 2_000, "config": bc}
+    assert model_store.learner(old) == "td3" and model_store.method_name(old) == "bc"
+
+
+def test_committed_policies_are_named_by_what_ran():
+    from h2r_pipeline.settings import REPO_ROOT
+
+    for pj in sorted((REPO_ROOT / "data" / "policies").glob("**/policy.json")):
+        meta = json.loads(pj.read_text())
+        assert meta["algorithm"] == model_store.method_name(meta), pj
+        assert "rl_updates" in meta and meta["learner"] in model_store.LEARNERS, pj
+        manifest = json.loads((pj.parent / "manifest.json").read_text())
+        assert manifest["algorithm"] == meta["algorithm"], pj
+        assert {r["algorithm"] for r in manifest["evaluation"]} <= {meta["algorithm"]}, pj
+
+
 def test_exported_model_is_copied_whole_with_its_manifest(tmp_path):
     import pandas as pd
 

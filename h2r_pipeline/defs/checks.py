@@ -198,7 +198,9 @@ def policy_evaluation_checks(paths: H2RPaths, policy_evaluation: pd.DataFrame):
     yield _in_range("policy_evaluation", df, ["success_rate", "wilson_low", "wilson_high"], 1.0,
                     "episodes", extra_ok=len(episodes) == 1,
                     episode_counts=dg.MetadataValue.json(episodes))
-    missing = quality.missing_combinations(df, EXPECTED_POLICIES)
+    # ``algorithm`` names what ran (bc+dagger, td3 (from bc)); the slot is ``learner``
+    key = "learner" if "learner" in df else "algorithm"
+    missing = quality.missing_combinations(df, EXPECTED_POLICIES, columns=(key, "action"))
     yield dg.AssetCheckResult(
         check_name="every_policy_evaluated", asset_key="policy_evaluation", passed=not missing,
         severity=WARN, metadata={"expected": len(EXPECTED_POLICIES),
@@ -206,7 +208,7 @@ def policy_evaluation_checks(paths: H2RPaths, policy_evaluation: pd.DataFrame):
                                  "missing": dg.MetadataValue.json(missing)})
     at2 = df[df["threshold_cm"] == 2.0] if len(df) else df
     yield _compare_with_last_run(paths, "policy_evaluation", {
-        f"{r.algorithm} {r.action}": float(r.success_rate) for r in at2.itertuples()})
+        f"{getattr(r, key)} {r.action}": float(r.success_rate) for r in at2.itertuples()})
 
 
 @dg.asset_check(asset=robot.command_execution, partitions_def=video_batches,

@@ -243,7 +243,8 @@ def evaluation_env_factory(action: str, n_objects: int = N_OBJECTS, tau_d: float
 class PolicyEvaluation:
     """Table 7 over several policies: the rows, per-policy episode returns, refused policies."""
 
-    #: ``TABLE_COLUMNS`` + ``trained_with`` + ``seeds``, one row per (policy, threshold)
+    #: ``TABLE_COLUMNS`` + ``learner`` + ``trained_with`` + ``seeds``, one row per (policy,
+    #: threshold); ``algorithm`` is ``model_store.method_name``, what actually ran
     table: pd.DataFrame
     #: "<algorithm> <action>" -> discounted return of each episode (Fig. 13's boxes)
     returns: dict[str, list[float]]
@@ -309,7 +310,7 @@ def evaluate_policy_cards(cards: pd.DataFrame, n_episodes: int, seed: int,
     ``cache_dir``, an evaluation already made of the same weights on the same scenes with the
     same code (``evaluation_key``; committed beside a policy in its ``evaluation/`` folder, or
     in ``cache_dir``) is read instead of rolled out again."""
-    from h2r_pipeline.model_store import policy_training_seeds, trained_with
+    from h2r_pipeline.model_store import method_name, policy_training_seeds, trained_with
     from h2r_pipeline.robot_imitation.policy import load_policy
     from h2r_pipeline.splits import seed_overlaps
 
@@ -328,8 +329,11 @@ def evaluate_policy_cards(cards: pd.DataFrame, n_episodes: int, seed: int,
                                         dirs, log)
         if hit:
             cached.append(name)
-        table = threshold_table(episodes, algorithm=card.algorithm, action=card.action,
-                                checkpoint_sha256=card.policy_sha256)
+        # Table 7 names what ran (``bc+dagger``, ``td3 (from bc)``); ``learner`` keeps the
+        # algorithm the policy's slot was trained with (the card's: td3, sac, ...)
+        table = threshold_table(episodes, algorithm=method_name(policy.meta),
+                                action=card.action, checkpoint_sha256=card.policy_sha256)
+        table["learner"] = card.algorithm
         table["trained_with"] = trained_with(policy.meta)
         table["seeds"] = f"{seed}..{seed + n_episodes - 1}"
         tables.append(table)
@@ -337,7 +341,7 @@ def evaluate_policy_cards(cards: pd.DataFrame, n_episodes: int, seed: int,
         at2 = table[table["threshold_cm"] == 2.0]["success_rate"].iloc[0]
         log(f"{card.algorithm}/{card.action}: success at 2 cm {at2:.2f} over {n_episodes} episodes")
     df = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame(
-        columns=[*TABLE_COLUMNS, "trained_with", "seeds"])
+        columns=[*TABLE_COLUMNS, "learner", "trained_with", "seeds"])
     return PolicyEvaluation(df, returns, refused, cached)
 
 

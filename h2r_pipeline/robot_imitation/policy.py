@@ -21,7 +21,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from h2r_pipeline.model_store import json_default
+from h2r_pipeline.model_store import json_default, learner, method_name
 from h2r_pipeline.robot_imitation.env_factory import normalize_with
 from h2r_pipeline.storage.atomic import atomic_torch_save, atomic_write_text
 
@@ -108,7 +108,14 @@ class Policy:
 
     @property
     def algorithm(self) -> str:
-        return str(self.meta.get("algorithm", "unknown"))
+        """What trained it (``model_store.method_name``: ``bc+dagger``, ``td3 (from bc)``, ...)."""
+        return method_name(self.meta) if "config" in self.meta else str(
+            self.meta.get("algorithm", "unknown"))
+
+    @property
+    def learner(self) -> str:
+        """The RL algorithm its run was set up with (``td3``, ``sac``, ...)."""
+        return learner(self.meta)
 
     @property
     def action(self) -> str:
@@ -173,7 +180,9 @@ def export_policy(model: BaseAlgorithm, algorithm: str, normalizer: dict[str, An
     """The deterministic actor of ``model`` with its normaliser, as a ``Policy``."""
     if normalizer is not None and algorithm == "asym_ppo":
         normalizer = _public_half(normalizer, model.observation_space.shape[0] // 2)
-    return Policy(deterministic_actor(model, algorithm), normalizer, {**meta, "algorithm": algorithm})
+    full = {**meta, "learner": algorithm}
+    return Policy(deterministic_actor(model, algorithm), normalizer,
+                  {**full, "algorithm": method_name(full)})
 
 
 def _public_half(state: dict[str, Any], size: int) -> dict[str, Any]:

@@ -421,7 +421,8 @@ class _Runner:
                 "demo_transitions": self.state.demo_transitions,
                 "rl_updates": int(getattr(self.model, "_n_updates", 0)),
                 "trained_on": policy_trained_on(config_to_dict(self.config), self.seed)}
-        meta["trained_with"] = trained_with({**meta, "algorithm": self.algorithm})
+        meta["learner"] = self.algorithm
+        meta["trained_with"] = trained_with(meta)
         return meta
 
     def finish(self) -> TrainResult:
