@@ -48,6 +48,9 @@ def parse_args() -> argparse.Namespace:
                     help="skip training: evaluate this policy folder (and commit it with "
                          "--commit-to; --made-by names the command that trained it)")
     ap.add_argument("--made-by", default=None)
+    ap.add_argument("--env", default="paper", choices=["paper", "learnable"],
+                    help="training env: the paper's, or env.LEARNABLE_ENV_KWARGS (goal reward, "
+                         "success does not end the episode); evaluation is always the paper's")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a configuration field, e.g. --set dagger_rounds=1 (repeatable)")
     return ap.parse_args()
@@ -65,7 +68,7 @@ def main() -> None:
     rows, table, res = [], None, None
     for steps in [int(s) for s in args.stages.split(",")]:
         res = training.train_policy(args.action, args.algorithm, config, out, seed=args.seed,
-                                    total_steps=steps,
+                                    total_steps=steps, env_kwargs=env_kwargs(args),
                                     progress=lambda d: print("  progress", json.dumps(d),
                                                              flush=True))
         row, table = evaluate_stage(args, res)
@@ -76,6 +79,13 @@ def main() -> None:
     (out / "time_to_success.json").write_text(json.dumps(rows, indent=2))
     if args.commit_to and table is not None:
         commit_policy(args, res, table, rows)
+
+
+def env_kwargs(args: argparse.Namespace) -> dict:
+    """The training env's options of ``--env``."""
+    from h2r_pipeline.robot_imitation.env import LEARNABLE_ENV_KWARGS
+
+    return dict(LEARNABLE_ENV_KWARGS) if args.env == "learnable" else {}
 
 
 def evaluate_stage(args: argparse.Namespace, res: training.TrainResult):

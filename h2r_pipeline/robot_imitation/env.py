@@ -26,6 +26,10 @@ TERMINATION_REASONS: tuple[str, ...] = (
     "success", "collision_ground", "collision_self", "joint_limit", "workspace", "timeout")
 OBS_SIZE = 37
 
+#: the learnable variant's env options (docstring "Deviations"): not the paper's env
+LEARNABLE_ENV_KWARGS: dict[str, object] = {"reward_config": "goal",
+                                           "terminate_on_success": False}
+
 #: (name, first index, size) of each block of the observation, in order (Table 1)
 OBS_LAYOUT: tuple[tuple[str, int, int], ...] = (
     ("joint_positions", 0, 6),
@@ -62,6 +66,10 @@ class EnvConfig:
     tau_d: float = 0.02
     #: consecutive success steps that end an episode (paper 1; authors 10)
     success_hold_steps: int = 1
+    #: success ends the episode (the paper). False (with ``reward_config="goal"``): the
+    #: episode goes on to T_max or a failure, paying for every step the goal is held (the
+    #: learnable variant; not the paper's, see "Deviations" in the class docstring)
+    terminate_on_success: bool = True
     #: put counts as done only once the object is released (the authors require suction on)
     put_requires_release: bool = False
     #: uniform observation noise half-widths (Table 1); ``obs_noise=False`` turns them off
@@ -165,7 +173,19 @@ class UR5eSuctionEnv(gym.Env):
     ``task``, ``n_objects``, ``command``, ``target_object`` (a phrase such as "red block"),
     ``goal`` (a place phrase or an (x, y, z) centre goal), ``obs_noise``, ``tau_d``,
     ``render_mode`` (None or "rgb_array", 640 x 480), ``reward_config``, ``max_steps``,
-    ``object_set``, ``scene_config``, ``config`` (``EnvConfig``).
+    ``object_set``, ``scene_config``, ``config`` (``EnvConfig``), ``terminate_on_success``.
+
+    ## Deviations for learning (named options; the defaults are the paper's)
+    ``LEARNABLE_ENV_KWARGS`` = ``reward_config="goal"``, ``terminate_on_success=False``. Why:
+    with Table 2 the per-step reward is positive near the target (about 0.5-0.7 while
+    touching it) and success ends the episode, so hovering in contact just outside tau_d
+    pays more than succeeding; and a success rule of "held 10 steps" is not Markov in a state
+    without the hold count. The goal reward (``rewards.goal_reward``, per step in [0, 3]) pays
+    most for every step the goal is held, and the episode runs to T_max, so holding needs no
+    hidden counter. Failures (collisions with the ground or the robot, joint limits,
+    workspace) still end an episode and forfeit its remaining reward. Evaluation (Table 7)
+    is unchanged: the paper's env, success held 10 steps. Observation, action, T_max and
+    control period are the paper's.
 
     ## Version History
     * v0: first version.
@@ -180,11 +200,14 @@ class UR5eSuctionEnv(gym.Env):
                  reward_config: rw.RewardConfig | str | None = None,
                  max_steps: int | None = None, object_set: str | None = None,
                  scene_config: SceneConfig | None = None,
-                 config: EnvConfig | None = None) -> None:
+                 config: EnvConfig | None = None,
+                 terminate_on_success: bool | None = None) -> None:
         super().__init__()
         cfg = config or EnvConfig()
         overrides = {k: v for k, v in (("obs_noise", obs_noise), ("tau_d", tau_d),
-                                       ("max_steps", max_steps)) if v is not None}
+                                       ("max_steps", max_steps),
+                                       ("terminate_on_success", terminate_on_success))
+                     if v is not None}
         self.config = replace(cfg, **overrides)
         scfg = scene_config or SceneConfig()
         scene_over = {k: v for k, v in (("n_objects", n_objects), ("object_set", object_set))
@@ -357,7 +380,7 @@ class UR5eSuctionEnv(gym.Env):
               or rw.outside_xy(state["p_o"], self.ws_low, self.ws_high)
               or not self.ws_low[2] <= state["p_e"][2] <= self.ws_high[2]):
             reason = "workspace"
-        elif success:
+        elif success and c.terminate_on_success:
             reason = "success"
         timeout = reason is None and self.steps >= c.max_steps
         if timeout:

@@ -75,6 +75,14 @@ class RewardConfig:
     success_alignment_multiple: float = 3.0
     #: if set, the (already scaled) reward of a success step is this constant (authors: 1.1)
     success_reward: float | None = None
+    #: "table2": the paper's Eq. (7); "goal": the learnable goal-reaching reward of
+    #: ``goal_reward`` (not the paper's; ``RewardConfig.goal()``, see the env docstring)
+    form: str = "table2"
+    #: goal form: the linear distance term falls from 1 to 0 over this task error (m) ...
+    goal_linear_range: float = 1.0
+    #: ... the fine term is exp(-d / this) (m), and a step that meets the success rule this
+    goal_fine_scale: float = 0.02
+    goal_success_bonus: float = 1.0
 
     @classmethod
     def paper(cls) -> RewardConfig:
@@ -89,12 +97,20 @@ class RewardConfig:
                        success_reward=1.1)
 
     @classmethod
+    def goal(cls) -> RewardConfig:
+        """The learnable goal-reaching reward (``goal_reward``): not the paper's Table 2."""
+        return replace(cls(), form="goal", scale=1.0)
+
+    @classmethod
     def named(cls, name: str) -> RewardConfig:
         if name == "paper":
             return cls.paper()
         if name == "authors":
             return cls.authors()
-        raise ValueError(f"unknown reward config {name!r}; expected 'paper' or 'authors'")
+        if name == "goal":
+            return cls.goal()
+        raise ValueError(f"unknown reward config {name!r}; expected 'paper', 'authors' or "
+                         "'goal'")
 
     def approach_weights(self, progress: float) -> np.ndarray:
         """(w0, w1, w2) linearly interpolated from initial to final as training progresses."""
@@ -234,12 +250,51 @@ class RewardInputs:
     transport: bool = True
 
 
+def goal_reward(cfg: RewardConfig, s: RewardInputs) -> tuple[float, dict[str, float]]:
+    """A goal-reaching reward that off-policy RL learns from scratch (not the paper's).
+
+    Why Table 2 is not learnable as the paper's env uses it: its per-step reward is positive
+    near the goal (about 0.5-0.7 after the /10 while touching the target), and success ends
+    the episode, so a policy that hovers in contact just outside tau_d earns more than one
+    that succeeds; no method learned reach from it here. This form keeps every step's reward
+    in [0, 3] and is used with ``terminate_on_success=False``, so holding the goal is what
+    pays most, every step, with no hidden hold counter:
+
+    * ``r_approach``: for transport tasks before the target is held, 0.5 (1 - d_e / range),
+      d_e the end-effector's distance to the grasp point;
+    * ``r_interaction``: 1 - d / range, d the task error (reach: end-effector to grasp point;
+      others: object to goal), counted for transport tasks only while held;
+    * ``r_alignment``: exp(-d / goal_fine_scale) while the sub-goals are complete (the fine
+      term), plus ``goal_success_bonus`` on a step that meets the success rule;
+    * penalties: Table 2's collision terms over ``RewardConfig.scale`` of the paper (10), the
+      rest 0. A failure termination forfeits the rest of the episode's positive rewards.
+    """
+    reach = not s.transport
+    held_or_touch = s.contact
+    d_e = float(np.linalg.norm(np.asarray(s.p_e) - np.asarray(s.p_grasp)))
+    lin = max(0.0, 1.0 - s.distance / cfg.goal_linear_range)
+    if reach:
+        r_e, r_i = 0.0, lin
+    else:
+        r_e = 0.0 if held_or_touch else 0.5 * max(0.0, 1.0 - d_e / cfg.goal_linear_range)
+        r_i = lin if held_or_touch else 0.0
+    fine = math.exp(-s.distance / cfg.goal_fine_scale) if held_or_touch else 0.0
+    r_a = fine + (cfg.goal_success_bonus if s.success else 0.0)
+    c_c = c_collision(cfg, s.collision) / RewardConfig.scale
+    terms = {name: 0.0 for name in TERM_NAMES}
+    terms.update(r_approach=r_e, r_interaction=r_i, r_alignment=r_a, c_collision=c_c)
+    return r_e + r_i + r_a - c_c, terms
+
+
 def compute_reward(cfg: RewardConfig, s: RewardInputs) -> tuple[float, dict[str, float]]:
     """Eq. (7): sum of rewards minus weighted penalties, divided by ``cfg.scale``.
 
     On success the hierarchy of Sec. 3.3 applies: r^i keeps its previous value, r^e is 0 and
-    r^a gets ``success_alignment_multiple`` times its maximum. Returns (total, terms).
+    r^a gets ``success_alignment_multiple`` times its maximum. Returns (total, terms). With
+    ``cfg.form == "goal"`` it is ``goal_reward`` instead (not the paper's).
     """
+    if cfg.form == "goal":
+        return goal_reward(cfg, s)
     if s.success:
         r_e = 0.0
         r_i = s.prev_r_interaction

@@ -170,3 +170,32 @@ def test_paper_weights_are_the_numbers_printed_in_table_2():
     # the weight column of every other penalty (c_c, c_s, c_e, c_o, c_w) is 1.0
     assert paper.penalty_weights == (1.0,) * 6
     assert paper.scale == 10.0  # "normalize the total reward r_t by a scale factor of 10"
+
+
+GOAL = rw.RewardConfig.goal()
+
+
+def test_goal_reward_pays_most_for_holding_the_goal_and_never_goes_below_a_collision():
+    """The learnable form (not Table 2): success outpays hovering in contact just outside
+    tau_d, a nearer end-effector pays more, and every step is in [-0.3, 3]."""
+    reach = dict(transport=False, p_e=np.array([0.0, -0.5, 0.065]))
+    hover = rw.compute_reward(GOAL, _inputs(distance=0.025, contact=True, **reach))[0]
+    held = rw.compute_reward(GOAL, _inputs(distance=0.005, contact=True, success=True,
+                                           **reach))[0]
+    far = rw.compute_reward(GOAL, _inputs(distance=0.3, **reach))[0]
+    farther = rw.compute_reward(GOAL, _inputs(distance=0.5, **reach))[0]
+    assert held > hover + 1.0 > far + 1.0 and far > farther >= 0.0
+    hit = rw.compute_reward(GOAL, _inputs(distance=2.0, collision="ground", **reach))[0]
+    assert hit == pytest.approx(-CFG.c_collision_ground_self / CFG.scale)
+    # Table 2 itself: hovering in contact pays about as much as the success step
+    t2_hover = rw.compute_reward(CFG, _inputs(distance=0.025, contact=True, **reach))[0]
+    t2_success = rw.compute_reward(CFG, _inputs(distance=0.005, contact=True, success=True,
+                                                prev_r_interaction=3.0, **reach))[0]
+    assert t2_hover > 0.3 and t2_success < 2 * t2_hover
+
+
+def test_goal_reward_of_a_transport_task_leads_to_the_object_then_to_the_goal():
+    approach_far = rw.compute_reward(GOAL, _inputs(p_e=np.array([0.0, -0.5, 0.5])))[0]
+    approach_near = rw.compute_reward(GOAL, _inputs())[0]
+    held = rw.compute_reward(GOAL, _inputs(contact=True))[0]
+    assert approach_far < approach_near <= 0.5 < held

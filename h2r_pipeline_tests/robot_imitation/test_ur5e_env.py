@@ -314,3 +314,31 @@ def test_tip_of_the_env_robot_is_the_dh_tip(quiet_env):
     q, _ = u.robot.joint_states()
     tip, _ = u.robot.tip_pose()
     assert np.allclose(tip, dh_forward_kinematics(q, SUCTION_LENGTH)[:3, 3], atol=1e-6)
+
+
+def test_learnable_variant_keeps_the_episode_going_after_success_and_pays_for_it():
+    """``LEARNABLE_ENV_KWARGS``: success does not end the episode, and a step that meets it
+    pays the goal reward's bonus; the paper's env ends the episode there."""
+    from h2r_pipeline.robot_imitation.env import LEARNABLE_ENV_KWARGS
+    from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
+
+    outcomes = {}
+    for name, kwargs in (("paper", {}), ("learnable", LEARNABLE_ENV_KWARGS)):
+        env = gym.make(ENV_ID, task="reach", obs_noise=False, **kwargs)
+        env.reset(seed=5)
+        planner = ScriptedPlanner(env.unwrapped)
+        first, after = None, []
+        for t in range(100):
+            _, r, term, trunc, info = env.step(planner.act())
+            if info["is_success"] and first is None:
+                first = (t, term, r)
+            elif first is not None:
+                after.append(r)
+            if term or trunc:
+                break
+        env.close()
+        outcomes[name] = (first, after, info["termination_reason"])
+    (_, term_p, _), after_p, _ = outcomes["paper"]
+    (_, term_l, r_l), after_l, _ = outcomes["learnable"]
+    assert term_p and not after_p
+    assert not term_l and r_l > 1.0 and len(after_l) > 0
