@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import platform
+import re
 import shutil
 import time
 from pathlib import Path
@@ -156,6 +157,8 @@ def learner(meta: dict[str, Any]) -> str:
 
 def prior_name(meta: dict[str, Any]) -> str:
     """What trained the actor before RL: ``bc``, ``bc+dagger`` or ``""`` (nothing)."""
+    if meta.get("prior"):  # fine-tuned from a trained policy: that policy's name
+        return str(meta["prior"])
     cfg = meta.get("config", {})
     if not (int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0)):
         return ""
@@ -182,7 +185,10 @@ def trained_with(meta: dict[str, Any]) -> str:
     actor moves on every ``policy_delay``-th update after the critic warm-up)."""
     cfg, algorithm = meta.get("config", {}), learner(meta)
     parts = []
-    if int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0):
+    if meta.get("init_policy"):  # fine-tuned: what trained the policy it started from
+        base = str(meta["init_policy"].get("trained_with") or meta["prior"])
+        parts.append(re.sub(r" \+ [a-z_0-9]+ \(0 updates\)$", "", base))
+    elif int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0):
         parts.append(f"bc ({_k(int(cfg['bc_updates']))} updates)")
     rounds = int(cfg.get("dagger_rounds", 0) or 0)
     if parts and rounds:
@@ -194,6 +200,8 @@ def trained_with(meta: dict[str, Any]) -> str:
         delay = int(cfg.get("policy_delay", 1)) if algorithm == "td3" else 1
         actor = sum(1 for u in range(frozen + 1, n + 1) if u % delay == 0)
         bc = f", +bc weight {cfg['bc_weight']:g}" if parts and cfg.get("bc_weight") else ""
+        if cfg.get("residual_scale"):
+            bc += f", residual {cfg['residual_scale']:g}"
         parts.append(f"{algorithm} ({_k(n)} updates, {_k(actor)} actor{bc})")
     else:
         parts.append(f"{algorithm} ({_k(n)} updates)")

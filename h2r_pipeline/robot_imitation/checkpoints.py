@@ -17,7 +17,13 @@ saved at a cadence tied to the phase's length (every tenth of it) or to the wall
 Resuming reproduces an uninterrupted run: demonstration episodes are collected in fixed
 chunks with the noise generator's state saved beside them, and behaviour cloning saves the
 actor, its Adam state and the minibatch generator, so the remaining updates draw the same
-minibatches.
+minibatches. A step checkpoint taken during learning also holds ``resume_state.pt``
+(``resume_state``): the generators of torch, numpy and Python and of the action spaces, each
+env's episode so far (rebuilt on resume by replaying it, ``env_factory.EpisodeRecorder``),
+SB3's last observation and the gradient update still due for the checkpointed rollout. An
+off-policy run (TD3, DDPG, SAC) killed at any step then resumes to bit-equal weights
+(``test_training.py``). PPO's rollout buffer is not saved: a PPO run resumes from the
+start of the rollout it was killed in, not bit for bit.
 """
 
 from __future__ import annotations
@@ -130,9 +136,56 @@ def latest_checkpoint(out_dir: str | Path) -> Path | None:
     return path if (path / "state.json").exists() else None
 
 
+RESUME_STATE = "resume_state.pt"
+
+
+def resume_state(model: BaseAlgorithm, venv: VecEnv, extra: dict[str, Any]) -> dict[str, Any]:
+    """Everything besides the model, buffer and normaliser that the rest of a run draws on:
+    the RNG states of torch, numpy and Python (SB3 samples minibatches with numpy's global
+    generator, TD3's target noise and SAC's actions with torch's), the action spaces' own
+    generators (random warm-up actions), each env's episode so far
+    (``env_factory.EpisodeRecorder``), SB3's last observation, and ``extra`` (the run's
+    per-episode sums, whether the rollout's gradient update is still to come)."""
+    import random
+
+    spaces = {"model": model.action_space.np_random.bit_generator.state,
+              "venv": venv.action_space.np_random.bit_generator.state}
+    return {"torch": th.get_rng_state(), "numpy": np.random.get_state(),
+            "python": random.getstate(), "action_space": spaces,
+            "episodes": venv.env_method("episode_record") if venv.has_attr("episode_record")
+            else None,
+            "last_obs": getattr(model, "_last_obs", None),
+            "last_episode_starts": getattr(model, "_last_episode_starts", None), **extra}
+
+
+def restore_resume_state(saved: dict[str, Any], model: BaseAlgorithm, venv: VecEnv,
+                         normalizer: dict[str, Any] | None) -> None:
+    """Rebuild each env's episode, then put back the normaliser (the replay must not count
+    its observations twice), SB3's last observation and every generator, last."""
+    import random
+
+    from h2r_pipeline.robot_imitation.env_factory import set_normalizer
+
+    if saved.get("episodes") is not None:
+        for i, record in enumerate(saved["episodes"]):
+            venv.env_method("replay_episode", record, indices=[i])
+    set_normalizer(venv, normalizer)
+    model._last_obs = saved["last_obs"]  # type: ignore[attr-defined]
+    model._last_episode_starts = saved["last_episode_starts"]  # type: ignore[attr-defined]
+    th.set_rng_state(saved["torch"])
+    np.random.set_state(saved["numpy"])
+    random.setstate(saved["python"])
+    model.action_space.np_random.bit_generator.state = saved["action_space"]["model"]
+    venv.action_space.np_random.bit_generator.state = saved["action_space"]["venv"]
+
+
 def save_checkpoint(out_dir: Path, model: BaseAlgorithm, venv: VecEnv, state: TrainState,
-                    curve: list[dict[str, Any]], config: AnyConfig, keep: int = 2) -> Path:
-    """Write a complete checkpoint folder atomically, then point ``latest.json`` at it."""
+                    curve: list[dict[str, Any]], config: AnyConfig, keep: int = 2,
+                    extra: dict[str, Any] | None = None) -> Path:
+    """Write a complete checkpoint folder atomically, then point ``latest.json`` at it.
+
+    With ``extra`` (a checkpoint taken during learning) it also holds ``resume_state``, so
+    that a resumed run continues bit for bit as the uninterrupted one would have."""
     root = _checkpoint_root(out_dir)
     root.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(root, recursive=False)  # a killed writer's half-written folder
@@ -151,6 +204,8 @@ def save_checkpoint(out_dir: Path, model: BaseAlgorithm, venv: VecEnv, state: Tr
             np.savez_compressed(tmp / "bc_data.npz", obs=model.bc_obs.cpu().numpy(),
                                 actions=model.bc_actions.cpu().numpy())
         write_curve(tmp / "curve.csv", curve)
+        if extra is not None:
+            th.save(resume_state(model, venv, extra), tmp / RESUME_STATE)
         (tmp / "state.json").write_text(json.dumps(asdict(state)))
         final = root / name
         if final.exists():

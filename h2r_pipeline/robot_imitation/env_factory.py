@@ -35,8 +35,47 @@ def make_env(action: str, seed: int | None = None, n_objects: int = N_OBJECTS,
     return env
 
 
+class EpisodeRecorder(gym.Wrapper):
+    """Records how the current episode came about (the env RNG state its reset started from,
+    or its seed, and every action since), so that a checkpoint taken mid-episode can rebuild
+    the env exactly: ``replay_episode`` resets from the same RNG state and replays the
+    actions. Each reset rebuilds the physics world, so an episode is a function of the RNG
+    state at its reset and its actions (``UR5eSuctionEnv._build_world``)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._record: dict[str, Any] = {"seed": None, "rng": None, "options": None,
+                                        "actions": []}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        rng = None if seed is not None else self.env.unwrapped.np_random.bit_generator.state
+        self._record = {"seed": seed, "rng": rng, "options": options, "actions": []}
+        return self.env.reset(seed=seed, options=options)
+
+    def step(self, action):
+        self._record["actions"].append(np.array(action, copy=True))
+        return self.env.step(action)
+
+    def episode_record(self) -> dict[str, Any]:
+        """What ``replay_episode`` needs to rebuild the env as it is now."""
+        return {**self._record, "actions": list(self._record["actions"])}
+
+    def replay_episode(self, record: dict[str, Any]) -> None:
+        """Bring the env (not the outer wrappers: the normaliser is restored on its own) to
+        the state a recorded episode left it in."""
+        if record["rng"] is not None:
+            self.env.unwrapped.np_random.bit_generator.state = record["rng"]
+        self.reset(seed=record["seed"], options=record["options"])
+        if record["rng"] is not None:  # a seedless reset: put back the state it started from
+            self._record["rng"] = record["rng"]
+        for a in record["actions"]:
+            self.step(a)
+
+
 def wrap_for_training(env: gym.Env, algorithm: str, config: AnyConfig) -> gym.Env:
-    """The privileged observation (Asym-PPO) and the Welford normaliser around ``env``."""
+    """The episode recorder (exact resume), the privileged observation (Asym-PPO) and the
+    Welford normaliser around ``env``."""
+    env = EpisodeRecorder(env)
     if algorithm == "asym_ppo":
         env = PrivilegedObservation(env)
     if config.normalize:

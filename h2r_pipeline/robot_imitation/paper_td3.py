@@ -25,6 +25,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.td3.policies import TD3Policy
 
 from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy
 from h2r_pipeline.robot_imitation.rl_configs import AnyConfig, PPOConfig, SACConfig, TD3Config
@@ -124,6 +125,61 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
         return float(actor_loss.item()), float(bc.item())
 
 
+class ResidualTD3Policy(TD3Policy):
+    """TD3's policy for fine-tuning a cloned actor: the actor is ``policy.ResidualActor`` (the
+    frozen base of ``base_spec`` plus a zero-initialised residual of at most
+    ``residual_scale`` per action, so fine-tuning starts at the base exactly and cannot
+    saturate the action), and with ``critic_layer_norm`` a LayerNorm after each hidden layer
+    of the critics (RLPD, Ball et al. 2023: it keeps Q from overrating unseen actions)."""
+
+    def __init__(self, *args: Any, residual_scale: float = 0.0,
+                 base_spec: list | None = None, critic_layer_norm: bool = False,
+                 **kwargs: Any) -> None:
+        self.residual_scale = float(residual_scale)
+        self.base_spec = base_spec
+        self.critic_layer_norm = bool(critic_layer_norm)
+        super().__init__(*args, **kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "residual_scale": self.residual_scale,
+                "base_spec": self.base_spec, "critic_layer_norm": self.critic_layer_norm}
+
+    def make_actor(self, features_extractor: Any = None) -> Any:
+        from h2r_pipeline.robot_imitation.policy import ResidualActor, _build_from_spec
+
+        actor = super().make_actor(features_extractor)
+        if self.base_spec is not None and self.residual_scale > 0:
+            last = [m for m in actor.mu.modules() if isinstance(m, th.nn.Linear)][-1]
+            th.nn.init.zeros_(last.weight)
+            th.nn.init.zeros_(last.bias)
+            actor.mu = ResidualActor(_build_from_spec(self.base_spec), actor.mu,
+                                     self.residual_scale).to(self.device)
+        return actor
+
+    def make_critic(self, features_extractor: Any = None) -> Any:
+        critic = super().make_critic(features_extractor)
+        if not self.critic_layer_norm:
+            return critic
+        for idx, q_net in enumerate(list(critic.q_networks)):
+            linears = [m for m in q_net if isinstance(m, th.nn.Linear)]
+            layers: list[th.nn.Module] = []
+            for m in q_net:
+                layers.append(m)
+                if isinstance(m, th.nn.Linear) and m is not linears[-1]:
+                    layers.append(th.nn.LayerNorm(m.out_features))
+            new = th.nn.Sequential(*layers).to(self.device)
+            critic.add_module(f"qf{idx}", new)
+            critic.q_networks[idx] = new
+        return critic
+
+
+def load_base_actor(model: BaseAlgorithm, base: th.nn.Module) -> None:
+    """Copy a trained actor (a ``Policy.actor``) into the frozen base of a residual TD3
+    model's actor and target actor."""
+    for actor in (model.actor, model.actor_target):  # type: ignore[attr-defined]
+        actor.mu.base.load_state_dict(base.state_dict())
+
+
 class PaperDDPG(_PaperOffPolicyMixin, DDPG):
     """SB3's DDPG with separate actor and critic learning rates (authors: 1e-4 / 1e-3)."""
 
@@ -143,10 +199,17 @@ def build_model(algorithm: str, config: AnyConfig, venv: VecEnv, seed: int) -> B
             tau=config.tau, gamma=config.gamma, train_freq=config.train_freq,
             gradient_steps=config.gradient_steps, action_noise=noise,
             policy_kwargs={"net_arch": net})
+        policy: Any = "MlpPolicy"
         if algorithm == "td3":
             kwargs.update(policy_delay=config.policy_delay, target_policy_noise=config.target_noise,
                           target_noise_clip=config.noise_clip)
-        model = cls("MlpPolicy", **kwargs, **common)
+            if config.residual_scale > 0 or config.critic_layer_norm:
+                policy = ResidualTD3Policy
+                kwargs["policy_kwargs"].update(
+                    residual_scale=config.residual_scale,
+                    base_spec=_base_spec(config) if config.residual_scale > 0 else None,
+                    critic_layer_norm=config.critic_layer_norm)
+        model = cls(policy, **kwargs, **common)
         restore_paper_options(model, algorithm, config)
         return model
     if algorithm == "sac":
@@ -163,6 +226,15 @@ def build_model(algorithm: str, config: AnyConfig, venv: VecEnv, seed: int) -> B
                gae_lambda=config.gae_lambda, clip_range=config.clip_range,
                ent_coef=config.ent_coef, policy_kwargs={"net_arch": {"pi": net, "vf": net}},
                **common)
+
+
+def _base_spec(config: TD3Config) -> list:
+    """The layer spec of ``config.init_policy``'s actor (the residual actor's base)."""
+    from h2r_pipeline.robot_imitation.policy import _layer_spec, load_policy
+
+    if not config.init_policy:
+        raise ValueError("residual_scale > 0 needs init_policy: the actor to fine-tune")
+    return _layer_spec(load_policy(config.init_policy).actor)
 
 
 def algorithm_class(algorithm: str) -> type[BaseAlgorithm]:

@@ -28,13 +28,34 @@ from h2r_pipeline.storage.atomic import atomic_torch_save, atomic_write_text
 POLICY_FORMAT = "h2r-policy/1"
 
 
+class ResidualActor(th.nn.Module):
+    """a(s) = clip(a_base(s) + scale * r(s), -1, 1): a frozen base actor (the cloned one) and
+    a residual whose last layer starts at zero, so the start is the base exactly and the
+    residual can move each action by at most ``scale`` (residual RL, Silver et al. 2018)."""
+
+    def __init__(self, base: th.nn.Module, residual: th.nn.Module, scale: float) -> None:
+        super().__init__()
+        self.base, self.residual, self.scale = base, residual, float(scale)
+        for q in self.base.parameters():
+            q.requires_grad_(False)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        with th.no_grad():
+            base = self.base(x)
+        return (base + self.scale * self.residual(x)).clamp(-1.0, 1.0)
+
+
 def _layer_spec(module: th.nn.Module) -> list[list[Any]]:
-    """Flatten a Sequential of Linear/ReLU/Tanh/Hardtanh into a plain list (for JSON)."""
+    """Flatten a Sequential of Linear/ReLU/Tanh/Hardtanh (and residual actors) into a plain
+    list (for JSON)."""
     spec: list[list[Any]] = []
-    for m in module.modules():
+    items = list(module.children()) if isinstance(module, th.nn.Sequential) else [module]
+    for m in items:
         if isinstance(m, th.nn.Sequential):
-            continue
-        if isinstance(m, th.nn.Linear):
+            spec.extend(_layer_spec(m))
+        elif isinstance(m, ResidualActor):
+            spec.append(["residual", m.scale, _layer_spec(m.base), _layer_spec(m.residual)])
+        elif isinstance(m, th.nn.Linear):
             spec.append(["linear", m.in_features, m.out_features])
         elif isinstance(m, th.nn.ReLU):
             spec.append(["relu"])
@@ -42,7 +63,7 @@ def _layer_spec(module: th.nn.Module) -> list[list[Any]]:
             spec.append(["tanh"])
         elif isinstance(m, th.nn.Hardtanh):
             spec.append(["hardtanh"])
-        elif isinstance(m, th.nn.Flatten) or not list(m.children()):
+        else:
             raise ValueError(f"cannot export actor layer {type(m).__name__}")
     return spec
 
@@ -60,6 +81,9 @@ def _build_from_spec(spec: Sequence[Sequence[Any]]) -> th.nn.Sequential:
             layers.append(th.nn.Tanh())
         elif kind == "hardtanh":
             layers.append(th.nn.Hardtanh(-1.0, 1.0))
+        elif kind == "residual":
+            layers.append(ResidualActor(_build_from_spec(item[2]), _build_from_spec(item[3]),
+                                        float(item[1])))
         else:
             raise ValueError(f"unknown layer kind {kind!r} in policy spec")
     return th.nn.Sequential(*layers)

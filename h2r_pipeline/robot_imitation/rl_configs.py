@@ -117,6 +117,31 @@ class TD3Config(CommonConfig):
     #: keeps the fine-tuned actor near the demonstrations (0: plain TD3)
     bc_weight: float = 0.0
     bc_alpha: float = 2.5
+    #: fine-tuning a trained policy (not the paper's): its folder; its actor becomes the
+    #: frozen base of a residual actor and its normaliser is used frozen (no demonstrations)
+    init_policy: str | None = None
+    #: the residual actor a = clip(a_base + scale * r(s)), r zero-initialised (0: plain TD3)
+    residual_scale: float = 0.0
+    #: a LayerNorm after each hidden layer of the critics
+    critic_layer_norm: bool = False
+
+    @classmethod
+    def finetune(cls, init_policy: str | None = None, **overrides: Any) -> TD3Config:
+        """TD3 that fine-tunes a cloned actor without collapsing it (ours, not the paper's):
+        a zero-initialised residual of at most 0.2 per action on the frozen cloned actor,
+        LayerNorm critics, 1000 steps of the cloned actor's own noisy rollouts and 2000
+        critic-only updates on them before the residual moves (WSRL-style warm-up), the
+        cloned actor's normaliser kept frozen. Train it on the learnable env
+        (``env.LEARNABLE_ENV_KWARGS``): Table 2 with success ending the episode pays more
+        for hovering near the goal than for reaching it."""
+        return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=3e-4,
+                           learning_rate_critic=1e-3, buffer_size=100_000,
+                           learning_starts=1_000, random_steps=0, exploration_noise=0.1,
+                           exploration_noise_final=0.1, gamma=0.98,
+                           critic_warmup_updates=2_000, freeze_normalizer_after=0,
+                           anneal_reward=False, init_policy=init_policy, residual_scale=0.2,
+                           critic_layer_norm=True, train_freq=1, gradient_steps=1,
+                           checkpoint_every=5_000), **overrides)
 
     @classmethod
     def paper(cls, **overrides: Any) -> TD3Config:
@@ -225,7 +250,8 @@ def default_config(algorithm: str, name: str = "paper") -> AnyConfig:
     """The named configuration of an algorithm ("paper", "authors", "fast"; baselines: theirs)."""
     check_algorithm(algorithm)
     if algorithm == "td3":
-        makers = {"paper": TD3Config.paper, "authors": TD3Config.authors, "fast": TD3Config.fast}
+        makers = {"paper": TD3Config.paper, "authors": TD3Config.authors, "fast": TD3Config.fast,
+                  "finetune": TD3Config.finetune}
         if name not in makers:
             raise ValueError(f"unknown TD3 configuration {name!r}; expected one of "
                              f"{', '.join(makers)}")

@@ -86,6 +86,8 @@ class _TrainingCallback(BaseCallback):
         self.ep_return = np.zeros(n)
         self.ep_disc = np.zeros(n)
         self.ep_len = np.zeros(n, dtype=int)
+        if runner.resume_sums is not None:  # the episodes in progress when the run was killed
+            self.ep_return, self.ep_disc, self.ep_len = (np.array(v) for v in runner.resume_sums)
         self.last_log = runner.state.steps
         self.last_ckpt = runner.state.steps
         self.checkpoint_due = False
@@ -131,7 +133,9 @@ class _TrainingCallback(BaseCallback):
         # SB3 stores the step's transition after on_step: checkpoint once it is in the buffer
         if self.checkpoint_due:
             self.checkpoint_due = False
-            self.r.checkpoint()
+            # SB3 runs this rollout's gradient update after this hook: a resumed run runs it
+            sums = [self.ep_return.copy(), self.ep_disc.copy(), self.ep_len.copy()]
+            self.r.checkpoint({"pending_train": True, "sums": sums})
 
 
 
@@ -172,6 +176,9 @@ class _Runner:
         self._seconds0 = 0.0
         self._cpu0, self._cpu_start = 0.0, time.process_time()
         self.resumed_from: int | None = None
+        #: set by an exact resume: the rollout's update still to run, the episodes' sums
+        self.pending_train = False
+        self.resume_sums: list[np.ndarray] | None = None
         self._normalizer_frozen = False
         #: mid-phase checkpoints of demonstrations and behaviour cloning
         self.phases = checkpoints.PhaseStore(out_dir, every_s=config.checkpoint_seconds)
@@ -191,6 +198,7 @@ class _Runner:
         ckpt = checkpoints.latest_checkpoint(self.out_dir) if resume else None
         if ckpt is None:
             self.model = build_model(self.algorithm, self.config, self.venv, self.seed)
+            self._start_from_policy()
         else:
             self._resume(ckpt)
 
@@ -218,8 +226,66 @@ class _Runner:
         self._t0 = time.perf_counter()
         self._cpu0, self._cpu_start = self.state.cpu_seconds, time.process_time()
         self.resumed_from = self.state.steps
-        # the last episode of the killed run was cut off: a resumed run starts fresh episodes
-        self.model._last_obs = None  # type: ignore[attr-defined]
+        self._restore_reward_progress()
+        if (ckpt / checkpoints.RESUME_STATE).exists():
+            # exact resume: the envs' episodes, generators and SB3's last observation
+            saved = th.load(ckpt / checkpoints.RESUME_STATE, map_location="cpu",
+                            weights_only=False)
+            checkpoints.restore_resume_state(saved, self.model, self.venv, norm)
+            self.pending_train = bool(saved.get("pending_train"))
+            self.resume_sums = saved.get("sums")
+        else:
+            # a checkpoint without them (the final one, or an older run): fresh episodes
+            self.model._last_obs = None  # type: ignore[attr-defined]
+
+    def _start_from_policy(self) -> None:
+        """Fine-tuning (``TD3Config.init_policy``): the trained actor becomes the residual
+        actor's frozen base (or, without a residual, the actor's start), its normaliser is
+        used frozen, and the actor waits ``critic_warmup_updates`` for the critic."""
+        cfg = self.config
+        if not (isinstance(cfg, TD3Config) and cfg.init_policy):
+            return
+        from h2r_pipeline.robot_imitation.paper_td3 import load_base_actor
+        from h2r_pipeline.robot_imitation.policy import load_policy
+
+        base = load_policy(cfg.init_policy)
+        if (base.normalizer is None) != (not cfg.normalize):
+            raise ValueError(f"{cfg.init_policy}: the policy was trained "
+                             f"{'without' if base.normalizer is None else 'with'} observation "
+                             f"normalisation; set normalize={base.normalizer is not None}")
+        if cfg.residual_scale > 0:
+            load_base_actor(self.model, base.actor)
+        else:
+            for actor in (self.model.actor, self.model.actor_target):  # type: ignore
+                actor.mu.load_state_dict(base.actor.state_dict())
+        set_normalizer(self.venv, base.normalizer, frozen=True)
+        self._normalizer_frozen = True
+        if cfg.critic_warmup_updates:
+            self.state.actor_frozen_until = cfg.critic_warmup_updates
+            self.model.actor_frozen_until = cfg.critic_warmup_updates  # type: ignore
+
+    def _init_policy_meta(self) -> dict[str, Any]:
+        """What ``policy.json`` records of the policy a fine-tuning run started from: its
+        name (the prior of ``model_store.method_name``), hash, and the seeds it trained on."""
+        cfg = self.config
+        if not (isinstance(cfg, TD3Config) and cfg.init_policy):
+            return {}
+        from h2r_pipeline.model_store import method_name, policy_training_seeds
+
+        base = json.loads((Path(cfg.init_policy) / "policy.json").read_text())
+        return {"prior": method_name(base),
+                "init_policy": {"path": str(cfg.init_policy), "sha256": base.get("sha256"),
+                                "algorithm": method_name(base),
+                                "trained_with": base.get("trained_with"),
+                                "trained_on": policy_training_seeds(base)}}
+
+    def _restore_reward_progress(self) -> None:
+        """The reward annealing as ``update_schedules`` last set it before the checkpoint."""
+        cfg, steps = self.config, self.state.steps
+        last = steps - steps % 1000
+        if cfg.anneal_reward and last > 0 and self.venv.has_attr("set_reward_progress"):
+            horizon = cfg.reward_anneal_steps or self.total_steps
+            self.venv.env_method("set_reward_progress", last / max(1, horizon))
 
     # -- schedules and reports (called by the callback every step) ----------------------------
     def update_schedules(self, steps: int) -> None:
@@ -272,12 +338,13 @@ class _Runner:
         every = self.config.checkpoint_every
         return min(every, checkpoints.phase_cadence(self.total_steps, saves=4)) if every else 0
 
-    def checkpoint(self) -> Path:
+    def checkpoint(self, extra: dict[str, Any] | None = None) -> Path:
+        """A step checkpoint; ``extra`` (during learning) makes it one that resumes exactly."""
         self.phases.mark_saved()  # the clock cadence counts from any save
         self.state.seconds = self.seconds()
         self.state.cpu_seconds = self.cpu_seconds()
         return checkpoints.save_checkpoint(self.out_dir, self.model, self.venv, self.state,
-                                           self.curve, self.config)
+                                           self.curve, self.config, extra=extra)
 
     # -- 2. learning from demonstration ---------------------------------------------------------
     def seed_with_demonstrations(self) -> None:
@@ -408,9 +475,20 @@ class _Runner:
             # progress goes through ``progress`` and the curve; without a logger of its own SB3
             # creates an empty /tmp/SB3-<date> folder on every learn()
             self.model.set_logger(SB3Logger(folder=None, output_formats=[]))
+            self._run_pending_train()
             self.model.learn(remaining, callback=cb, reset_num_timesteps=self.resumed_from is None,
                              log_interval=10 ** 9)
         self.state.steps = int(self.model.num_timesteps)
+
+    def _run_pending_train(self) -> None:
+        """The gradient update SB3 would have run right after the checkpointed rollout (an
+        off-policy model past ``learning_starts``), so the resumed run does not skip it."""
+        m = self.model
+        if not (self.pending_train and isinstance(m, OffPolicyAlgorithm)):
+            return
+        self.pending_train = False
+        if m.num_timesteps > 0 and m.num_timesteps > m.learning_starts and m.gradient_steps > 0:
+            m.train(batch_size=m.batch_size, gradient_steps=m.gradient_steps)
 
     def policy_meta(self) -> dict[str, Any]:
         """What ``policy.json`` records about the run (besides weights and normaliser)."""
@@ -422,6 +500,11 @@ class _Runner:
                 "rl_updates": int(getattr(self.model, "_n_updates", 0)),
                 "trained_on": policy_trained_on(config_to_dict(self.config), self.seed)}
         meta["learner"] = self.algorithm
+        init = self._init_policy_meta()
+        if init:
+            meta.update(init)
+            meta["trained_on"] = _merge_ranges(meta["trained_on"],
+                                               init["init_policy"]["trained_on"])
         meta["trained_with"] = trained_with(meta)
         return meta
 
@@ -447,6 +530,14 @@ class _Runner:
         return TrainResult(self.action, self.algorithm, self.out_dir / "policy", ckpt,
                            self.out_dir / "curve.csv", steps, self.state.episodes,
                            self.seconds(), self.resumed_from, config_to_dict(self.config))
+
+
+def _merge_ranges(a: dict[str, list[int]], b: dict[str, list[int]]) -> dict[str, list[int]]:
+    """Seed ranges of both (a name in both: the range that covers the two)."""
+    out = {k: list(v) for k, v in a.items()}
+    for k, (lo, hi) in b.items():
+        out[k] = [min(lo, out[k][0]), max(hi, out[k][1])] if k in out else [lo, hi]
+    return out
 
 
 def _check_request(algorithm: str, config: AnyConfig, total_steps: int) -> None:

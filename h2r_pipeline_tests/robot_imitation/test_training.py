@@ -160,3 +160,131 @@ def test_bad_requests_raise_clear_errors(tmp_path):
         T.train_policy("reach", "ppo", TD3Config(), tmp_path)
     with pytest.raises(ValueError, match="total_steps must be positive"):
         T.train_policy("reach", "td3", None, tmp_path, total_steps=0)
+
+
+def _weights(run_dir) -> dict[str, th.Tensor]:
+    """Every parameter and buffer of the final model's policy (actor, critics, targets)."""
+    ckpt = latest_checkpoint(run_dir)
+    return PaperTD3.load(ckpt / "model.zip", device="cpu").policy.state_dict()
+
+
+def _assert_bit_equal(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> None:
+    assert a.keys() == b.keys()
+    differ = [k for k in a if not th.equal(a[k], b[k])]
+    assert not differ, f"weights differ after resume: {differ}"
+
+
+#: a short TD3 run that updates from step 50 on, with checkpoints every 50 steps
+EXACT_STEPS = 400
+
+
+def _exact_config():
+    return tiny_config("td3", checkpoint_every=50, log_every=1, learning_starts=50)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted_weights(tmp_path_factory):
+    out = tmp_path_factory.mktemp("uninterrupted")
+    T.train_policy("reach", "td3", _exact_config(), out, seed=3, total_steps=EXACT_STEPS,
+                   env_kwargs=SMALL_ENV)
+    return _weights(out)
+
+
+def test_resume_after_a_stop_at_a_random_step_gives_bit_equal_weights(
+        tmp_path, uninterrupted_weights):
+    stop = int(np.random.default_rng().integers(60, EXACT_STEPS - 20))
+    T.train_policy("reach", "td3", _exact_config(), tmp_path, seed=3, total_steps=EXACT_STEPS,
+                   env_kwargs=SMALL_ENV, stop_after_steps=stop)
+    res = T.train_policy("reach", "td3", _exact_config(), tmp_path, seed=3,
+                         total_steps=EXACT_STEPS, env_kwargs=SMALL_ENV)
+    assert res.resumed_from_steps is not None and res.resumed_from_steps <= stop
+    _assert_bit_equal(_weights(tmp_path), uninterrupted_weights)
+
+
+_KILLED_CHILD = r"""
+import sys, time
+from pathlib import Path
+sys.path.insert(0, sys.argv[4])
+from tiny_rl import SMALL_ENV, tiny_config
+from h2r_pipeline.robot_imitation import training as T
+out, kill_at = Path(sys.argv[1]), int(sys.argv[2])
+cfg = tiny_config("td3", checkpoint_every=50, log_every=1, learning_starts=50)
+
+def wait_for_kill(report):
+    if report["steps"] >= kill_at:  # mid-rollout, past a checkpoint: wait for SIGKILL
+        (out / "at_kill_point").write_text(str(report["steps"]))
+        while True:
+            time.sleep(1)
+
+T.train_policy("reach", "td3", cfg, out, seed=3, total_steps=int(sys.argv[3]),
+               env_kwargs=SMALL_ENV, progress=wait_for_kill)
+"""
+
+
+def test_sigkilled_run_resumes_to_bit_equal_weights(tmp_path, uninterrupted_weights):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    kill_at = int(np.random.default_rng().integers(60, EXACT_STEPS - 20))
+    here = str(Path(__file__).parent)
+    child = subprocess.Popen([sys.executable, "-c", _KILLED_CHILD, str(tmp_path), str(kill_at),
+                              str(EXACT_STEPS), here])
+    try:
+        while not (tmp_path / "at_kill_point").exists():
+            assert child.poll() is None, "the child run ended before its kill point"
+            time.sleep(0.2)
+        os.kill(child.pid, signal.SIGKILL)
+    finally:
+        child.wait()
+    assert child.returncode == -signal.SIGKILL
+    res = T.train_policy("reach", "td3", _exact_config(), tmp_path, seed=3,
+                         total_steps=EXACT_STEPS, env_kwargs=SMALL_ENV)
+    assert res.resumed_from_steps is not None and res.resumed_from_steps <= kill_at
+    _assert_bit_equal(_weights(tmp_path), uninterrupted_weights)
+
+
+def _cloned_policy(tmp_path):
+    """A stand-in for a behaviour-cloned actor, saved as a policy folder."""
+    from h2r_pipeline.robot_imitation.policy import Policy
+
+    th.manual_seed(0)
+    actor = th.nn.Sequential(th.nn.Linear(37, 16), th.nn.ReLU(), th.nn.Linear(16, 16),
+                             th.nn.ReLU(), th.nn.Linear(16, 7), th.nn.Tanh())
+    meta = {"learner": "td3", "action": "reach", "rl_updates": 0, "seed": 0,
+            "config": {"bc_updates": 100, "demo_episodes": 5, "learning_starts": 0},
+            "trained_on": {"training_envs": [0, 1], "demonstrations": [10_000, 10_005]},
+            "trained_with": "bc (100 updates) + td3 (0 updates)", "algorithm": "bc"}
+    return Policy(actor, None, meta).save(tmp_path / "cloned")
+
+
+def test_residual_fine_tuning_starts_at_the_cloned_actor_and_is_named_for_what_ran(tmp_path):
+    from h2r_pipeline.robot_imitation.env import LEARNABLE_ENV_KWARGS
+
+    base_dir = _cloned_policy(tmp_path)
+    base = load_policy(base_dir)
+    x = np.random.default_rng(0).normal(size=(8, 37)).astype(np.float32)
+    env_kwargs = {**SMALL_ENV, **LEARNABLE_ENV_KWARGS}
+    frozen = TD3Config.finetune(str(base_dir), net_arch=(16, 16), learning_starts=50,
+                                batch_size=16, critic_warmup_updates=10_000,
+                                checkpoint_every=100, normalize=False)
+    res = T.train_policy("reach", "td3", frozen, tmp_path / "frozen", seed=1, total_steps=120,
+                         env_kwargs=env_kwargs)
+    kept = load_policy(res.policy_path)
+    assert np.array_equal(kept.act(x), base.act(x))  # zero residual, actor still frozen
+    assert kept.algorithm == "td3 (from bc)" and kept.meta["prior"] == "bc"
+    assert kept.meta["trained_with"].startswith("bc (100 updates) + td3 (70 updates, 0 actor")
+    assert kept.meta["trained_on"]["demonstrations"] == [10_000, 10_005]
+    assert kept.meta["trained_on"]["training_envs"] == [0, 2]
+
+    moving = TD3Config.finetune(str(base_dir), net_arch=(16, 16), learning_starts=50,
+                                batch_size=16, critic_warmup_updates=0, checkpoint_every=100,
+                                normalize=False)
+    res = T.train_policy("reach", "td3", moving, tmp_path / "moving", seed=1, total_steps=120,
+                         env_kwargs=env_kwargs)
+    tuned = load_policy(res.policy_path)
+    delta = np.abs(tuned.act(x) - base.act(x))
+    assert 0 < delta.max() <= moving.residual_scale + 1e-6  # the residual bounds the change
