@@ -57,6 +57,8 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
 
     bc_weight: float = 0.0
     bc_alpha: float = 2.5
+    #: residual actor: weight of mean((a - a_base)^2 / scale^2) beside -lambda Q
+    residual_l2: float = 0.0
     bc_obs: th.Tensor | None = None
     bc_actions: th.Tensor | None = None
 
@@ -71,7 +73,8 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
         """SB3's TD3 update, or with ``bc_weight`` the TD3+BC one: the critic step of Eqs.
         9-10 every update and, every ``policy_delay``-th, the actor step of Eq. 11
         regularised towards the expert labels, then the Polyak target updates."""
-        if not self.bc_weight or self.bc_obs is None:
+        residual = bool(self.residual_l2) and hasattr(self.actor.mu, "base")
+        if (not self.bc_weight or self.bc_obs is None) and not residual:
             return super().train(gradient_steps, batch_size)
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
@@ -81,7 +84,8 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             critic_losses.append(self._critic_step(data))
             if self._n_updates % self.policy_delay == 0:
-                actor_loss, bc_loss = self._actor_step(data, batch_size)
+                actor_loss, bc_loss = (self._residual_actor_step(data) if residual
+                                       else self._actor_step(data, batch_size))
                 actor_losses.append(actor_loss)
                 bc_losses.append(bc_loss)
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
@@ -109,6 +113,25 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
         critic_loss.backward()
         self.critic.optimizer.step()
         return float(critic_loss.item())
+
+    def _residual_actor_step(self, data: Any) -> tuple[float, float]:
+        """Eq. 11 for a residual actor, held near its base: one Adam step on
+        -lambda mean Q_1(s, pi(s)) + residual_l2 mean(((pi(s) - a_base(s)) / scale)^2),
+        lambda = bc_alpha / mean |Q_1| (TD3+BC's normalisation, Fujimoto & Gu 2021);
+        returns (actor loss, the residual term)."""
+        obs = data.observations
+        action = self.actor(obs)
+        q = self.critic.q1_forward(obs, action)
+        lam = self.bc_alpha / q.abs().mean().detach().clamp_min(1e-6)
+        mu = self.actor.mu
+        with th.no_grad():
+            base = mu.base(self.actor.extract_features(obs, self.actor.features_extractor))
+        reg = (((action - base) / mu.scale) ** 2).mean()
+        actor_loss = -lam * q.mean() + self.residual_l2 * reg
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+        return float(actor_loss.item()), float(reg.item())
 
     def _actor_step(self, data: Any, batch_size: int) -> tuple[float, float]:
         """Eq. 11 with the TD3+BC term: one Adam step on -lambda mean Q_1(s, pi(s)) +
@@ -251,5 +274,6 @@ def restore_paper_options(model: BaseAlgorithm, algorithm: str, config: AnyConfi
         model.random_steps = config.random_steps  # type: ignore[attr-defined]
         if algorithm == "td3":
             model.bc_weight, model.bc_alpha = config.bc_weight, config.bc_alpha  # type: ignore
+            model.residual_l2 = config.residual_l2  # type: ignore[attr-defined]
 
 

@@ -124,23 +124,29 @@ class TD3Config(CommonConfig):
     residual_scale: float = 0.0
     #: a LayerNorm after each hidden layer of the critics
     critic_layer_norm: bool = False
+    #: residual actor: weight of the penalty on the residual (in units of its scale) beside
+    #: TD3+BC's normalised -Q term (0: plain TD3 actor loss)
+    residual_l2: float = 0.0
 
     @classmethod
     def finetune(cls, init_policy: str | None = None, **overrides: Any) -> TD3Config:
         """TD3 that fine-tunes a cloned actor without collapsing it (ours, not the paper's):
-        a zero-initialised residual of at most 0.2 per action on the frozen cloned actor,
-        LayerNorm critics, 1000 steps of the cloned actor's own noisy rollouts and 2000
+        a zero-initialised residual of at most 0.1 per action on the frozen cloned actor,
+        held near zero by a penalty beside TD3+BC's normalised -Q (``residual_l2``),
+        LayerNorm critics, 1000 steps of the cloned actor's own noisy rollouts and 3000
         critic-only updates on them before the residual moves (WSRL-style warm-up), the
         cloned actor's normaliser kept frozen. Train it on the learnable env
         (``env.LEARNABLE_ENV_KWARGS``): Table 2 with success ending the episode pays more
-        for hovering near the goal than for reaching it."""
-        return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=3e-4,
+        for hovering near the goal than for reaching it. A residual of 0.2 with the plain
+        TD3 actor loss and 2000 warm-up updates collapsed every action within 1000 actor
+        updates (reach 0.10, pick 0.13, move 0.10, put 0.00 at 2 cm, 30 scenes)."""
+        return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
                            exploration_noise_final=0.1, gamma=0.98,
-                           critic_warmup_updates=2_000, freeze_normalizer_after=0,
-                           anneal_reward=False, init_policy=init_policy, residual_scale=0.2,
-                           critic_layer_norm=True, train_freq=1, gradient_steps=1,
+                           critic_warmup_updates=3_000, freeze_normalizer_after=0,
+                           anneal_reward=False, init_policy=init_policy, residual_scale=0.1,
+                           residual_l2=1.0, critic_layer_norm=True, train_freq=1, gradient_steps=1,
                            checkpoint_every=5_000), **overrides)
 
     @classmethod

@@ -1,0 +1,134 @@
+"""A fine-tuned policy beside the cloned actor it started from, on the same held-out scenes.
+
+Evaluates each policy folder given (``--policy ACTION=DIR``, repeatable; the start is read
+from the fine-tuned policy's ``init_policy``, or given as ``--start ACTION=DIR``) with Table
+7's rule (success held 10 steps, 19 objects) on scenes ``--eval-seed`` .. + ``--episodes``
+(default: ``splits.RL_EVALUATION``, never a training seed), and prints success at 1-4 cm with
+Wilson intervals, start and fine-tuned side by side. ``--json`` writes the rows.
+
+    python benchmarks/finetune_vs_bc.py --policy reach=/tmp/ft_reach/policy --episodes 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from h2r_pipeline.model_store import policy_training_seeds
+from h2r_pipeline.robot_imitation import evaluation as E
+from h2r_pipeline.robot_imitation.policy import load_policy
+from h2r_pipeline.splits import RL_EVALUATION, seed_overlaps
+
+
+def evaluate(path: str, action: str, episodes: int, seed: int) -> list[dict]:
+    """Table-7 rows of one policy on scenes seed .. seed + episodes - 1 (refused if any of
+    them trained it)."""
+    policy = load_policy(path)
+    overlap = seed_overlaps((seed, seed + episodes), policy_training_seeds(policy.meta))
+    if overlap:
+        raise SystemExit(f"{path}: evaluation scenes overlap its training seeds: {overlap}")
+    t0 = time.perf_counter()
+    table = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(action),
+                                         n_episodes=episodes, seed=seed)
+    rows = table.to_dict("records")
+    for r in rows:
+        r.update(policy=str(path), eval_seconds=round(time.perf_counter() - t0, 1),
+                 trained_with=policy.meta.get("trained_with"),
+                 rl_updates=policy.meta.get("rl_updates"))
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", action="append", default=[], metavar="ACTION=DIR")
+    ap.add_argument("--start", action="append", default=[], metavar="ACTION=DIR")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--eval-seed", type=int, default=RL_EVALUATION.start)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--commit", action="append", default=[], metavar="ACTION",
+                    help="if the fine-tuned policy beats its start at 2 cm: move the start to "
+                         "data/policies/<action>/bc_start and commit the fine-tuned one in its "
+                         "place with a manifest (needs --made-by)")
+    ap.add_argument("--made-by", default=None, help="the command that trained the policies")
+    args = ap.parse_args()
+    tuned = dict(item.split("=", 1) for item in args.policy)
+    starts = dict(item.split("=", 1) for item in args.start)
+    for action, path in tuned.items():
+        if action not in starts:
+            meta = json.loads((Path(path) / "policy.json").read_text())
+            starts[action] = meta["init_policy"]["path"]
+    out = []
+    for action in sorted(set(tuned) | set(starts)):
+        for role, paths in (("start", starts), ("fine-tuned", tuned)):
+            if action in paths:
+                for r in evaluate(paths[action], action, args.episodes, args.eval_seed):
+                    out.append({"role": role, **r})
+    print(f"success held 10 steps, scenes {args.eval_seed}..{args.eval_seed + args.episodes - 1}")
+    print(f"{'action':6} {'role':10} {'algorithm':24} " + " ".join(f"{t}cm".rjust(17) for t in
+                                                                 (1, 2, 3, 4)))
+    for action in sorted({r["action"] for r in out}):
+        for role in ("start", "fine-tuned"):
+            rows = [r for r in out if r["action"] == action and r["role"] == role]
+            if rows:
+                cells = " ".join(f"{r['success_rate']:.2f} [{r['wilson_low']:.2f},"
+                                 f"{r['wilson_high']:.2f}]" for r in rows)
+                print(f"{action:6} {role:10} {rows[0]['algorithm']:24} {cells}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=2, default=str))
+    for action in args.commit:
+        commit(action, tuned[action], starts[action], out, args)
+
+
+def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
+    """Put the fine-tuned policy in ``data/policies/<action>`` when it beats its start at
+    2 cm on the same scenes; the start moves to ``bc_start/`` beside it."""
+    import shlex
+    import shutil
+    import sys
+
+    from h2r_pipeline import model_store
+    from h2r_pipeline.settings import REPO_ROOT
+
+    at2 = {r["role"]: r for r in rows if r["action"] == action and r["threshold_cm"] == 2.0}
+    if at2["fine-tuned"]["success_rate"] <= at2["start"]["success_rate"]:
+        print(f"{action}: fine-tuned {at2['fine-tuned']['success_rate']:.2f} does not beat its "
+              f"start {at2['start']['success_rate']:.2f}: not committed")
+        return
+    dest = REPO_ROOT / "data" / "policies" / action
+    keep = dest / "bc_start"
+    if Path(start).resolve() == dest.resolve():
+        keep.mkdir(exist_ok=True)
+        for name in ("actor.pt", "policy.json", "manifest.json", "training_curve.png",
+                     "evaluation"):
+            if (dest / name).exists():
+                shutil.move(str(dest / name), str(keep / name))
+    for name in ("actor.pt", "policy.json"):
+        shutil.copyfile(Path(tuned) / name, dest / name)
+    meta = json.loads((dest / "policy.json").read_text())
+    meta["init_policy"]["path"] = str(keep.relative_to(REPO_ROOT))  # where the start now is
+    (dest / "policy.json").write_text(json.dumps(meta, indent=2))
+    curve = Path(tuned).parent / "curve.csv"
+    if curve.exists():
+        from h2r_pipeline.robot_imitation.training_curve import read_curve
+
+        E.plot_training_curves({meta["algorithm"]: read_curve(curve)},
+                               dest / "training_curve.png", title=f"{action} fine-tuning")
+    mine = [r for r in rows if r["action"] == action and r["role"] == "fine-tuned"]
+    model_store.write_manifest(dest, command=args.made_by or "unknown", evaluation=[
+        {k: v for k, v in r.items() if k not in ("role", "policy")} for r in mine], extra={
+        "evaluation_command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
+        "eval_seed": args.eval_seed, "eval_episodes": args.episodes, "n_objects": 19,
+        "success_definition": "within the threshold for 10 consecutive steps with the "
+                              "sub-goals complete (Table 7's rule, the paper's env)",
+        "start": {"path": str(keep.relative_to(REPO_ROOT)), "evaluation": [
+            {k: v for k, v in r.items() if k not in ("role", "policy")}
+            for r in rows if r["action"] == action and r["role"] == "start"]},
+        "training_env": "env.LEARNABLE_ENV_KWARGS (goal reward, success does not end the "
+                        "episode); evaluated in the paper's env"})
+    print(f"{action}: committed the fine-tuned policy to {dest} (start kept in {keep})")
+
+
+if __name__ == "__main__":
+    main()
