@@ -109,8 +109,9 @@ def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
     meta = json.loads((dest / "policy.json").read_text())
     meta["init_policy"]["path"] = str(keep.relative_to(REPO_ROOT))  # where the start now is
     (dest / "policy.json").write_text(json.dumps(meta, indent=2))
-    curve = Path(tuned).parent / "curve.csv"
-    if curve.exists():
+    curve = next((c for c in (Path(tuned) / "curve.csv", Path(tuned).parent / "curve.csv")
+                  if c.exists()), None)
+    if curve is not None:
         from h2r_pipeline.robot_imitation.training_curve import read_curve
 
         E.plot_training_curves({meta["algorithm"]: read_curve(curve)},
