@@ -185,7 +185,11 @@ class UR5eSuctionEnv(gym.Env):
     hidden counter. Failures (collisions with the ground or the robot, joint limits,
     workspace) still end an episode and forfeit its remaining reward. Evaluation (Table 7)
     is unchanged: the paper's env, success held 10 steps. Observation, action, T_max and
-    control period are the paper's.
+    control period are the paper's. Measured (benchmarks/rl_time_to_success.py --env
+    learnable, SAC [64, 64], gamma 0.95, from scratch): over 20k steps the training return
+    rose from about 41 to 65 per episode, failures gave way to timeouts and the final
+    distance fell from 46 to 22 cm, but no held-out scene was solved at 2 cm (0/30 at 10k
+    and 20k steps); 200k steps did not fit this session's shared 2 cores.
 
     ## Version History
     * v0: first version.

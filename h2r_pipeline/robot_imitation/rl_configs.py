@@ -139,7 +139,11 @@ class TD3Config(CommonConfig):
         (``env.LEARNABLE_ENV_KWARGS``): Table 2 with success ending the episode pays more
         for hovering near the goal than for reaching it. A residual of 0.2 with the plain
         TD3 actor loss and 2000 warm-up updates collapsed every action within 1000 actor
-        updates (reach 0.10, pick 0.13, move 0.10, put 0.00 at 2 cm, 30 scenes)."""
+        updates (reach 0.10, pick 0.13, move 0.10, put 0.00 at 2 cm, 30 scenes). This one,
+        8000 steps (2000 actor updates), held 10 steps at 2 cm on the 100 scenes of
+        ``splits.RL_EVALUATION`` (benchmarks/finetune_vs_bc.py), start -> fine-tuned: reach
+        0.91 -> 0.91, pick 0.93 -> 0.94, move 0.85 -> 0.86, put 0.80 -> 0.84: no collapse,
+        and gains inside the Wilson intervals."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
