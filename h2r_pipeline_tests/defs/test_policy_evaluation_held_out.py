@@ -34,8 +34,13 @@ def test_committed_policies_are_evaluated_on_held_out_seeds_under_their_real_nam
     table, check = _run(tmp_path, robot.EvaluationParams().seed)
     assert check.passed and check.check_name == robot.HELD_OUT_CHECK
     names = dict(zip(table["action"], table["trained_with"], strict=False))
-    assert names == {"pick": "bc (20k updates) + dagger (1 rounds, 4k updates) + td3 (0 updates)",
-                     "move": "bc (20k updates) + td3 (0 updates)"}
+    assert names == {"pick": "bc (20k updates) + dagger (1 rounds, 4k updates) + td3 (7k "
+                             "updates, 2k actor, residual 0.1)",
+                     "move": "bc (20k updates) + td3 (7k updates, 2k actor, residual 0.1)"}
+    # Table 7's algorithm says what ran; the slot's RL algorithm is ``learner``
+    algorithms = dict(zip(table["action"], table["algorithm"], strict=False))
+    assert algorithms == {"pick": "td3 (from bc+dagger)", "move": "td3 (from bc)"}
+    assert set(table["learner"]) == {"td3"}
     assert set(table["seeds"]) == {"100000..100001"}
     assert table["single_step_success_rate"].ge(table["success_rate"]).all()
 
