@@ -143,7 +143,8 @@ class TD3Config(CommonConfig):
         8000 steps (2000 actor updates), held 10 steps at 2 cm on the 100 scenes of
         ``splits.RL_EVALUATION`` (benchmarks/finetune_vs_bc.py), start -> fine-tuned: reach
         0.91 -> 0.91, pick 0.93 -> 0.94, move 0.85 -> 0.86, put 0.80 -> 0.84: no collapse,
-        and gains inside the Wilson intervals."""
+        and gains inside the Wilson intervals. Going on to 16000 steps (6000 actor updates)
+        gave pick 0.93, move 0.86, put 0.84 and reach 0.86: nothing better, reach worse."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
