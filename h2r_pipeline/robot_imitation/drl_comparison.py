@@ -161,10 +161,17 @@ def cell_config(cell: Cell, profile: DRLComparisonProfile) -> Any:
     return replace(cfg, name=f"comparison-{cell.prior}", **overrides)
 
 
+#: configuration fields added after the comparison's cells were run, at the values every
+#: cell has (no fine-tuning from a policy): left out of the key, so stored cells stay valid
+_UNUSED_BY_CELLS: dict[str, Any] = {"init_policy": None, "residual_scale": 0.0,
+                                    "critic_layer_norm": False, "residual_l2": 0.0}
+
+
 def cell_key(cell: Cell, profile: DRLComparisonProfile, n_objects: int = N_OBJECTS) -> str:
     """What a cell's result depends on: its configuration, steps, seed and evaluation."""
-    return cache_key(cell=cell.name, action=cell.action,
-                     config=config_to_dict(cell_config(cell, profile)),
+    config = {k: v for k, v in config_to_dict(cell_config(cell, profile)).items()
+              if not (k in _UNUSED_BY_CELLS and v == _UNUSED_BY_CELLS[k])}
+    return cache_key(cell=cell.name, action=cell.action, config=config,
                      steps=cell_steps(cell, profile), episodes=profile.evaluation_episodes,
                      eval_seed=RL_EVALUATION.start, n_objects=n_objects)
 
