@@ -184,12 +184,19 @@ def command_bleu_checks(paths: H2RPaths, command_bleu: pd.DataFrame):
 EXPECTED_POLICIES = [(alg, a) for alg in robot.BASELINES for a in PRIMITIVES]
 
 
+def _slot_column(df: pd.DataFrame) -> str:
+    """The column naming a policy's slot: ``learner`` (td3, sac, ...) where Table 7 has it;
+    ``algorithm`` names what ran (``bc+dagger``, ``td3 (from bc)``)."""
+    return "learner" if "learner" in df else "algorithm"
+
+
 def _missing_policies(df: pd.DataFrame) -> list[str]:
-    """``algorithm/action`` of each baseline not evaluated, and ``td3 slot/action`` where no
+    """``learner/action`` of each baseline not evaluated, and ``td3 slot/action`` where no
     policy but the baselines was evaluated for the action."""
-    missing = quality.missing_combinations(df, EXPECTED_POLICIES)
+    key = _slot_column(df)
+    missing = quality.missing_combinations(df, EXPECTED_POLICIES, columns=(key, "action"))
     for a in PRIMITIVES:
-        names = set(df.loc[df["action"] == a, "algorithm"]) if len(df) else set()
+        names = set(df.loc[df["action"] == a, key]) if len(df) else set()
         if not names - set(robot.BASELINES):
             missing.append(f"td3 slot/{a}")
     return missing
@@ -215,6 +222,7 @@ def policy_evaluation_checks(paths: H2RPaths, policy_evaluation: pd.DataFrame):
     yield _in_range("policy_evaluation", df, ["success_rate", "wilson_low", "wilson_high"], 1.0,
                     "episodes", extra_ok=len(episodes) == 1,
                     episode_counts=dg.MetadataValue.json(episodes))
+    key = _slot_column(df)
     missing = _missing_policies(df)
     expected = len(EXPECTED_POLICIES) + len(PRIMITIVES)
     yield dg.AssetCheckResult(
@@ -224,7 +232,7 @@ def policy_evaluation_checks(paths: H2RPaths, policy_evaluation: pd.DataFrame):
                                  "missing": dg.MetadataValue.json(missing)})
     at2 = df[df["threshold_cm"] == 2.0] if len(df) else df
     yield _compare_with_last_run(paths, "policy_evaluation", {
-        f"{r.algorithm} {r.action}": float(r.success_rate) for r in at2.itertuples()})
+        f"{getattr(r, key)} {r.action}": float(r.success_rate) for r in at2.itertuples()})
 
 
 @dg.asset_check(asset=robot.command_execution, partitions_def=video_batches,

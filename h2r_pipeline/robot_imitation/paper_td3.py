@@ -25,6 +25,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.utils import polyak_update, update_learning_rate
 from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.td3.policies import TD3Policy
 
 from h2r_pipeline.robot_imitation.asym_ppo import AsymmetricActorCriticPolicy
 from h2r_pipeline.robot_imitation.rl_configs import AnyConfig, PPOConfig, SACConfig, TD3Config
@@ -56,6 +57,8 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
 
     bc_weight: float = 0.0
     bc_alpha: float = 2.5
+    #: residual actor: weight of mean((a - a_base)^2 / scale^2) beside -lambda Q
+    residual_l2: float = 0.0
     bc_obs: th.Tensor | None = None
     bc_actions: th.Tensor | None = None
 
@@ -70,7 +73,8 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
         """SB3's TD3 update, or with ``bc_weight`` the TD3+BC one: the critic step of Eqs.
         9-10 every update and, every ``policy_delay``-th, the actor step of Eq. 11
         regularised towards the expert labels, then the Polyak target updates."""
-        if not self.bc_weight or self.bc_obs is None:
+        residual = bool(self.residual_l2) and hasattr(self.actor.mu, "base")
+        if (not self.bc_weight or self.bc_obs is None) and not residual:
             return super().train(gradient_steps, batch_size)
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
@@ -80,7 +84,8 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
             data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             critic_losses.append(self._critic_step(data))
             if self._n_updates % self.policy_delay == 0:
-                actor_loss, bc_loss = self._actor_step(data, batch_size)
+                actor_loss, bc_loss = (self._residual_actor_step(data) if residual
+                                       else self._actor_step(data, batch_size))
                 actor_losses.append(actor_loss)
                 bc_losses.append(bc_loss)
                 polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
@@ -109,6 +114,25 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
         self.critic.optimizer.step()
         return float(critic_loss.item())
 
+    def _residual_actor_step(self, data: Any) -> tuple[float, float]:
+        """Eq. 11 for a residual actor, held near its base: one Adam step on
+        -lambda mean Q_1(s, pi(s)) + residual_l2 mean(((pi(s) - a_base(s)) / scale)^2),
+        lambda = bc_alpha / mean |Q_1| (TD3+BC's normalisation, Fujimoto & Gu 2021);
+        returns (actor loss, the residual term)."""
+        obs = data.observations
+        action = self.actor(obs)
+        q = self.critic.q1_forward(obs, action)
+        lam = self.bc_alpha / q.abs().mean().detach().clamp_min(1e-6)
+        mu = self.actor.mu
+        with th.no_grad():
+            base = mu.base(self.actor.extract_features(obs, self.actor.features_extractor))
+        reg = (((action - base) / mu.scale) ** 2).mean()
+        actor_loss = -lam * q.mean() + self.residual_l2 * reg
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+        return float(actor_loss.item()), float(reg.item())
+
     def _actor_step(self, data: Any, batch_size: int) -> tuple[float, float]:
         """Eq. 11 with the TD3+BC term: one Adam step on -lambda mean Q_1(s, pi(s)) +
         bc_weight MSE(pi(s_e), a_e), lambda = bc_alpha / mean |Q_1|; returns (actor loss, BC
@@ -122,6 +146,61 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
         actor_loss.backward()
         self.actor.optimizer.step()
         return float(actor_loss.item()), float(bc.item())
+
+
+class ResidualTD3Policy(TD3Policy):
+    """TD3's policy for fine-tuning a cloned actor: the actor is ``policy.ResidualActor`` (the
+    frozen base of ``base_spec`` plus a zero-initialised residual of at most
+    ``residual_scale`` per action, so fine-tuning starts at the base exactly and cannot
+    saturate the action), and with ``critic_layer_norm`` a LayerNorm after each hidden layer
+    of the critics (RLPD, Ball et al. 2023: it keeps Q from overrating unseen actions)."""
+
+    def __init__(self, *args: Any, residual_scale: float = 0.0,
+                 base_spec: list | None = None, critic_layer_norm: bool = False,
+                 **kwargs: Any) -> None:
+        self.residual_scale = float(residual_scale)
+        self.base_spec = base_spec
+        self.critic_layer_norm = bool(critic_layer_norm)
+        super().__init__(*args, **kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "residual_scale": self.residual_scale,
+                "base_spec": self.base_spec, "critic_layer_norm": self.critic_layer_norm}
+
+    def make_actor(self, features_extractor: Any = None) -> Any:
+        from h2r_pipeline.robot_imitation.policy import ResidualActor, _build_from_spec
+
+        actor = super().make_actor(features_extractor)
+        if self.base_spec is not None and self.residual_scale > 0:
+            last = [m for m in actor.mu.modules() if isinstance(m, th.nn.Linear)][-1]
+            th.nn.init.zeros_(last.weight)
+            th.nn.init.zeros_(last.bias)
+            actor.mu = ResidualActor(_build_from_spec(self.base_spec), actor.mu,
+                                     self.residual_scale).to(self.device)
+        return actor
+
+    def make_critic(self, features_extractor: Any = None) -> Any:
+        critic = super().make_critic(features_extractor)
+        if not self.critic_layer_norm:
+            return critic
+        for idx, q_net in enumerate(list(critic.q_networks)):
+            linears = [m for m in q_net if isinstance(m, th.nn.Linear)]
+            layers: list[th.nn.Module] = []
+            for m in q_net:
+                layers.append(m)
+                if isinstance(m, th.nn.Linear) and m is not linears[-1]:
+                    layers.append(th.nn.LayerNorm(m.out_features))
+            new = th.nn.Sequential(*layers).to(self.device)
+            critic.add_module(f"qf{idx}", new)
+            critic.q_networks[idx] = new
+        return critic
+
+
+def load_base_actor(model: BaseAlgorithm, base: th.nn.Module) -> None:
+    """Copy a trained actor (a ``Policy.actor``) into the frozen base of a residual TD3
+    model's actor and target actor."""
+    for actor in (model.actor, model.actor_target):  # type: ignore[attr-defined]
+        actor.mu.base.load_state_dict(base.state_dict())
 
 
 class PaperDDPG(_PaperOffPolicyMixin, DDPG):
@@ -143,10 +222,17 @@ def build_model(algorithm: str, config: AnyConfig, venv: VecEnv, seed: int) -> B
             tau=config.tau, gamma=config.gamma, train_freq=config.train_freq,
             gradient_steps=config.gradient_steps, action_noise=noise,
             policy_kwargs={"net_arch": net})
+        policy: Any = "MlpPolicy"
         if algorithm == "td3":
             kwargs.update(policy_delay=config.policy_delay, target_policy_noise=config.target_noise,
                           target_noise_clip=config.noise_clip)
-        model = cls("MlpPolicy", **kwargs, **common)
+            if config.residual_scale > 0 or config.critic_layer_norm:
+                policy = ResidualTD3Policy
+                kwargs["policy_kwargs"].update(
+                    residual_scale=config.residual_scale,
+                    base_spec=_base_spec(config) if config.residual_scale > 0 else None,
+                    critic_layer_norm=config.critic_layer_norm)
+        model = cls(policy, **kwargs, **common)
         restore_paper_options(model, algorithm, config)
         return model
     if algorithm == "sac":
@@ -165,6 +251,15 @@ def build_model(algorithm: str, config: AnyConfig, venv: VecEnv, seed: int) -> B
                **common)
 
 
+def _base_spec(config: TD3Config) -> list:
+    """The layer spec of ``config.init_policy``'s actor (the residual actor's base)."""
+    from h2r_pipeline.robot_imitation.policy import _layer_spec, load_policy
+
+    if not config.init_policy:
+        raise ValueError("residual_scale > 0 needs init_policy: the actor to fine-tune")
+    return _layer_spec(load_policy(config.init_policy).actor)
+
+
 def algorithm_class(algorithm: str) -> type[BaseAlgorithm]:
     """The SB3 class that loads a checkpoint of ``algorithm``."""
     return {"td3": PaperTD3, "ddpg": PaperDDPG, "sac": SAC, "ppo": PPO, "asym_ppo": PPO}[algorithm]
@@ -179,5 +274,6 @@ def restore_paper_options(model: BaseAlgorithm, algorithm: str, config: AnyConfi
         model.random_steps = config.random_steps  # type: ignore[attr-defined]
         if algorithm == "td3":
             model.bc_weight, model.bc_alpha = config.bc_weight, config.bc_alpha  # type: ignore
+            model.residual_l2 = config.residual_l2  # type: ignore[attr-defined]
 
 
