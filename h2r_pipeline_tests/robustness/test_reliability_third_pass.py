@@ -194,7 +194,7 @@ def test_h2r_query_has_a_default_timeout():
 # --- 2. links, FIFOs and folders in a batch folder; a batch folder linked outside -------------
 
 def _video(path, n_frames=24, seed=0):
-    from conftest import write_moving_square_video
+    from h2r_pipeline_tests.conftest import write_moving_square_video
 
     return write_moving_square_video(path, n_frames=n_frames, seed=seed)
 
