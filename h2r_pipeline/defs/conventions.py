@@ -32,7 +32,7 @@ STORY_GROUPS = {
     "1_ingest": ("raw_videos", "rejected_videos", "annotations"),
     "2_frames": ("downsampled_clips", "keyframes"),
     "3_objects": ("hand_object_crops", "selected_objects", "object_names"),
-    "4_actions": ("action_labels",),
+    "4_actions": ("action_labels", "physical_interactions"),
     "5_commands": ("commands",),
     "6_execution": ("command_execution",),
     "7_evaluation": ("detection_ap", "action_accuracy", "command_bleu", "policy_evaluation"),
