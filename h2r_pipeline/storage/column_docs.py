@@ -96,6 +96,12 @@ COLUMN_DOCS: dict[str, str] = {
     # policies and evaluation
     "algorithm": "The policy's algorithm as its policy.json names it (what ran, e.g. "
                  "`bc+dagger`, `td3 (from bc+dagger)`, `sac`).",
+    "learner": "The slot of the policy in Table 7 (td3, sac, ddpg, ppo, asym_ppo), whatever "
+               "trained it; `algorithm` says what ran.",
+    "label_note": "Why some label of the row could not be used as given (empty when all could).",
+    "hand_frames": "Frames of the reduced clip in which the tracked hand was found.",
+    "facts": "The physical facts of the clip as JSON: contact frame, what moved with the hand, "
+             "what changed where it touched, the resting region.",
     "configuration": "Training configuration name (fast, paper, authors).",
     "policy_path": "Folder of the policy (policy.json and weights).",
     "policy_sha256": "SHA-256 of the policy's weights.",
