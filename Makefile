@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e ".[dev]"
 	# MediaPipe's hand models (.tflite, Apache-2.0) ship only inside this wheel; its own
 	# dependencies (numpy<2, non-headless OpenCV) are not wanted and it is never imported:
-	# h2r_pipeline.video_understanding.hands reads the model files, ai-edge-litert runs them
+	# h2r_pipeline.video_understanding.hoi.hands reads the model files, ai-edge-litert runs them
 	$(BIN)/python -m pip install -q --no-deps mediapipe==0.10.21
 	touch $(STAMP)
 

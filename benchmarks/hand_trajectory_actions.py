@@ -2,7 +2,7 @@
 
 1. Renders (or reuses, in ``--work``) a synthetic training batch and a synthetic test batch with
    ground truth (``h2r synth``'s ``frame_truth.parquet``).
-2. Trains :class:`~h2r_pipeline.video_understanding.hand_trajectory.TrajectoryClassifier` on
+2. Trains :class:`~h2r_pipeline.video_understanding.actions.hand_trajectory.TrajectoryClassifier` on
    the training batch's ground-truth hand boxes at 8 evenly spaced frames of F~ (MediaPipe's
    palm model finds the renderer's cartoon hand in a fifth of its frames, so the synthetic side
    uses the truth), with a fifth held out to pick the fusion weight.
@@ -31,8 +31,8 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 
 def _frames(path: Path) -> list[np.ndarray]:
-    from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
-    from h2r_pipeline.video_understanding.video_io import iter_frames, probe_video
+    from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample
+    from h2r_pipeline.video_understanding.video.video_io import iter_frames, probe_video
 
     info = probe_video(path)
     return [f for _, _, f in downsample(iter_frames(path), info.fps, DownsampleConfig())]
@@ -53,7 +53,7 @@ def synthetic_features(batch: Path) -> tuple[np.ndarray, list[str], list[Path]]:
     """Truth-box trajectory features, action names and video paths of a rendered batch."""
     import cv2
 
-    from h2r_pipeline.video_understanding import hand_trajectory as ht
+    from h2r_pipeline.video_understanding.actions import hand_trajectory as ht
 
     ann = pd.read_csv(batch / "annotations.csv")
     truth = pd.read_parquet(batch / "frame_truth.parquet")
@@ -96,8 +96,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from real_clips import action_probabilities, action_type, clip_list, load_models
 
-    from h2r_pipeline.video_understanding import hand_trajectory as ht
-    from h2r_pipeline.video_understanding.hands import HandLandmarker
+    from h2r_pipeline.video_understanding.actions import hand_trajectory as ht
+    from h2r_pipeline.video_understanding.hoi.hands import HandLandmarker
     from h2r_pipeline.vocabulary import ACTION_NAMES
 
     train = _render(args.work / "train", args.train_videos, 41, 0.0)

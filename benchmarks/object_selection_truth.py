@@ -25,10 +25,10 @@ import numpy as np
 import pandas as pd
 
 from h2r_pipeline.defs.object_backends import HOIParams, make_detector
-from h2r_pipeline.video_understanding import interacted_objects as ioum
-from h2r_pipeline.video_understanding.hoi import box_iou
-from h2r_pipeline.video_understanding.keyframes import clip_with_keyframes
-from h2r_pipeline.video_understanding.object_selection import select_objects, track_objects
+from h2r_pipeline.video_understanding.hoi.detection import box_iou
+from h2r_pipeline.video_understanding.objects import interacted_objects as ioum
+from h2r_pipeline.video_understanding.objects.object_selection import select_objects, track_objects
+from h2r_pipeline.video_understanding.video.keyframes import clip_with_keyframes
 
 #: the truth role each selected role should land on
 TRUTH_ROLE = {"pickable": "manipulated", "placeable": "target"}

@@ -33,13 +33,13 @@ import numpy as np
 import pandas as pd
 
 from h2r_pipeline.defs.object_backends import HOIParams, NamerParams, make_detector
-from h2r_pipeline.video_understanding import interacted_objects as ioum
-from h2r_pipeline.video_understanding.algorithm1 import fuse_steps
-from h2r_pipeline.video_understanding.hands import draw_hands
-from h2r_pipeline.video_understanding.keyframes import clip_with_keyframes
-from h2r_pipeline.video_understanding.metrics import sentence_bleu_scores
-from h2r_pipeline.video_understanding.object_selection import select_objects
-from h2r_pipeline.video_understanding.video_io import VIDEO_EXTENSIONS
+from h2r_pipeline.video_understanding.hoi.hands import draw_hands
+from h2r_pipeline.video_understanding.language.algorithm1 import fuse_steps
+from h2r_pipeline.video_understanding.language.metrics import sentence_bleu_scores
+from h2r_pipeline.video_understanding.objects import interacted_objects as ioum
+from h2r_pipeline.video_understanding.objects.object_selection import select_objects
+from h2r_pipeline.video_understanding.video.keyframes import clip_with_keyframes
+from h2r_pipeline.video_understanding.video.video_io import VIDEO_EXTENSIONS
 from h2r_pipeline.vocabulary import ACTION_NAMES, ACTIONS, NONE_COMMAND
 
 REPO = Path(__file__).resolve().parents[1]
@@ -83,15 +83,15 @@ def load_models(namer: str, head: Path | None = None, tsm: Path = TSM):
     """(TSM model, its TrainConfig, namer) for the chain."""
     import torch
 
-    from h2r_pipeline.video_understanding.object_naming import AttributeNamer
-    from h2r_pipeline.video_understanding.tsm_inference import load_tsm
+    from h2r_pipeline.video_understanding.actions.tsm_inference import load_tsm
+    from h2r_pipeline.video_understanding.objects.object_naming import AttributeNamer
 
     torch.set_num_threads(1)
     model, meta = load_tsm(tsm, device="cpu")
     if namer == "embedded":
         return model, meta["config"], AttributeNamer.load(NAMER)
     if namer == "pretrained":
-        from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
+        from h2r_pipeline.video_understanding.objects.pretrained_namer import PretrainedNamer
 
         return model, meta["config"], (PretrainedNamer.load(head) if head
                                        else PretrainedNamer.load_default())
@@ -101,7 +101,7 @@ def load_models(namer: str, head: Path | None = None, tsm: Path = TSM):
 def action_probabilities(model, config, frames: list[np.ndarray]) -> np.ndarray:
     import torch
 
-    from h2r_pipeline.video_understanding.tsm_inference import clip_input
+    from h2r_pipeline.video_understanding.actions.tsm_inference import clip_input
 
     rgb = [cv2.cvtColor(f, cv2.COLOR_BGR2RGB) for f in frames]
     with torch.no_grad():
@@ -148,7 +148,7 @@ def _pt(xy) -> tuple[int, int]:
 def trajectory_probabilities(model, detector, frames: list[np.ndarray]) -> np.ndarray:
     """The hand-trajectory model's action distribution from the detector's hands at the
     sampled frames of F~."""
-    from h2r_pipeline.video_understanding import hand_trajectory as ht
+    from h2r_pipeline.video_understanding.actions import hand_trajectory as ht
 
     positions = ht.sample_positions(len(frames))
     dets = detector.detect([frames[p] for p in positions], positions)
@@ -167,7 +167,7 @@ def run_clip(path: Path, detector, namer, tsm, tsm_config, trajectory=None,
     names = ioum.name_selected(namer, selected, 3)
     probs = tsm_probs = action_probabilities(tsm, tsm_config, frames)
     if trajectory is not None:
-        from h2r_pipeline.video_understanding.hand_trajectory import fuse
+        from h2r_pipeline.video_understanding.actions.hand_trajectory import fuse
 
         probs = fuse(probs[None], trajectory_probabilities(trajectory, detector, frames)[None],
                      weight)[0]
@@ -202,7 +202,7 @@ class CachedTracker:
 def run_clip_physical(path: Path, landmarker, namer) -> dict:
     """The recorded-footage path: hands tracked over F~, what moved with them, the action
     from those facts, names from the open vocabulary on the unoccluded crops."""
-    from h2r_pipeline.video_understanding.physical_interaction import physical_command
+    from h2r_pipeline.video_understanding.actions.physical_interaction import physical_command
 
     frames, _indices, _positions = clip_with_keyframes(path)
     if isinstance(landmarker, CachedTracker):
@@ -261,7 +261,7 @@ def object_right(pred, truth) -> bool | None:
         return None
     if pred is None:
         return False
-    from h2r_pipeline.video_understanding.hoi import box_iou
+    from h2r_pipeline.video_understanding.hoi.detection import box_iou
 
     cx, cy = (pred[0] + pred[2]) / 2, (pred[1] + pred[3]) / 2
     inside = truth[0] <= cx <= truth[2] and truth[1] <= cy <= truth[3]
@@ -323,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     detector = make_detector(HOIParams(backend=args.detector))
     trajectory = None
     if args.trajectory:
-        from h2r_pipeline.video_understanding.hand_trajectory import TrajectoryClassifier
+        from h2r_pipeline.video_understanding.actions.hand_trajectory import TrajectoryClassifier
 
         trajectory = TrajectoryClassifier.load(args.trajectory)
     rows = []
@@ -378,8 +378,8 @@ def main_physical(args) -> int:
     """The benchmark of the recorded-footage path (``--action physical``)."""
     import torch
 
-    from h2r_pipeline.video_understanding.hands import HandLandmarker, HandLandmarkerConfig
-    from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
+    from h2r_pipeline.video_understanding.hoi.hands import HandLandmarker, HandLandmarkerConfig
+    from h2r_pipeline.video_understanding.objects.pretrained_namer import PretrainedNamer
 
     torch.set_num_threads(1)
     clips = clip_list(args.folder)

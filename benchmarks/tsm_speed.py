@@ -18,7 +18,7 @@ import time
 
 import torch
 
-from h2r_pipeline.video_understanding.tsm import make_tsm
+from h2r_pipeline.video_understanding.actions.tsm import make_tsm
 
 
 def _forward_seconds(model: torch.nn.Module, x: torch.Tensor) -> float:

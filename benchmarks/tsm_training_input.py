@@ -28,16 +28,16 @@ import cv2
 import numpy as np
 import torch
 
-from h2r_pipeline.video_understanding.clip_dataset import (
+from h2r_pipeline.video_understanding.actions.clip_dataset import (
     MODALITIES,
     MODALITY_CHANNELS,
     ClipDataset,
     FrameCache,
 )
-from h2r_pipeline.video_understanding.clip_records import ClipRecord
-from h2r_pipeline.video_understanding.tsm import set_segments
-from h2r_pipeline.video_understanding.tsm_config import TrainConfig, autocast, build_model
-from h2r_pipeline.video_understanding.tsm_training import make_optimiser
+from h2r_pipeline.video_understanding.actions.clip_records import ClipRecord
+from h2r_pipeline.video_understanding.actions.tsm import set_segments
+from h2r_pipeline.video_understanding.actions.tsm_config import TrainConfig, autocast, build_model
+from h2r_pipeline.video_understanding.actions.tsm_training import make_optimiser
 
 
 def write_clips(root: Path, n: int, n_frames: int = 22, size=(160, 120)) -> list[ClipRecord]:

@@ -45,12 +45,15 @@ import cv2
 import numpy as np
 
 from h2r_pipeline.defs.object_backends import HOIParams, make_detector
-from h2r_pipeline.video_understanding import interacted_objects as ioum
-from h2r_pipeline.video_understanding.algorithm1 import fuse_steps
-from h2r_pipeline.video_understanding.frames import DownsampleConfig, downsample
-from h2r_pipeline.video_understanding.keyframes import KeyframeConfig, extract_keyframes
-from h2r_pipeline.video_understanding.object_selection import SelectionConfig, select_objects
-from h2r_pipeline.video_understanding.video_io import (
+from h2r_pipeline.video_understanding.language.algorithm1 import fuse_steps
+from h2r_pipeline.video_understanding.objects import interacted_objects as ioum
+from h2r_pipeline.video_understanding.objects.object_selection import (
+    SelectionConfig,
+    select_objects,
+)
+from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample
+from h2r_pipeline.video_understanding.video.keyframes import KeyframeConfig, extract_keyframes
+from h2r_pipeline.video_understanding.video.video_io import (
     VIDEO_EXTENSIONS,
     VideoInfo,
     iter_frames,
@@ -89,8 +92,8 @@ class ChainModels:
         machine shared with other jobs a second OpenMP thread spins and runs ~10x slower."""
         import torch
 
-        from h2r_pipeline.video_understanding import tsm_config as aum
-        from h2r_pipeline.video_understanding.object_naming import AttributeNamer
+        from h2r_pipeline.video_understanding.actions import tsm_config as aum
+        from h2r_pipeline.video_understanding.objects.object_naming import AttributeNamer
 
         torch.manual_seed(seed)
         cfg = aum.TrainConfig.profile("quick")
@@ -138,14 +141,14 @@ def tsm_probabilities(models: ChainModels, frames: ioum.LazyFrames) -> np.ndarra
     where ``predict`` uses it (a CPU with native bf16); only the sampled frames are decoded."""
     import torch
 
-    from h2r_pipeline.video_understanding import tsm_inference as aum
+    from h2r_pipeline.video_understanding.actions import tsm_inference as aum
 
     cfg = models.tsm_config
     rgb = _RGBFrames(frames)
     t = aum.clip_input(rgb, cfg)
     if cfg.channels_last:
         t = t.contiguous(memory_format=torch.channels_last)
-    from h2r_pipeline.video_understanding.tsm_config import autocast
+    from h2r_pipeline.video_understanding.actions.tsm_config import autocast
 
     with torch.no_grad(), autocast(cfg, torch.device("cpu")):
         logits = models.tsm(t).float()

@@ -51,7 +51,7 @@ from pathlib import Path
 import pandas as pd
 
 from h2r_pipeline import vocabulary
-from h2r_pipeline.video_understanding.video_io import (
+from h2r_pipeline.video_understanding.video.video_io import (
     VIDEO_EXTENSIONS,
     VIDEO_REASONS,
     VideoError,

@@ -63,7 +63,7 @@ def export_model(paths: DataPaths, asset: str, card: pd.Series, command: str,
     extra = {k: (v.item() if hasattr(v, "item") else v) for k, v in card.items()
              if k not in ("checkpoint", "checkpoint_sha256")}
     if asset == "tsm_model":
-        from h2r_pipeline.video_understanding import tsm_inference as aum
+        from h2r_pipeline.video_understanding.actions import tsm_inference as aum
 
         aum.export_compact(source, target, extra_meta={
             "train_clips": extra.get("train_clips"), "val_clips": extra.get("val_clips"),

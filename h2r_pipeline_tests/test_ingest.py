@@ -17,7 +17,7 @@ from h2r_pipeline.ingest import (
     check_filename,
     scan_batch,
 )
-from h2r_pipeline.video_understanding.video_io import write_video
+from h2r_pipeline.video_understanding.video.video_io import write_video
 
 COLUMNS = ("video_id", "file", "action", "object", "target", "command", "split")
 

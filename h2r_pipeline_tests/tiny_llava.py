@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from h2r_pipeline.video_understanding.llava_namer import closed_vocabulary_prompt
+from h2r_pipeline.video_understanding.objects.llava_namer import closed_vocabulary_prompt
 from h2r_pipeline.vocabulary import CATEGORIES, COLOURS
 
 

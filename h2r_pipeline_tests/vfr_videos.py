@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from h2r_pipeline.video_understanding.video_io import _read_ebml_vint
+from h2r_pipeline.video_understanding.video.video_io import _read_ebml_vint
 
 #: Matroska master elements walked into: Segment, Cluster, BlockGroup, Info
 _MKV_MASTERS = {0x18538067, 0x1F43B675, 0xA0, 0x1549A966}

@@ -21,7 +21,7 @@ from h2r_pipeline.ground_truth import with_ground_truth
 from h2r_pipeline.model_store import committed_dir
 from h2r_pipeline.splits import videos_trained_on
 
-TSM_VERSION = code_version(*(f"h2r_pipeline.video_understanding.{name}" for name in (
+TSM_VERSION = code_version(*(f"h2r_pipeline.video_understanding.actions.{name}" for name in (
     "tsm", "clip_records", "clip_dataset", "tsm_config", "tsm_training", "tsm_inference",
     "tsm_plots")))
 #: columns of the tsm_model card (``tsm_training.TSMFit.card``)
@@ -53,7 +53,7 @@ class TSMParams(dg.Config):
 
 def _records(annotations: pd.DataFrame, clips: pd.DataFrame, batches: list[str]):
     """Clip records of the labelled videos (action and split from the ground truth)."""
-    from h2r_pipeline.video_understanding.clip_records import records_from_index
+    from h2r_pipeline.video_understanding.actions.clip_records import records_from_index
 
     if annotations.empty:  # no batch has labels yet
         return []
@@ -65,7 +65,7 @@ def _records(annotations: pd.DataFrame, clips: pd.DataFrame, batches: list[str])
 
 def _train_config(params: TSMParams, profile: str):
     """The profile's TrainConfig with the asset config's overrides (0 / empty: the profile's)."""
-    from h2r_pipeline.video_understanding.tsm_config import TrainConfig
+    from h2r_pipeline.video_understanding.actions.tsm_config import TrainConfig
 
     overrides = {"epochs": params.epochs, "pretrained_path": params.pretrained_path,
                  "roi": params.roi}
@@ -89,8 +89,8 @@ def tsm_model(
     downsampled_clips: pd.DataFrame,
 ) -> dg.Output[pd.DataFrame]:
     """One row: the TSM action classifier (Sec. 3.4.2), its checkpoint and validation accuracy."""
-    from h2r_pipeline.video_understanding import tsm_training as aum  # torch: lazy
-    from h2r_pipeline.video_understanding.tsm_plots import plot_training_curve
+    from h2r_pipeline.video_understanding.actions import tsm_training as aum  # torch: lazy
+    from h2r_pipeline.video_understanding.actions.tsm_plots import plot_training_curve
 
     prof, out_dir = profile.value, paths.data.artifact_dir("tsm_model")
     committed = committed_dir(paths.data, "tsm_model", prof) / "model.pt"
@@ -135,7 +135,7 @@ def action_labels(
     (predicted from the clip alone; the ground truth is compared in action_accuracy)."""
     if (hit := reuse_stored(context, files=[tsm_model.iloc[0]["checkpoint"]])) is not None:
         return hit
-    from h2r_pipeline.video_understanding.tsm_inference import label_clips  # torch: lazy
+    from h2r_pipeline.video_understanding.actions.tsm_inference import label_clips  # torch: lazy
 
     df = label_clips(tsm_model.iloc[0]["checkpoint"], downsampled_clips, batch_size=4)
     context.log.info(f"{len(df)} clips labelled by the TSM")
@@ -167,7 +167,7 @@ def action_accuracy(
     """Each row is one (backbone, test set): top-1 and top-5 accuracy, shaped like Table 3,
     over the videos whose ground truth has an action and that nothing which trained the TSM
     touched."""
-    from h2r_pipeline.video_understanding.tsm_inference import TEST_SETS, accuracy_table
+    from h2r_pipeline.video_understanding.actions.tsm_inference import TEST_SETS, accuracy_table
 
     labelled = with_ground_truth(action_labels, annotations, "action").rename(
         columns={"gt_action": "true_action"})

@@ -15,7 +15,7 @@ from h2r_pipeline.defs.common import (
 )
 from h2r_pipeline.storage.reuse import folder_fingerprint
 
-INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_understanding.video_io")
+INGEST_VERSION = code_version("h2r_pipeline.ingest", "h2r_pipeline.video_understanding.video.video_io")
 
 
 @dg.multi_asset(

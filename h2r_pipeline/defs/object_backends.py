@@ -12,15 +12,15 @@ import dagster as dg
 import pandas as pd
 
 from h2r_pipeline.defs.common import H2RPaths
-from h2r_pipeline.video_understanding import object_naming
-from h2r_pipeline.video_understanding.algorithm1 import Algorithm1
-from h2r_pipeline.video_understanding.command_evaluation import ablations_of
-from h2r_pipeline.video_understanding.hoi import HandObjectDetector
-from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIDetector
-from h2r_pipeline.video_understanding.hoi_learned import TorchvisionHOIDetector
-from h2r_pipeline.video_understanding.landmark_hoi import LandmarkHOIDetector
-from h2r_pipeline.video_understanding.llava_namer import LlavaNamer
-from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
+from h2r_pipeline.video_understanding.hoi.classical import ClassicalHOIDetector
+from h2r_pipeline.video_understanding.hoi.detection import HandObjectDetector
+from h2r_pipeline.video_understanding.hoi.landmarks import LandmarkHOIDetector
+from h2r_pipeline.video_understanding.hoi.learned import TorchvisionHOIDetector
+from h2r_pipeline.video_understanding.language.algorithm1 import Algorithm1
+from h2r_pipeline.video_understanding.language.command_evaluation import ablations_of
+from h2r_pipeline.video_understanding.objects import object_naming
+from h2r_pipeline.video_understanding.objects.llava_namer import LlavaNamer
+from h2r_pipeline.video_understanding.objects.pretrained_namer import PretrainedNamer
 
 #: the file ``h2r synth`` writes into every batch it renders (synthetic/generate.py)
 RENDERED_BATCH_MARKER = "batch.json"
@@ -56,7 +56,7 @@ class NamerParams(dg.Config):
 class ActionSourceParams(dg.Config):
     """Where a batch's actions come from: ``auto`` (the default: ``physical`` for recorded
     footage, ``tsm`` for a batch rendered by ``h2r synth``), ``physical`` (what the tracked
-    hand and the object did: ``video_understanding/physical_interaction.py``) or ``tsm`` (the
+    hand and the object did: ``video_understanding/actions/physical_interaction.py``) or ``tsm`` (the
     paper's action model fused with the keyframe objects, Eq. 3). The render-trained TSM
     answers "pretending to pick" on most real clips; the physical cues look the same on
     renders and on real video, but MediaPipe finds the renderer's flat hand in only about a

@@ -10,8 +10,10 @@ import numpy as np
 import pandas as pd
 
 from h2r_pipeline.defs.common import H2RPaths
-from h2r_pipeline.video_understanding import detection_metrics, hoi_learned, object_naming
-from h2r_pipeline.video_understanding.clips import read_frame
+from h2r_pipeline.video_understanding.hoi import detection_metrics
+from h2r_pipeline.video_understanding.hoi import learned as hoi_learned
+from h2r_pipeline.video_understanding.objects import object_naming
+from h2r_pipeline.video_understanding.video.clips import read_frame
 
 #: per-frame ground truth that synthetic batches carry
 FRAME_TRUTH = "frame_truth.parquet"

@@ -1,6 +1,6 @@
 """Interacted-objects assets (Sec. 3.4.1), commands (Eq. 3) and their BLEU (Tables 5-6).
 
-Each asset runs one step of Algorithm 1 (``video_understanding/algorithm1.py``) or trains a
+Each asset runs one step of Algorithm 1 (``video_understanding/language/algorithm1.py``) or trains a
 model of it; which detector and namer run is chosen in ``object_backends``.
 """
 
@@ -57,50 +57,46 @@ from h2r_pipeline.settings import OBJECT_PROFILES
 from h2r_pipeline.splits import videos_trained_on
 from h2r_pipeline.storage.artifacts import cache_key, content_digests, per_video_records
 from h2r_pipeline.storage.atomic import atomic_write_text, sha256_file
-from h2r_pipeline.video_understanding import (
-    command_evaluation,
-    detection_metrics,
-    object_naming,
-    object_selection,
-    video2command,
-)
-from h2r_pipeline.video_understanding import interacted_objects as ioum
-from h2r_pipeline.video_understanding.algorithm1 import command_table
-from h2r_pipeline.video_understanding.clips import read_frame
-from h2r_pipeline.video_understanding.hoi import keyframe_detections
-from h2r_pipeline.video_understanding.object_selection import SelectionConfig
-from h2r_pipeline.video_understanding.pretrained_namer import DEFAULT_HEAD
+from h2r_pipeline.video_understanding.hoi import detection_metrics
+from h2r_pipeline.video_understanding.hoi.detection import keyframe_detections
+from h2r_pipeline.video_understanding.language import command_evaluation, video2command
+from h2r_pipeline.video_understanding.language.algorithm1 import command_table
+from h2r_pipeline.video_understanding.objects import interacted_objects as ioum
+from h2r_pipeline.video_understanding.objects import object_naming, object_selection
+from h2r_pipeline.video_understanding.objects.object_selection import SelectionConfig
+from h2r_pipeline.video_understanding.objects.pretrained_namer import DEFAULT_HEAD
+from h2r_pipeline.video_understanding.video.clips import read_frame
 
-HOI_VERSION = code_version("h2r_pipeline.video_understanding.hoi",
-                           "h2r_pipeline.video_understanding.hoi_classical",
-                           "h2r_pipeline.video_understanding.hoi_learned",
-                           "h2r_pipeline.video_understanding.detection_metrics",
-                           "h2r_pipeline.video_understanding.interacted_objects",
-                           "h2r_pipeline.video_understanding.hands",
-                           "h2r_pipeline.video_understanding.objectness",
-                           "h2r_pipeline.video_understanding.landmark_hoi")
-SELECTION_VERSION = code_version("h2r_pipeline.video_understanding.object_selection")
-NAMING_VERSION = code_version("h2r_pipeline.video_understanding.object_naming",
-                              "h2r_pipeline.video_understanding.pretrained_namer",
-                              "h2r_pipeline.video_understanding.open_vocabulary",
-                              "h2r_pipeline.video_understanding.efficientnet_lite")
+HOI_VERSION = code_version("h2r_pipeline.video_understanding.hoi.detection",
+                           "h2r_pipeline.video_understanding.hoi.classical",
+                           "h2r_pipeline.video_understanding.hoi.learned",
+                           "h2r_pipeline.video_understanding.hoi.detection_metrics",
+                           "h2r_pipeline.video_understanding.objects.interacted_objects",
+                           "h2r_pipeline.video_understanding.hoi.hands",
+                           "h2r_pipeline.video_understanding.objects.objectness",
+                           "h2r_pipeline.video_understanding.hoi.landmarks")
+SELECTION_VERSION = code_version("h2r_pipeline.video_understanding.objects.object_selection")
+NAMING_VERSION = code_version("h2r_pipeline.video_understanding.objects.object_naming",
+                              "h2r_pipeline.video_understanding.objects.pretrained_namer",
+                              "h2r_pipeline.video_understanding.objects.open_vocabulary",
+                              "h2r_pipeline.video_understanding.objects.efficientnet_lite")
 CAPTION_VERSION = code_version(
-    "h2r_pipeline.video_understanding.captioning", "h2r_pipeline.video_understanding.algorithm1",
-    "h2r_pipeline.video_understanding.interacted_objects",
+    "h2r_pipeline.video_understanding.language.captioning", "h2r_pipeline.video_understanding.language.algorithm1",
+    "h2r_pipeline.video_understanding.objects.interacted_objects",
 )
 PHYSICAL_VERSION = code_version(
-    "h2r_pipeline.video_understanding.physical_interaction",
-    "h2r_pipeline.video_understanding.hands", "h2r_pipeline.video_understanding.objectness",
-    "h2r_pipeline.video_understanding.landmark_hoi",
-    "h2r_pipeline.video_understanding.captioning",
-    "h2r_pipeline.video_understanding.pretrained_namer",
-    "h2r_pipeline.video_understanding.open_vocabulary",
+    "h2r_pipeline.video_understanding.actions.physical_interaction",
+    "h2r_pipeline.video_understanding.hoi.hands", "h2r_pipeline.video_understanding.objects.objectness",
+    "h2r_pipeline.video_understanding.hoi.landmarks",
+    "h2r_pipeline.video_understanding.language.captioning",
+    "h2r_pipeline.video_understanding.objects.pretrained_namer",
+    "h2r_pipeline.video_understanding.objects.open_vocabulary",
 )
 BLEU_VERSION = code_version(
-    "h2r_pipeline.video_understanding.metrics", "h2r_pipeline.video_understanding.video2command",
-    "h2r_pipeline.video_understanding.interacted_objects",
-    "h2r_pipeline.video_understanding.algorithm1",
-    "h2r_pipeline.video_understanding.command_evaluation", "h2r_pipeline.ground_truth",
+    "h2r_pipeline.video_understanding.language.metrics", "h2r_pipeline.video_understanding.language.video2command",
+    "h2r_pipeline.video_understanding.objects.interacted_objects",
+    "h2r_pipeline.video_understanding.language.algorithm1",
+    "h2r_pipeline.video_understanding.language.command_evaluation", "h2r_pipeline.ground_truth",
 )
 DETECTION_COLUMNS = ["video_id", "frame_index", "kind", "x1", "y1", "x2", "y2", "score",
                      "contact", "crop_path"]
@@ -378,9 +374,9 @@ def physical_interactions(
     if (hit := reuse_stored(context, sources={
             "downsampled_clips frames": cache_key(**contents)})) is not None:
         return hit
-    from h2r_pipeline.video_understanding.hands import HandLandmarker, HandLandmarkerConfig
-    from h2r_pipeline.video_understanding.physical_interaction import physical_table
-    from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
+    from h2r_pipeline.video_understanding.actions.physical_interaction import physical_table
+    from h2r_pipeline.video_understanding.hoi.hands import HandLandmarker, HandLandmarkerConfig
+    from h2r_pipeline.video_understanding.objects.pretrained_namer import PretrainedNamer
 
     source = resolve_action_source(config.source, paths.data.batch_dir(context.partition_key),
                                    config.detector)

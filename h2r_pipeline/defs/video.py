@@ -17,20 +17,20 @@ from h2r_pipeline.defs.common import (
     video_batches,
 )
 from h2r_pipeline.storage.artifacts import cache_key, content_digests, per_video_records
-from h2r_pipeline.video_understanding import clips
-from h2r_pipeline.video_understanding.frames import DownsampleConfig
-from h2r_pipeline.video_understanding.keyframes import (
+from h2r_pipeline.video_understanding.video import clips
+from h2r_pipeline.video_understanding.video.frames import DownsampleConfig
+from h2r_pipeline.video_understanding.video.keyframes import (
     KEYFRAME_COLUMNS,
     KeyframeConfig,
     write_keyframes,
 )
 
 CLIPS_VERSION = code_version(
-    "h2r_pipeline.video_understanding.frames",
-    "h2r_pipeline.video_understanding.clips",
-    "h2r_pipeline.video_understanding.video_io",
+    "h2r_pipeline.video_understanding.video.frames",
+    "h2r_pipeline.video_understanding.video.clips",
+    "h2r_pipeline.video_understanding.video.video_io",
 )
-KEYFRAMES_VERSION = code_version("h2r_pipeline.video_understanding.keyframes")
+KEYFRAMES_VERSION = code_version("h2r_pipeline.video_understanding.video.keyframes")
 
 #: the rows of one video's keyframes, beside its PNGs (exact floats: see write_records)
 KEYFRAMES_JSON = "keyframes.json"

@@ -42,7 +42,7 @@ def test_a_model_trained_in_a_run_is_checked_from_its_trained_on_file(tmp_path):
 def test_the_pretrained_namer_head_names_the_scenes_it_was_fitted_on():
     """The default namer's committed head was fitted on a batch rendered with seed 11: a batch
     rendered again with that seed is not held out from it, the demo's batches are."""
-    from h2r_pipeline.video_understanding.pretrained_namer import DEFAULT_HEAD
+    from h2r_pipeline.video_understanding.objects.pretrained_namer import DEFAULT_HEAD
 
     assert splits.read_trained_on(DEFAULT_HEAD)["batches"]["namer_crops"]["seeds"] == [
         splits.video_batch("namer_crops").seed]

@@ -7,8 +7,8 @@ import dagster as dg
 import pytest
 
 from h2r_pipeline.defs.object_backends import HOIParams, make_detector
-from h2r_pipeline.video_understanding.hoi_classical import ClassicalHOIDetector
-from h2r_pipeline.video_understanding.landmark_hoi import LandmarkHOIDetector
+from h2r_pipeline.video_understanding.hoi.classical import ClassicalHOIDetector
+from h2r_pipeline.video_understanding.hoi.landmarks import LandmarkHOIDetector
 
 
 def test_default_backend_is_the_pretrained_landmarks_detector_for_recorded_footage(tmp_path):
@@ -44,8 +44,8 @@ def test_default_namer_is_the_pretrained_one_and_others_stay_by_name():
     import pandas as pd
 
     from h2r_pipeline.defs.object_backends import NamerParams, make_namer
-    from h2r_pipeline.video_understanding.object_naming import AttributeNamer
-    from h2r_pipeline.video_understanding.pretrained_namer import PretrainedNamer
+    from h2r_pipeline.video_understanding.objects.object_naming import AttributeNamer
+    from h2r_pipeline.video_understanding.objects.pretrained_namer import PretrainedNamer
 
     assert NamerParams().namer == "pretrained"
     assert isinstance(make_namer(NamerParams(), pd.DataFrame()), PretrainedNamer)

@@ -18,9 +18,10 @@ from h2r_pipeline.defs.held_out import held_out_rows
 from h2r_pipeline.storage.catalog import Catalog
 from h2r_pipeline.storage.io_manager import ParquetIOManager
 from h2r_pipeline.synthetic import SynthConfig, generate_batch
-from h2r_pipeline.video_understanding import detection_metrics, hoi_learned
-from h2r_pipeline.video_understanding.clips import read_frame
-from h2r_pipeline.video_understanding.llava_namer import LlavaNamer, parse_answer
+from h2r_pipeline.video_understanding.hoi import detection_metrics
+from h2r_pipeline.video_understanding.hoi import learned as hoi_learned
+from h2r_pipeline.video_understanding.objects.llava_namer import LlavaNamer, parse_answer
+from h2r_pipeline.video_understanding.video.clips import read_frame
 from h2r_pipeline.vocabulary import categories
 
 BATCH = "mini"

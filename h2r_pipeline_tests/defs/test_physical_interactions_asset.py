@@ -14,7 +14,7 @@ from h2r_pipeline.defs import objects
 from h2r_pipeline.defs.common import H2RPaths, H2RProfile, video_batches
 from h2r_pipeline.defs.object_backends import RENDERED_BATCH_MARKER
 from h2r_pipeline.storage.io_manager import ParquetIOManager, partition_file
-from h2r_pipeline.video_understanding.physical_interaction import PHYSICAL_COLUMNS
+from h2r_pipeline.video_understanding.actions.physical_interaction import PHYSICAL_COLUMNS
 
 FRAMES = {}
 

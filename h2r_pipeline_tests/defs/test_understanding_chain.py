@@ -109,7 +109,7 @@ def test_model_cards_point_at_existing_checkpoints(chain):
     # TSM validates on clips held out of the train split, never on a test split
     tsm = cat.query("SELECT checkpoint, train_clips, val_clips FROM tsm_model")
     assert int(tsm["train_clips"][0]) + int(tsm["val_clips"][0]) == 10
-    from h2r_pipeline.video_understanding.tsm_inference import load_tsm
+    from h2r_pipeline.video_understanding.actions.tsm_inference import load_tsm
 
     assert load_tsm(tsm["checkpoint"][0], device="cpu")[1]["config"].roi == 0.8
 

@@ -76,14 +76,14 @@ TRAIN = textwrap.dedent(
     """
     import sys
     from tsm_records import smoke_config, tiny_records
-    from h2r_pipeline.video_understanding.tsm_training import train_tsm
+    from h2r_pipeline.video_understanding.actions.tsm_training import train_tsm
     train_tsm(tiny_records(sys.argv[1]), [], smoke_config(int(sys.argv[3])), sys.argv[2])
     """
 )
 
 
 def _trained_weights(checkpoint: Path) -> dict[str, torch.Tensor]:
-    from h2r_pipeline.video_understanding.tsm_inference import load_tsm
+    from h2r_pipeline.video_understanding.actions.tsm_inference import load_tsm
 
     model, meta = load_tsm(checkpoint, device="cpu")
     return {"epoch": meta["epoch"], **model.state_dict()}
@@ -92,8 +92,8 @@ def _trained_weights(checkpoint: Path) -> dict[str, torch.Tensor]:
 def test_sigkill_while_a_tsm_checkpoint_is_written_keeps_the_last_complete_one(tmp_path):
     from tsm_records import smoke_config, tiny_records
 
-    from h2r_pipeline.video_understanding.tsm_inference import load_tsm
-    from h2r_pipeline.video_understanding.tsm_training import train_tsm
+    from h2r_pipeline.video_understanding.actions.tsm_inference import load_tsm
+    from h2r_pipeline.video_understanding.actions.tsm_training import train_tsm
 
     epochs, frames, run = 3, tmp_path / "frames", tmp_path / "run"
     records = tiny_records(frames)

@@ -258,7 +258,7 @@ def test_a_replaced_video_of_the_same_length_gets_its_own_keyframes_and_crops(tm
     from robustness_checks import write_batch
 
     from h2r_pipeline.defs.objects import hand_object_crops
-    from h2r_pipeline.video_understanding import hoi
+    from h2r_pipeline.video_understanding.hoi import detection as hoi
 
     root, batch = tmp_path / "data", "swap"
     write_batch(root / "raw" / batch, n_videos=2, n_frames=24)
@@ -523,7 +523,7 @@ def test_td3_policies_trains_the_smoke_configuration_under_the_smoke_profile():
 def test_a_variable_frame_rate_video_is_accepted_and_timed_from_its_stream(tmp_path, suffix):
     from vfr_videos import write_vfr_video
 
-    from h2r_pipeline.video_understanding.video_io import iter_frames, probe_video
+    from h2r_pipeline.video_understanding.video.video_io import iter_frames, probe_video
 
     path = tmp_path / f"vfr{suffix}"
     want = write_vfr_video(path, n_frames=45)
@@ -540,7 +540,7 @@ def test_a_variable_frame_rate_video_is_accepted_and_timed_from_its_stream(tmp_p
 def test_a_truly_truncated_matroska_file_is_still_rejected(tmp_path):
     from vfr_videos import write_vfr_video
 
-    from h2r_pipeline.video_understanding.video_io import VideoError, probe_video
+    from h2r_pipeline.video_understanding.video.video_io import VideoError, probe_video
 
     path = tmp_path / "cut.mkv"
     write_vfr_video(path, n_frames=45)

@@ -458,7 +458,7 @@ def test_a_png_renamed_to_mp4_is_not_a_video(tmp_path):
     import cv2
     import numpy as np
 
-    from h2r_pipeline.video_understanding.video_io import VideoError, probe_video
+    from h2r_pipeline.video_understanding.video.video_io import VideoError, probe_video
 
     image = np.full((48, 64, 3), 90, np.uint8)
     for ext in ("png", "jpg"):
@@ -483,7 +483,7 @@ def _zero_track_timescale(data):
 
 
 def test_an_mp4_with_a_zero_time_scale_is_bad_fps(tmp_path):
-    from h2r_pipeline.video_understanding.video_io import VideoError, probe_video
+    from h2r_pipeline.video_understanding.video.video_io import VideoError, probe_video
 
     path = _video(tmp_path / "z.mp4")
     path.write_bytes(_zero_track_timescale(path.read_bytes()))

@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from h2r_pipeline.video_understanding.clip_records import ClipRecord
-from h2r_pipeline.video_understanding.tsm_config import TrainConfig
+from h2r_pipeline.video_understanding.actions.clip_records import ClipRecord
+from h2r_pipeline.video_understanding.actions.tsm_config import TrainConfig
 
 
 def tiny_records(root: str | Path, n: int = 4, n_frames: int = 8) -> list[ClipRecord]:

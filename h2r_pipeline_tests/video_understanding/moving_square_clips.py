@@ -7,8 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from h2r_pipeline.video_understanding.clip_records import ClipRecord
-from h2r_pipeline.video_understanding.tsm_config import TrainConfig
+from h2r_pipeline.video_understanding.actions.clip_records import ClipRecord
+from h2r_pipeline.video_understanding.actions.tsm_config import TrainConfig
 from h2r_pipeline.vocabulary import ACTION_NAMES
 
 PUSH_LEFT, PUSH_RIGHT = ACTION_NAMES.index("push_left"), ACTION_NAMES.index("push_right")

@@ -1,0 +1,668 @@
+"""What the hand and the object physically did in a clip, and the robot action that follows.
+
+The render-trained action model does not carry over to recorded footage, so on recorded footage
+the action is decided from cues that look the same on renders and on real video
+(``DESIGN.md``, "Stage 1 on recorded footage"):
+
+1. Hands in every frame of F~, tracked between detections (``HandLandmarker.track``).
+2. Camera motion between consecutive frames: a similarity transform fitted (RANSAC) to
+   Lucas-Kanade tracks of corners away from the hand, so a hand-held phone's motion is not
+   taken for the object's; ``to_first`` maps every frame into the first one's pixels.
+3. Contact: a hand stops where it touches. The middle frame of the hand's stillest stretch is
+   the contact frame; the object there is the class-free proposal (``objectness``) most
+   covered by discs around the fingertips.
+4. What moves with the hand: dense optical flow (Farneback) less the camera's motion, in a
+   ring around the hand (outside its landmark mask, ahead of the wrist). Each frame where the
+   hand moves gets the share of the ring that moves with it, and the box of those pixels.
+   The mean share on the way in (before contact) and on the way out (after it) say whether
+   the hand brought something and whether it took something away. Flow smoothing gives even
+   an empty hand a little co-motion, so the two are compared with each other as well as with
+   a floor.
+5. The place: the contact box before the hand came (camera motion undone) against the same
+   place after the hand left. A changed place means something was taken, left or displaced.
+6. The placeable: for a put or a move, the proposal at the release place on the first frame
+   after the hand left, other than the object; ``in`` when the object's centre lies inside a
+   placeable at least twice its size, else ``on``.
+
+The action (:func:`decide_action`), with the robot's verbs only:
+
+* no hand in any frame, or nothing the hand reached: ``none``;
+* the hand came and went with something (in and out alike, the place unchanged): ``none``
+  (SSv2's "pretending to put", holding, showing);
+* it left with something it did not bring: ``pick`` (SSv2's "taking out" reads as ``pick``);
+* it brought something and left without it: ``put_into`` / ``put_onto`` by the relation;
+* it brought and took nothing, but the place changed: ``move`` (the object was displaced
+  along the surface: SSv2's "pushing" and "moving" map here);
+* it brought and took nothing, and the place is as before: ``reach`` (contact cannot be told
+  from hovering in 2D, so SSv2's "pretending to pick" and hovering read as reach; "lifting up
+  and putting back" reads as reach too: the scene ends as it began).
+
+Coordinates are frame pixels, x right, y down ("up" is a decreasing y).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from h2r_pipeline.video_understanding.hoi.hands import Hand
+from h2r_pipeline.video_understanding.hoi.landmarks import forearm_mask
+from h2r_pipeline.video_understanding.objects.objectness import ObjectnessConfig, ObjectProposer
+from h2r_pipeline.vocabulary import ACTION_NAMES, NONE_COMMAND
+
+Box = tuple[float, float, float, float]
+#: the action classes a physical decision can give (the robot's verbs)
+PHYSICAL_ACTIONS = ("reach", "pick", "move", "put_into", "put_onto")
+#: per-frame states of the hand-object pair
+CARRY, FREE, STILL, NO_HAND = "carry", "free", "still", "no_hand"
+
+
+@dataclass(frozen=True)
+class PhysicalConfig:
+    """Settings of :func:`analyse_interaction` (sizes at the working resolution unless said)."""
+
+    #: a hand seen in fewer frames than this is taken for a false detection (one-frame palms
+    #: on clutter: real-dev's clip without a hand had one)
+    min_hand_frames: int = 3
+    #: longest side of the image the flow and camera motion are computed at
+    work_size: int = 160
+    #: the ring around the hand where the held object is looked for, in hand-box diagonals
+    ring: float = 0.45
+    #: the hand moves when its landmarks move this share of the frame diagonal a frame
+    #: (after the camera's motion is taken off)
+    min_hand_speed: float = 0.008
+    #: a ring pixel moves with the hand when its flow differs from the hand's by less than
+    #: this share of the hand's speed
+    co_move_tolerance: float = 0.45
+    #: a frame is a carry frame when this share of the ring moves with the hand
+    min_carry_share: float = 0.1
+    #: working pixels next to the hand left out of the ring (the flow's smoothing carries
+    #: the hand's motion into them)
+    flow_margin: int = 2
+    #: the way in / out carries something when its mean share exceeds the floor
+    #: ``min_carry_share`` and the other way's mean by ``carry_margin``
+    carry_margin: float = 0.08
+    #: the place changed when the mean Lab distance (lightness counted half) between before
+    #: and after exceeds this
+    place_change: float = 12.0
+    #: a placeable at least this many times the object's box area that holds the object's end
+    #: centre receives it "in"; otherwise "on"
+    into_area: float = 2.0
+
+
+@dataclass
+class InteractionFacts:
+    """What one clip shows physically (see module doc); boxes are pixels of the frame they
+    name (``*_frame``: positions in F~)."""
+
+    frames: int = 0
+    hand_frames: int = 0
+    #: contact: the frame and the box of what the fingertips reached there
+    contact_frame: int | None = None
+    contact_box: Box | None = None
+    #: mean share of the ring moving with the hand on the way in and out, and their frames
+    share_in: float = 0.0
+    share_out: float = 0.0
+    moving_in: int = 0
+    moving_out: int = 0
+    brought: bool = False
+    took: bool = False
+    #: the contact place before the hand came and after it left, and how much it changed
+    before_frame: int | None = None
+    after_frame: int | None = None
+    place_change: float = 0.0
+    changed: bool = False
+    #: the box of what the hand carried (frame ``carried_frame``), if anything
+    carried_frame: int | None = None
+    carried_box: Box | None = None
+    #: where the object is seen whole (the crop it is named from)
+    clear_frame: int | None = None
+    clear_box: Box | None = None
+    placeable_frame: int | None = None
+    placeable_box: Box | None = None
+    relation: str = ""
+    states: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["states"] = "".join(s[0] for s in self.states)  # c f s n per frame
+        return d
+
+
+@dataclass
+class PhysicalDecision:
+    """The action class a clip's facts give (``None``: no robot action), and why."""
+
+    action: str | None
+    reason: str
+    facts: InteractionFacts
+
+    def probabilities(self, confidence: float = 0.9) -> np.ndarray:
+        """An action distribution over ``ACTION_NAMES``: ``confidence`` on the decided action,
+        the rest over the other robot verbs (all zero for ``none``), for fusing the decision
+        with another cue (the TSM); the command itself uses the decision alone."""
+        p = np.zeros(len(ACTION_NAMES))
+        if self.action is None:
+            return p
+        others = [a for a in PHYSICAL_ACTIONS if a != self.action]
+        for a in others:
+            p[ACTION_NAMES.index(a)] = (1.0 - confidence) / len(others)
+        p[ACTION_NAMES.index(self.action)] = confidence
+        return p
+
+
+def _one_hot(action: str) -> np.ndarray:
+    p = np.zeros(len(ACTION_NAMES))
+    p[ACTION_NAMES.index(action)] = 1.0
+    return p
+
+
+# --------------------------------------------------------------------------------------------
+# motion
+
+
+def _small(frame: np.ndarray, size: int) -> tuple[np.ndarray, float]:
+    h, w = frame.shape[:2]
+    s = min(1.0, size / max(h, w))
+    if s < 1.0:
+        frame = cv2.resize(frame, (max(1, round(w * s)), max(1, round(h * s))),
+                           interpolation=cv2.INTER_AREA)
+    return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY), s
+
+
+def camera_motion(grey_a: np.ndarray, grey_b: np.ndarray,
+                  exclude: np.ndarray | None = None) -> np.ndarray:
+    """2x3 similarity transform taking points of ``grey_a`` to ``grey_b`` (the camera's
+    motion), fitted to Lucas-Kanade tracks of corners outside ``exclude``; identity when too
+    few corners track."""
+    mask = None if exclude is None else (~exclude).astype(np.uint8) * 255
+    pts = cv2.goodFeaturesToTrack(grey_a, maxCorners=200, qualityLevel=0.005, minDistance=4,
+                                  mask=mask)
+    eye = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    if pts is None or len(pts) < 8:
+        return eye
+    nxt, ok, _ = cv2.calcOpticalFlowPyrLK(grey_a, grey_b, pts, None, winSize=(15, 15),
+                                          maxLevel=2)
+    ok = ok.reshape(-1).astype(bool)
+    if ok.sum() < 8:
+        return eye
+    m, inliers = cv2.estimateAffinePartial2D(pts[ok], nxt[ok], method=cv2.RANSAC,
+                                             ransacReprojThreshold=1.5)
+    if m is None or inliers is None or inliers.sum() < 6:
+        return eye
+    return m
+
+
+def _compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The 2x3 transform applying ``a`` then ``b``."""
+    a3 = np.vstack([a, [0, 0, 1]])
+    b3 = np.vstack([b, [0, 0, 1]])
+    return (b3 @ a3)[:2]
+
+
+def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    pts = np.asarray(pts, float).reshape(-1, 2)
+    return pts @ m[:, :2].T + m[:, 2]
+
+
+def _map_box(m: np.ndarray, box: Box) -> Box:
+    x1, y1, x2, y2 = box
+    p = _apply(m, [(x1, y1), (x2, y1), (x1, y2), (x2, y2)])
+    return (float(p[:, 0].min()), float(p[:, 1].min()), float(p[:, 0].max()),
+            float(p[:, 1].max()))
+
+
+def _main_hand(hands: Sequence[Hand], previous: Hand | None) -> Hand | None:
+    """The hand to follow: nearest the previous one, else the most confident."""
+    if not hands:
+        return None
+    if previous is None:
+        return max(hands, key=lambda h: h.score)
+    c = previous.landmarks[:, :2].mean(axis=0)
+    return min(hands, key=lambda h: float(np.linalg.norm(h.landmarks[:, :2].mean(axis=0) - c)))
+
+
+def _diag(box: Box) -> float:
+    return float(np.hypot(box[2] - box[0], box[3] - box[1]))
+
+
+def _centre(box: Box) -> np.ndarray:
+    return np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+
+
+# --------------------------------------------------------------------------------------------
+# facts
+
+
+def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
+                        config: PhysicalConfig | None = None) -> InteractionFacts:
+    """The facts of one clip from its frames (F~, BGR) and the hands found in each."""
+    cfg = config or PhysicalConfig()
+    if len(frames) != len(hands):
+        raise ValueError(f"{len(frames)} frames but hands for {len(hands)}")
+    facts = InteractionFacts(frames=len(frames))
+    if not frames:
+        return facts
+    fh, fw = frames[0].shape[:2]
+    diag = float(np.hypot(fh, fw))
+    greys, scale = [], 1.0
+    for f in frames:
+        g, scale = _small(f, cfg.work_size)
+        greys.append(g)
+    sh, sw = greys[0].shape
+    main: list[Hand | None] = []
+    prev = None
+    for hs in hands:
+        prev = _main_hand(hs, prev) or prev if hs else None
+        main.append(prev)
+    facts.hand_frames = sum(h is not None for h in main)
+    # to_first[t] maps frame-t pixels to frame-0 pixels (full resolution)
+    to_first = [np.array([[1.0, 0, 0], [0, 1.0, 0]])]
+    states = [NO_HAND if main[0] is None else STILL]
+    shares: list[float | None] = [None]
+    boxes: list[Box | None] = [None]
+    masks_small = [_hand_mask_small(hs, (fh, fw), (sh, sw)) for hs in hands]
+    for t in range(len(frames) - 1):
+        a, b = greys[t], greys[t + 1]
+        # the camera's motion from what is away from the hand and anything it holds
+        keep_out = masks_small[t] | masks_small[t + 1]
+        for hnd in (main[t], main[t + 1]):
+            if hnd is not None:
+                x1, y1, x2, y2 = (v * scale for v in hnd.box(0.0))
+                r = int(cfg.ring * np.hypot(x2 - x1, y2 - y1)) + 4
+                keep_out[max(0, int(y1) - r):int(y2) + r + 1,
+                         max(0, int(x1) - r):int(x2) + r + 1] = True
+        m_small = camera_motion(a, b, keep_out)  # frame t -> t+1, working pixels
+        m_full = m_small.copy()
+        m_full[:, 2] /= scale
+        to_first.append(_compose(cv2.invertAffineTransform(m_full), to_first[-1]))
+        state, share, box = NO_HAND, None, None
+        ha, hb = main[t], main[t + 1]
+        if ha is not None and hb is not None:
+            state, share, box = _carry_state(a, b, ha, hb, m_small, scale, diag, cfg)
+        elif hb is not None:
+            state = STILL
+        states.append(state)
+        shares.append(share)
+        boxes.append(box)
+    facts.states = states
+    if facts.hand_frames < cfg.min_hand_frames:
+        return facts
+    _touched(frames, hands, main, states, to_first, facts)
+    if facts.contact_frame is None:
+        return facts
+    tc = facts.contact_frame
+    s_in = [v for v in shares[:tc + 1] if v is not None]
+    s_out = [v for v in shares[tc + 1:] if v is not None]
+    facts.moving_in, facts.moving_out = len(s_in), len(s_out)
+    facts.share_in = float(np.mean(s_in)) if s_in else 0.0
+    facts.share_out = float(np.mean(s_out)) if s_out else 0.0
+    facts.brought = bool(s_in) and facts.share_in >= cfg.min_carry_share \
+        and facts.share_in >= facts.share_out + (cfg.carry_margin if s_out else 0.0)
+    facts.took = bool(s_out) and facts.share_out >= cfg.min_carry_share \
+        and facts.share_out >= facts.share_in + (cfg.carry_margin if s_in else 0.0)
+    if s_in and s_out and min(facts.share_in, facts.share_out) >= cfg.min_carry_share \
+            and abs(facts.share_in - facts.share_out) < cfg.carry_margin:
+        facts.brought = facts.took = True  # in and out alike: held throughout
+    # the carried object's box: the co-moving pixels on the carrying way, at its best frame
+    way = range(tc + 1) if facts.brought and not facts.took else range(tc + 1, len(frames))
+    cands = [t for t in way if boxes[t] is not None]
+    if cands:
+        t = max(cands, key=lambda k: shares[k])
+        facts.carried_frame, facts.carried_box = t, boxes[t]
+    # the place before the hand came and after it left
+    box0 = _map_box(to_first[tc], facts.contact_box)
+    before = [k for k in range(tc) if main[k] is None or _far(main[k], box0, to_first[k])]
+    after = [k for k in range(tc + 1, len(frames))
+             if main[k] is None or _far(main[k], box0, to_first[k])]
+    facts.before_frame = before[-1] if before else None
+    facts.after_frame = after[0] if after else None
+    if facts.before_frame is not None and facts.after_frame is not None:
+        facts.place_change = _place_change(frames, to_first, box0, facts.before_frame,
+                                           facts.after_frame)
+        facts.changed = facts.place_change >= cfg.place_change
+    # the crop the object is named from: whole and unoccluded
+    if facts.brought and not facts.took and facts.after_frame is not None:
+        k = facts.after_frame  # left at the contact place
+    elif facts.before_frame is not None:
+        k = facts.before_frame  # there before the hand came
+    else:
+        k = None
+    if k is not None:
+        facts.clear_frame = k
+        facts.clear_box = _clip(_map_box(cv2.invertAffineTransform(to_first[k]), box0), fw, fh)
+    if facts.clear_box is None:
+        facts.clear_frame, facts.clear_box = tc, facts.contact_box
+    if facts.brought or facts.changed:
+        k = facts.after_frame if facts.after_frame is not None else len(frames) - 1
+        obj0 = box0
+        if facts.brought and facts.carried_box is not None:
+            # the carried object where the hand let go of it: its box moved as the hand did
+            # from the carrying frame to the contact frame (frame-0 pixels)
+            tcar = facts.carried_frame
+            shift = (_apply(to_first[tc], main[tc].landmarks[:, :2]).mean(axis=0)
+                     - _apply(to_first[tcar], main[tcar].landmarks[:, :2]).mean(axis=0))
+            b = _map_box(to_first[tcar], facts.carried_box)
+            obj0 = (b[0] + shift[0], b[1] + shift[1], b[2] + shift[0], b[3] + shift[1])
+            facts.clear_box = _clip(_map_box(cv2.invertAffineTransform(to_first[k]), obj0),
+                                    fw, fh) or facts.clear_box
+        end = _map_box(cv2.invertAffineTransform(to_first[k]), obj0)
+        _placeable(frames, hands, k, end, facts, cfg)
+    return facts
+
+
+def _place_change(frames: Sequence[np.ndarray], to_first: Sequence[np.ndarray], box0: Box,
+                  k0: int, k1: int) -> float:
+    """Mean Lab distance (lightness counted half) of a frame-0 box between frames ``k0`` and
+    ``k1``, each warped into frame-0 pixels."""
+    h, w = frames[0].shape[:2]
+    x1, y1, x2, y2 = (int(round(v)) for v in box0)
+    x1, y1, x2, y2 = max(0, x1), max(0, y1), min(w, x2), min(h, y2)
+    if x2 - x1 < 2 or y2 - y1 < 2:
+        return 0.0
+    labs = []
+    for k in (k0, k1):
+        warped = cv2.warpAffine(frames[k], to_first[k], (w, h), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+        patch = cv2.GaussianBlur(warped[y1:y2, x1:x2], (5, 5), 0)
+        labs.append(cv2.cvtColor(patch.astype(np.float32) / 255.0, cv2.COLOR_BGR2Lab))
+    d = labs[0] - labs[1]
+    d[..., 0] *= 0.5
+    return float(np.sqrt((d * d).sum(axis=2)).mean())
+
+
+def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
+             main: Sequence[Hand | None], states: Sequence[str], to_first: Sequence[np.ndarray],
+             facts: InteractionFacts) -> None:
+    """The contact frame and what the fingertips reached there: the middle frame of the
+    hand's longest still stretch (a hand stops where it touches; the middle of its frames when
+    it never stops), and the object proposal most covered by discs around the fingertips,
+    else a square at the fingertips one hand-diagonal wide."""
+    seen = [t for t, h in enumerate(main) if h is not None]
+    runs, run = [], []
+    for t in seen:
+        if states[t] == STILL and (not run or run[-1] == t - 1):
+            run.append(t)
+        else:
+            if run:
+                runs.append(run)
+            run = [t] if states[t] == STILL else []
+    if run:
+        runs.append(run)
+    t = max(runs, key=len)[len(max(runs, key=len)) // 2] if runs else seen[len(seen) // 2]
+    hand = main[t]
+    frame = frames[t]
+    h, w = frame.shape[:2]
+    hb = hand.box(0.0)
+    r = max(2, round(0.25 * _diag(hb)))
+    discs = np.zeros((h, w), np.uint8)
+    for tip in hand.fingertips:
+        cv2.circle(discs, (round(float(tip[0])), round(float(tip[1]))), r, 1, -1)
+    not_obj = np.zeros((h, w), bool)
+    for hd in hands[t]:
+        not_obj |= hd.mask((h, w))
+    not_obj |= forearm_mask(hands[t], (h, w), 1.2)
+    proposer = ObjectProposer(ObjectnessConfig(max_objects=10))
+    proposer.fit_background(frames)
+    best, best_n = None, 0
+    for box, _score, mask in proposer.propose(frame, not_obj):
+        n = int((mask & discs.astype(bool)).sum())
+        if n > best_n and (box[2] - box[0]) * (box[3] - box[1]) < 0.25 * h * w:
+            best, best_n = box, n
+    if best is None:
+        c = hand.fingertips.mean(axis=0)
+        half = 0.5 * _diag(hb)
+        best = _clip((c[0] - half, c[1] - half, c[0] + half, c[1] + half), w, h)
+        if best is None:
+            return
+    facts.contact_frame, facts.contact_box = t, tuple(float(v) for v in best)
+
+
+def _clip(box: Box, w: int, h: int) -> Box | None:
+    x1, y1, x2, y2 = max(0.0, box[0]), max(0.0, box[1]), min(float(w), box[2]), min(float(h), box[3])
+    return (x1, y1, x2, y2) if x2 - x1 >= 2 and y2 - y1 >= 2 else None
+
+
+def _far(hand: Hand, box0: Box, to_first_t: np.ndarray) -> bool:
+    """True when the hand (frame t) is clear of a frame-0 box."""
+    hb = _map_box(to_first_t, hand.box(0.0))
+    return hb[2] < box0[0] or hb[0] > box0[2] or hb[3] < box0[1] or hb[1] > box0[3]
+
+
+def _hand_mask_small(hands: Sequence[Hand], full: tuple[int, int],
+                     small: tuple[int, int]) -> np.ndarray:
+    m = np.zeros(full, bool)
+    for h in hands:
+        m |= h.mask(full)
+    m |= forearm_mask(hands, full, 1.2)
+    return cv2.resize(m.astype(np.uint8), (small[1], small[0]),
+                      interpolation=cv2.INTER_NEAREST).astype(bool)
+
+
+def _carry_state(a: np.ndarray, b: np.ndarray, ha: Hand, hb: Hand, cam: np.ndarray,
+                 scale: float, diag: float, cfg: PhysicalConfig
+                 ) -> tuple[str, float | None, Box | None]:
+    """Between working frames ``a`` and ``b``, for the hand ``ha`` -> ``hb``: ``still`` (no
+    share) or carry / free, the share of the ring around the hand that moved with it, and
+    the full-resolution box (frame b) of the co-moving pixels joined to the hand."""
+    sh, sw = a.shape
+    pa = ha.landmarks[:, :2] * scale
+    pb = hb.landmarks[:, :2] * scale
+    v_hand = (pb - _apply(cam, pa)).mean(axis=0)  # the hand's own motion, camera taken off
+    speed = float(np.linalg.norm(v_hand))
+    if speed < cfg.min_hand_speed * diag * scale:
+        return STILL, None, None
+    flow = cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 3, 9, 3, 5, 1.1, 0)
+    ys, xs = np.mgrid[0:sh, 0:sw].astype(np.float32)
+    cam_flow = np.stack([cam[0, 0] * xs + cam[0, 1] * ys + cam[0, 2] - xs,
+                         cam[1, 0] * xs + cam[1, 1] * ys + cam[1, 2] - ys], axis=2)
+    own = flow - cam_flow
+    full = (round(sh / scale), round(sw / scale))
+    hand_a = _hand_mask_small([ha], full, (sh, sw))
+    hbox = np.array(ha.box(0.0)) * scale
+    r = max(2, round(cfg.ring * float(np.hypot(hbox[2] - hbox[0], hbox[3] - hbox[1]))))
+    # the pixels next to the hand take its motion from the flow's smoothing window: skipped
+    near = cv2.dilate(hand_a.astype(np.uint8), np.ones((2 * cfg.flow_margin + 1,) * 2,
+                                                       np.uint8)).astype(bool)
+    # a pixel the hand moves over has no true match in frame b: the flow drags it along with
+    # the hand, onto the hand. Pixels whose flow ends on the hand in frame b are skipped
+    near_b = cv2.dilate(_hand_mask_small([hb], full, (sh, sw)).astype(np.uint8),
+                        np.ones((2 * cfg.flow_margin + 1,) * 2, np.uint8)).astype(bool)
+    tx = np.clip(np.round(xs + flow[..., 0]), 0, sw - 1).astype(int)
+    ty = np.clip(np.round(ys + flow[..., 1]), 0, sh - 1).astype(int)
+    ring = cv2.dilate(hand_a.astype(np.uint8), cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))).astype(bool) & ~near & ~near_b[ty, tx]
+    # a held object is at the fingers and palm, not behind the wrist (the forearm, a sleeve)
+    wrist, base = pa[0], pa[9]
+    ahead = (xs - wrist[0]) * (base[0] - wrist[0]) + (ys - wrist[1]) * (base[1] - wrist[1])
+    ring &= ahead >= 0
+    if ring.sum() < 4:
+        return FREE, 0.0, None
+    err = np.linalg.norm(own - v_hand[None, None, :], axis=2)
+    co = ring & (err < cfg.co_move_tolerance * speed)
+    share = float(co.sum() / ring.sum())
+    if share < cfg.min_carry_share:
+        return FREE, share, None
+    # the co-moving pixels joined to the hand: the largest component touching it
+    touch = cv2.dilate(near.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    n, lbl = cv2.connectedComponents(co.astype(np.uint8), connectivity=8)
+    best, best_n = 0, 0
+    for k in range(1, n):
+        comp = lbl == k
+        if (comp & touch).any() and comp.sum() > best_n:
+            best, best_n = k, int(comp.sum())
+    if best == 0:
+        return FREE, share, None
+    yy, xx = np.nonzero(lbl == best)
+    dx, dy = float(v_hand[0]), float(v_hand[1])  # moved with the hand into frame b
+    box = ((xx.min() + dx) / scale, (yy.min() + dy) / scale, (xx.max() + 1 + dx) / scale,
+           (yy.max() + 1 + dy) / scale)
+    return CARRY, share, box
+
+
+def _placeable(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]], k: int,
+               end: Box, facts: InteractionFacts, cfg: PhysicalConfig) -> None:
+    """The region the object came to rest on or in, on frame ``k`` (``end``: the object's box
+    there): the object proposal overlapping the grown end box most, other than the object
+    itself; the surface under the object when nothing stands out there."""
+    frame = frames[k]
+    h, w = frame.shape[:2]
+    last = k
+    proposer = ObjectProposer(ObjectnessConfig(max_objects=10))
+    proposer.fit_background(frames)
+    not_obj = np.zeros((h, w), bool)
+    for hd in hands[last]:
+        not_obj |= hd.mask((h, w))
+    ex, ey = (end[2] - end[0]), (end[3] - end[1])
+    grown = (end[0] - ex, end[1] - 0.5 * ey, end[2] + ex, end[3] + 1.5 * ey)
+    best, best_score = None, 0.0
+    end_area = max(1.0, ex * ey)
+    for box, _score, _mask in proposer.propose(frame, not_obj):
+        area = (box[2] - box[0]) * (box[3] - box[1])
+        inter = _inter(box, grown)
+        if inter <= 0:
+            continue
+        same = _inter(box, end) / max(1.0, min(area, end_area)) > 0.7 and area < 2.0 * end_area
+        if same:
+            continue
+        s = inter / max(1.0, area) + inter / max(1.0, (grown[2] - grown[0]) * (grown[3] - grown[1]))
+        if s > best_score:
+            best, best_score = box, s
+    if best is None:
+        # nothing stands out there: the surface under the object
+        best = _clip((end[0] - ex, end[1] + 0.5 * ey, end[2] + ex, end[3] + ey), w, h)
+        if best is None:
+            return
+    facts.placeable_frame, facts.placeable_box = last, tuple(float(v) for v in best)
+    c = _centre(end)
+    inside = best[0] <= c[0] <= best[2] and best[1] <= c[1] <= best[3]
+    big = (best[2] - best[0]) * (best[3] - best[1]) >= cfg.into_area * end_area
+    facts.relation = "in" if inside and big else "on"
+
+
+def _inter(a: Box, b: Box) -> float:
+    return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+
+
+# --------------------------------------------------------------------------------------------
+# decision
+
+
+def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
+                  ) -> PhysicalDecision:
+    """The robot action class of a clip's facts (the module doc lists the rules)."""
+    cfg = config or PhysicalConfig()
+    if facts.hand_frames < cfg.min_hand_frames:
+        return PhysicalDecision(None, f"a hand in {facts.hand_frames} of {facts.frames} "
+                                      f"frames (fewer than {cfg.min_hand_frames})", facts)
+    if facts.contact_box is None:
+        return PhysicalDecision(None, "a hand, but nothing it reached", facts)
+    if facts.brought and facts.took:
+        return PhysicalDecision(None, "the hand came and went with the object: nothing was "
+                                      "taken or left", facts)
+    if facts.took:
+        return PhysicalDecision("pick", "the hand left with what it reached", facts)
+    if facts.brought:
+        verb = "put_into" if facts.relation == "in" else "put_onto"
+        return PhysicalDecision(verb, f"the hand brought the object and left it "
+                                      f"{facts.relation or 'on'} another region", facts)
+    if facts.changed:
+        return PhysicalDecision("move", "nothing was carried in or out, but the touched place "
+                                        f"changed ({facts.place_change:.0f}): displaced", facts)
+    return PhysicalDecision("reach", "the hand reached the object and left it as it was",
+                            facts)
+
+
+# --------------------------------------------------------------------------------------------
+# the command
+
+
+@dataclass
+class PhysicalCommand:
+    """A clip's command from its physical facts, with the decision and the named crops."""
+
+    command: str
+    score: float
+    reason: str
+    decision: PhysicalDecision
+    names: dict[str, list[tuple[str, float]]]
+    #: the crops that were named, per role (frame position in F~, box)
+    crops: dict[str, tuple[int, Box]]
+    hands: list[list[Hand]]
+
+
+def physical_command(frames: Sequence[np.ndarray], landmarker, namer,
+                     config: PhysicalConfig | None = None, k: int = 3) -> PhysicalCommand:
+    """Stage 1 on recorded footage: hands tracked over F~ (``landmarker.track``), the facts
+    and the action (:func:`analyse_interaction`, :func:`decide_action`), the object named on
+    the crop where it is seen whole and the placeable on the last frame (``namer``:
+    ``candidates(crops, k, roles)``), fused by Eq. (3) over the decided action."""
+    from h2r_pipeline.video_understanding.hoi.detection import crop as cut
+    from h2r_pipeline.video_understanding.language.captioning import CommandResult, fuse_command
+    from h2r_pipeline.video_understanding.objects.object_naming import name_candidates
+
+    cfg = config or PhysicalConfig()
+    hands = landmarker.track(frames)
+    facts = analyse_interaction(frames, hands, cfg)
+    decision = decide_action(facts, cfg)
+    crops: dict[str, tuple[int, Box]] = {}
+    if facts.clear_box is not None:
+        crops["pickable"] = (int(facts.clear_frame), facts.clear_box)
+    if facts.placeable_box is not None:
+        crops["placeable"] = (int(facts.placeable_frame), facts.placeable_box)
+    names: dict[str, list[tuple[str, float]]] = {}
+    if decision.action is not None and crops:
+        roles = list(crops)
+        images = [cut(frames[crops[r][0]], crops[r][1], pad=0.15) for r in roles]
+        for r, c in zip(roles, name_candidates(namer, images, k=k, roles=roles), strict=True):
+            names[r] = [(p, s) for p, s in c if p]
+    if decision.action is None:
+        res = CommandResult.none(decision.reason)
+    else:
+        res = fuse_command(decision.probabilities(1.0), names)
+        if res.command == NONE_COMMAND and decision.action in ("move", "put_into", "put_onto") \
+                and names.get("pickable"):
+            # no phrase for where it went: the object was still taken - say so with the verb
+            # that needs no target
+            res = fuse_command(_one_hot("pick"), names)
+    return PhysicalCommand(res.command, res.score, res.reason or decision.reason, decision,
+                           names, crops, hands)
+
+
+#: the columns of :func:`physical_table`
+PHYSICAL_COLUMNS = ["video_id", "action", "command", "score", "reason", "pickable", "placeable",
+                    "hand_frames", "frames", "facts"]
+
+
+def physical_table(video_ids: Sequence[str], load_clip, landmarker, namer,
+                   config: PhysicalConfig | None = None, log=None) -> pd.DataFrame:
+    """One row per video of a batch of recorded footage: the action decided from its physical
+    facts (``None``: no robot action), the command, why, the named phrases and the facts as
+    JSON. ``load_clip(video_id)`` gives the clip's F~ frames; a clip that cannot be read or
+    analysed gets ``none`` with the error as its reason, and the rest of the batch goes on."""
+    import json
+
+    rows = []
+    for vid in video_ids:
+        try:
+            frames = load_clip(vid)
+            r = physical_command(frames, landmarker, namer, config)
+        except (ValueError, OSError, cv2.error) as e:
+            rows.append({"video_id": vid, "action": None, "command": NONE_COMMAND, "score": 0.0,
+                         "reason": f"physical analysis failed: {e}", "pickable": None,
+                         "placeable": None, "hand_frames": 0, "frames": 0, "facts": "{}"})
+            continue
+        facts = r.decision.facts
+        phrase = {role: (c[0][0] if c else None) for role, c in r.names.items()}
+        rows.append({"video_id": vid, "action": r.decision.action, "command": r.command,
+                     "score": float(r.score), "reason": r.reason,
+                     "pickable": phrase.get("pickable"), "placeable": phrase.get("placeable"),
+                     "hand_frames": facts.hand_frames, "frames": facts.frames,
+                     "facts": json.dumps(facts.to_dict(), default=float)})
+        if log is not None:
+            log(f"{vid}: {r.command} ({r.reason})")
+    return pd.DataFrame(rows, columns=PHYSICAL_COLUMNS)

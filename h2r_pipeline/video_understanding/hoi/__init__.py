@@ -1,0 +1,1 @@
+"""Hands and hand-object interaction detection: the pretrained hand models and the HOI backends (Sec. 3.4.1)."""

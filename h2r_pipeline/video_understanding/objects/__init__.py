@@ -1,0 +1,1 @@
+"""The interacted object: proposals, Object Selection and naming (the IOUM, Sec. 3.4.1)."""

@@ -1,0 +1,219 @@
+"""The physical facts of a clip and the action they give, on small drawn clips: a textured
+table, a textured block and a hand whose 21 landmarks the test knows (MediaPipe does not find
+a drawn hand, so the hands are given as the tracker would give them)."""
+
+import cv2
+import numpy as np
+import pytest
+
+from h2r_pipeline.video_understanding.actions import physical_interaction as pi
+from h2r_pipeline.video_understanding.hoi.hands import Hand, PalmDetection, landmark_region
+
+W, H = 240, 180
+SKIN = (140, 170, 215)
+
+
+def upright_hand(cx: float, tip_y: float, size: float = 44.0) -> Hand:
+    """A hand pointing up: fingertips at ``tip_y``, the wrist ``size`` pixels below."""
+    wrist = np.array([cx, tip_y + size])
+    pts = [wrist]
+    # thumb: out to the left
+    for k in range(1, 5):
+        pts.append(wrist + np.array([-0.12 * size * k, -0.15 * size * k]))
+    for dx in (-0.18, -0.06, 0.06, 0.18):  # index, middle, ring, pinky
+        for k in range(4):
+            pts.append(np.array([cx + dx * size, tip_y + size * (0.55 - 0.55 * k / 3)]))
+    lm = np.concatenate([np.array(pts), np.zeros((21, 1))], axis=1)
+    palm = PalmDetection(np.array([cx - 10, tip_y + 20, cx + 10, tip_y + size]),
+                         np.zeros((7, 2)), 0.9)
+    return Hand(lm, 0.9, 0.9, palm)
+
+
+def textured(shape, base, spread, rng) -> np.ndarray:
+    noise = rng.integers(-spread, spread + 1, size=(shape[0] // 4 + 1, shape[1] // 4 + 1, 1))
+    noise = cv2.resize(noise.astype(np.float32), (shape[1], shape[0]),
+                       interpolation=cv2.INTER_NEAREST)[..., None]
+    return np.clip(np.array(base, np.float32) + noise, 0, 255).astype(np.uint8)
+
+
+def clip(kind: str, seed: int = 0):
+    """(frames, hands): the hand comes up from the bottom edge to a block at (120, 60), stops,
+    and goes back down. ``pick``: the block goes with it; ``reach``: it stays; ``put``: the
+    hand brings the block and leaves it on a tray; ``none``: no hand at all."""
+    rng = np.random.default_rng(seed)
+    table = textured((H, W), (150, 150, 150), 25, rng)
+    block = textured((22, 22), (40, 60, 200), 60, rng)
+    frames, hands = [], []
+    path = ([None] * 3 + [170 - 14 * k for k in range(7)] + [72] * 4
+            + [72 + 14 * k for k in range(1, 8)] + [None] * 3)
+    for t, tip in enumerate(path):
+        img = table.copy()
+        if kind == "put":
+            cv2.rectangle(img, (92, 36), (150, 92), (60, 170, 60), -1)
+        if kind == "none":
+            tip = None
+        # where the block is: on the table, or at the fingertips while carried
+        at_rest = (120, 60)
+        carried = tip is not None and ((kind == "pick" and t >= 14) or (kind == "put" and t < 10))
+        gone = (kind == "pick" and t >= 14 and tip is None) or (kind == "put" and t < 3)
+        if kind == "pick" and t > 20:
+            gone = True
+        if not gone:
+            cx, cy = (120, tip - 12) if carried else at_rest
+            y0, x0 = int(cy - 11), int(cx - 11)
+            if 0 <= y0 and y0 + 22 <= H:
+                img[y0:y0 + 22, x0:x0 + 22] = block
+        found = []
+        if tip is not None:
+            hand = upright_hand(120, tip)
+            mask = hand.mask((H, W), thickness=0.3)
+            img[mask] = SKIN
+            wrist = hand.landmarks[0, :2].astype(int)
+            cv2.rectangle(img, (int(wrist[0]) - 9, int(wrist[1])), (int(wrist[0]) + 9, H - 1),
+                          SKIN, -1)
+            found = [hand]
+        frames.append(img)
+        hands.append(found)
+    return frames, hands
+
+
+def test_no_hand_gives_none():
+    frames, hands = clip("none")
+    d = pi.decide_action(pi.analyse_interaction(frames, hands))
+    assert d.action is None and "a hand in 0 of" in d.reason
+    assert not d.probabilities().any()
+
+
+def test_a_block_taken_away_is_a_pick():
+    frames, hands = clip("pick")
+    facts = pi.analyse_interaction(frames, hands)
+    assert facts.took and not facts.brought, facts.to_dict()
+    assert pi.decide_action(facts).action == "pick"
+    # the block is named from where it stood before the hand came
+    x1, y1, x2, y2 = facts.clear_box
+    assert x1 <= 120 <= x2 and y1 <= 60 <= y2
+    assert facts.clear_frame < facts.contact_frame
+
+
+def test_a_block_touched_and_left_is_a_reach():
+    frames, hands = clip("reach")
+    facts = pi.analyse_interaction(frames, hands)
+    assert not facts.took and not facts.brought and not facts.changed, facts.to_dict()
+    assert pi.decide_action(facts).action == "reach"
+
+
+def test_a_block_brought_and_left_on_a_tray_is_a_put():
+    frames, hands = clip("put")
+    facts = pi.analyse_interaction(frames, hands)
+    assert facts.brought and not facts.took, facts.to_dict()
+    d = pi.decide_action(facts)
+    assert d.action in ("put_onto", "put_into")
+    # the placeable is (mostly) the tray the block was left on
+    x1, y1, x2, y2 = facts.placeable_box
+    inter = max(0, min(x2, 151) - max(x1, 92)) * max(0, min(y2, 93) - max(y1, 36))
+    assert inter >= 0.5 * (x2 - x1) * (y2 - y1), facts.placeable_box
+    p = d.probabilities(0.9)
+    assert p.sum() == pytest.approx(1.0) and p.max() == pytest.approx(0.9)
+
+
+def test_camera_motion_recovers_a_shift():
+    rng = np.random.default_rng(1)
+    img = cv2.cvtColor(textured((120, 160), (120, 120, 120), 60, rng), cv2.COLOR_BGR2GRAY)
+    img = cv2.GaussianBlur(img, (3, 3), 0)
+    shifted = cv2.warpAffine(img, np.array([[1.0, 0, 3.0], [0, 1.0, -2.0]]), (160, 120),
+                             borderMode=cv2.BORDER_REFLECT)
+    m = pi.camera_motion(img, shifted)
+    np.testing.assert_allclose(m[:, 2], [3.0, -2.0], atol=0.5)
+    np.testing.assert_allclose(m[:, :2], np.eye(2), atol=0.05)
+
+
+def test_landmark_region_is_upright_and_covers_the_hand():
+    hand = upright_hand(100, 50)
+    centre, side, angle = landmark_region(hand)
+    assert abs(angle) < 0.2
+    xy = hand.landmarks[:, :2]
+    assert np.all(np.abs(xy - centre) <= side / 2 + 1)
+    # turned a quarter: the region turns with it
+    turned = Hand(np.column_stack([100 + (xy[:, 1] - 94), 94 - (xy[:, 0] - 100),
+                                   np.zeros(21)]), 0.9, 0.9, hand.palm)
+    _, side2, angle2 = landmark_region(turned)
+    assert abs(abs(angle2) - np.pi / 2) < 0.2 and side2 == pytest.approx(side, rel=0.05)
+
+
+def test_physical_command_names_the_object_with_the_decided_verb():
+    frames, hands = clip("pick")
+
+    class Tracker:
+        def track(self, fr):
+            assert len(fr) == len(frames)
+            return hands
+
+    class Namer:
+        def candidates(self, crops, k=3, roles=None):
+            return [[("blue block", 0.8)] if r == "pickable" else [("grey table", 0.5)]
+                    for r in roles]
+
+    r = pi.physical_command(frames, Tracker(), Namer())
+    assert r.command == "pick blue block up"
+    assert r.decision.action == "pick" and "pickable" in r.crops
+
+
+def test_a_hand_in_one_frame_is_taken_for_a_false_detection():
+    frames, hands = clip("reach")
+    seen = [i for i, h in enumerate(hands) if h]
+    lone = [h if i == seen[5] else [] for i, h in enumerate(hands)]
+    d = pi.decide_action(pi.analyse_interaction(frames, lone))
+    assert d.action is None and "a hand in 1 of" in d.reason
+
+
+class _Tracker:
+    def __init__(self, hands):
+        self.hands = hands
+
+    def track(self, frames):
+        return self.hands
+
+
+class _Namer:
+    def candidates(self, crops, k=3, roles=None):
+        return [[("blue block", 0.8)] if r == "pickable" else [("green tray", 0.6)]
+                for r in roles]
+
+
+def test_physical_table_keeps_the_batch_when_one_clip_fails():
+    import json
+
+    frames, hands = clip("put")
+
+    def load(vid):
+        if vid == "broken":
+            raise ValueError("broken.mp4: no frames could be decoded")
+        return frames
+
+    df = pi.physical_table(["a", "broken"], load, _Tracker(hands), _Namer())
+    assert list(df.columns) == pi.PHYSICAL_COLUMNS
+    a, broken = df.iloc[0], df.iloc[1]
+    assert a["command"] in ("put blue block onto green tray", "put blue block into green tray")
+    assert a["pickable"] == "blue block" and a["placeable"] == "green tray"
+    assert json.loads(a["facts"])["brought"] is True
+    assert broken["command"] == "none" and "broken.mp4" in broken["reason"]
+
+
+def test_command_table_takes_recorded_videos_from_the_physical_table():
+    import pandas as pd
+
+    from h2r_pipeline.video_understanding.language.algorithm1 import command_table
+    from h2r_pipeline.vocabulary import ACTION_NAMES
+
+    frames, hands = clip("pick")
+    phys = pi.physical_table(["rec"], lambda v: frames, _Tracker(hands), _Namer())
+    labels = pd.DataFrame([{"video_id": v, "action": "pretend_pick",
+                            **{f"p_{a}": float(a == "pretend_pick") for a in ACTION_NAMES}}
+                           for v in ("rec", "tsm")])
+    names = pd.DataFrame([{"video_id": "tsm", "role": "pickable", "phrase": "red ball",
+                           "candidates": '[["red ball", 0.9]]'}])
+    dets = pd.DataFrame([{"video_id": v, "kind": "hand"} for v in ("rec", "tsm")])
+    out = command_table(["rec", "tsm"], labels, names, dets, phys).set_index("video_id")
+    assert out.loc["rec", "command"] == "pick blue block up"
+    assert out.loc["rec", "action"] == "pick"
+    assert out.loc["tsm", "command"] == "pretend to pick red ball up"
