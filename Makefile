@@ -53,9 +53,15 @@ sysdeps:
 	    || echo "warning: could not install$$pkgs; tests that need them will be skipped"; \
 	fi
 
-## test: set up and run the whole suite
+## test: set up and run the whole suite: test files spread over TEST_WORKERS processes (one
+## file stays in one process, so its module fixtures are built once), then the tests marked
+## `serial` (a Ray head, which loses its dashboard when another heavy file runs beside it) alone
+TEST_WORKERS ?= 2
 test: $(TEST_STAMP) sysdeps $(DAGSTER_HOME)/dagster.yaml
-	$(BIN)/python -m pytest -q h2r_pipeline_tests
+	@rc=0; \
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not serial" h2r_pipeline_tests || rc=$$?; \
+	$(BIN)/python -m pytest -q -p no:xdist -m serial h2r_pipeline_tests || rc=$$((rc ? rc : $$?)); \
+	exit $$rc
 
 ## ui: the Dagster web UI on http://127.0.0.1:$(PORT) (`make ui PORT=3130`); stop it with Ctrl-C,
 ## or with `kill -TERM -- -<pgid>` (its process group) when it runs in the background

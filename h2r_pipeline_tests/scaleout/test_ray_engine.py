@@ -10,7 +10,7 @@ from h2r_pipeline.scaleout import launch
 from h2r_pipeline.scaleout.engines import data_root_run_config, merge_run_config
 from h2r_pipeline.splits import RL_SEED_SELECTION
 
-pytestmark = [pytest.mark.scaleout, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.scaleout, pytest.mark.serial, pytest.mark.timeout(240)]
 
 JOB = "video_prep_job"
 

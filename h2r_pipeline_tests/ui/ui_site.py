@@ -60,7 +60,7 @@ class Site:
         body = json.dumps({"query": query, "variables": variables or {}}).encode()
         req = urllib.request.Request(f"{self.url}/graphql", data=body,
                                      headers={"Content-Type": "application/json"})
-        out = json.loads(urllib.request.urlopen(req, timeout=20).read())
+        out = json.loads(urllib.request.urlopen(req, timeout=180).read())
         if out.get("errors"):
             raise AssertionError(f"GraphQL errors: {out['errors']}")
         return out["data"]
