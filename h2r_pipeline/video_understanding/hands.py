@@ -235,28 +235,41 @@ class HandLandmarker:
         # outputs by name order: landmarks (63), presence (1), handedness (1), world landmarks
         lm_outs = sorted(self._landmark.get_output_details(), key=lambda d: d["name"])
         self._lm_points, self._lm_presence, self._lm_handed = (d["index"] for d in lm_outs[:3])
+        #: model runs of the last :meth:`track_scheduled` call (for speed reports)
+        self.model_runs = {"palm": 0, "landmark": 0}
 
     # ----------------------------------------------------------------------------------------
     def palms(self, frame_bgr: np.ndarray) -> list[PalmDetection]:
         """Palm detections of one frame (and of its square tiles), best first, after weighted
         NMS."""
+        return self._palms_of_views(self._views(frame_bgr, whole=True, tiles=self.config.tiles))
+
+    def _views(self, frame_bgr: np.ndarray, whole: bool, tiles: bool
+               ) -> list[tuple[np.ndarray, int, int]]:
+        """(RGB image, x offset, y offset) of the whole frame and/or its square tiles (a wide
+        or tall frame: overlapping squares of the short side)."""
         _check_frame(frame_bgr)
-        cfg = self.config
         rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
-        views = [(rgb, 0, 0)]
+        views = [(rgb, 0, 0)] if whole else []
         h, w = rgb.shape[:2]
-        if cfg.tiles and max(h, w) > 1.2 * min(h, w):
+        if tiles and max(h, w) > 1.2 * min(h, w):
             side = min(h, w)
             n = int(np.ceil(max(h, w) / side))
             for start in np.linspace(0, max(h, w) - side, n + 1).round().astype(int):
                 views.append((rgb[:, start:start + side], int(start), 0) if w > h
                              else (rgb[start:start + side], 0, int(start)))
+        return views
+
+    def _palms_of_views(self, views: list[tuple[np.ndarray, int, int]]) -> list[PalmDetection]:
+        cfg = self.config
         boxes, kps, scores = [], [], []
         for view, x0, y0 in views:
             b, k, sc = self._raw_palms(view)
             boxes.append(b + (x0, y0, x0, y0))
             kps.append(k + (x0, y0))
             scores.append(sc)
+        if not views:
+            return []
         scores = np.concatenate(scores)
         if not len(scores):
             return []
@@ -333,13 +346,20 @@ class HandLandmarker:
         hands = [self.landmarks(frame_bgr, p) for p in self.palms(frame_bgr)]
         return [h for h in hands if h is not None]
 
-    def track(self, frames: Sequence[np.ndarray]) -> list[list[Hand]]:
-        """The hands of consecutive frames of one clip, tracked as MediaPipe's hand-tracking
-        graph does: palms are detected in every frame, and a hand of the previous frame that
-        no palm of this frame found is looked for again in the region its landmarks give
-        (:func:`landmark_region`). The palm detector misses hands that hold something, are
-        side-on or motion-blurred far more often than the landmark model loses a hand it
-        was shown where to look."""
+    def track(self, frames: Sequence[np.ndarray],
+              schedule: TrackingSchedule | None = None) -> list[list[Hand]]:
+        """The hands of consecutive frames of one clip.
+
+        Without ``schedule`` (the exhaustive way): palms are detected in every frame (and its
+        tiles), and a hand of the previous frame that no palm found is looked for again in the
+        region its landmarks give (:func:`landmark_region`), as MediaPipe's hand-tracking graph
+        does. The palm detector misses hands that hold something, are side-on or motion-blurred
+        far more often than the landmark model loses a hand it was shown where to look.
+
+        With a :class:`TrackingSchedule` (the fast way, the physical path's default): see
+        :meth:`track_scheduled`."""
+        if schedule is not None:
+            return self.track_scheduled(frames, schedule)
         out: list[list[Hand]] = []
         previous: list[Hand] = []
         for frame in frames:
@@ -357,6 +377,182 @@ class HandLandmarker:
             out.append(hands)
             previous = hands
         return out
+
+    def track_scheduled(self, frames: Sequence[np.ndarray],
+                        schedule: TrackingSchedule) -> list[list[Hand]]:
+        """The hands of a clip with far fewer model runs than :meth:`track`.
+
+        The models run on every ``stride``-th frame while the hands hold, on the very next
+        frame after a hand was lost or found anew, and on the last frame. There, each hand of the
+        last model frame is followed by the landmark model alone, in its landmark region moved
+        on by the hand's last step (one landmark run a hand, no palm detection). Palms are
+        looked for when a followed hand is lost, when no hand is followed, and every
+        ``redetect`` model frames while fewer than ``max_hands`` are followed (a hand that
+        comes in). A lost hand is first looked for in a square around where it was (one palm
+        run). Otherwise the whole frame is searched first; its square tiles (where small hands
+        are larger after the resize) when the whole frame gave nothing and no hand is
+        followed, at most every ``tile_every`` model frames. A hand found anew is followed
+        backwards (landmark model only) over the frames before it that have no hand, up to
+        ``backfill`` frames, so its approach is not lost to the stride. Between two model
+        frames a hand followed from one to the other is interpolated landmark by landmark."""
+        cfg = self.config
+        n = len(frames)
+        if n == 0:
+            return []
+        stride = max(1, int(schedule.stride))
+        self.model_runs = {"palm": 0, "landmark": 0}
+        out: list[list[Hand]] = [[] for _ in range(n)]
+        # followed hands: (hand, its step in landmark-region centres since the last model frame)
+        followed: list[tuple[Hand, np.ndarray]] = []
+        since_detect = schedule.redetect  # detect on the first model frame
+        since_tiles = schedule.tile_every
+        prev_step = None
+        links: list[tuple[int, Hand]] = []  # (index in the previous model frame's hands, hand)
+        t = 0
+        while t < n:
+            frame = frames[t]
+            hands: list[Hand] = []
+            links = []
+            lost = False
+            for k, (old, step) in enumerate(followed):
+                centre, side, angle = landmark_region(old)
+                found = self._landmarks_counted(frame, centre + step, side, angle, old.palm)
+                if found is None and np.any(step):
+                    found = self._landmarks_counted(frame, centre, side, angle, old.palm)
+                if found is None or any(_box_iou(found.box(0.0), h.box(0.0)) > 0.2
+                                        for h in hands):
+                    lost = lost or found is None
+                    continue
+                hands.append(found)
+                links.append((k, found))
+            since_detect += 1
+            since_tiles += 1
+            if lost and len(hands) < cfg.max_hands:
+                # a followed hand was lost: look for palms in a square around where it was
+                # (one palm run; a small hand is larger there than in the whole frame)
+                for old, step in followed:
+                    if len(hands) >= cfg.max_hands:
+                        break
+                    centre, side, _ = landmark_region(old)
+                    for palm in self._palms_near(frame, centre + step, side, schedule):
+                        if any(_box_iou(palm.box, h.box(0.0)) > 0.1 for h in hands):
+                            continue
+                        found = self._landmark_of_palm(frame, palm)
+                        if found is not None and not any(
+                                _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+                            hands.append(found)
+                            break
+            if len(hands) < cfg.max_hands and (not hands or since_detect >= schedule.redetect):
+                since_detect = 0
+                use_tiles = not hands and since_tiles >= schedule.tile_every
+                for palm in self._palms_counted(frame, tiles=False):
+                    if len(hands) >= cfg.max_hands:
+                        break
+                    if any(_box_iou(palm.box, h.box(0.0)) > 0.1 for h in hands):
+                        continue
+                    found = self._landmark_of_palm(frame, palm)
+                    if found is not None and not any(_box_iou(found.box(0.0), h.box(0.0)) > 0.2
+                                                     for h in hands):
+                        hands.append(found)
+                if not hands and use_tiles and cfg.tiles:
+                    since_tiles = 0
+                    for palm in self._palms_counted(frame, tiles=True, whole=False):
+                        if len(hands) >= cfg.max_hands:
+                            break
+                        found = self._landmark_of_palm(frame, palm)
+                        if found is not None and not any(
+                                _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+                            hands.append(found)
+            out[t] = hands
+            # a hand found anew: followed backwards over the frames before it where no hand
+            # was known (its approach), one landmark run a frame, until it is lost
+            linked = {id(f) for _, f in links}
+            for h in hands:
+                if id(h) in linked:
+                    continue
+                cur = h
+                for u in range(t - 1, max(-1, t - 1 - schedule.backfill), -1):
+                    if out[u]:
+                        break
+                    centre, side, angle = landmark_region(cur)
+                    back = self._landmarks_counted(frames[u], centre, side, angle, cur.palm)
+                    if back is None:
+                        break
+                    out[u] = [back]
+                    cur = back
+            # interpolate the followed hands over the frames between the two model frames
+            if prev_step is not None and t - prev_step > 1:
+                for k, new in links:
+                    old = followed[k][0]
+                    for u in range(prev_step + 1, t):
+                        a = (u - prev_step) / (t - prev_step)
+                        lm = (1 - a) * old.landmarks + a * new.landmarks
+                        out[u].append(Hand(lm, min(old.score, new.score), new.handedness,
+                                           new.palm))
+            # each hand's next step: how far its region moved since the last model frame
+            nxt = []
+            for h in hands:
+                link = next((k for k, f in links if f is h), None)
+                if link is None:
+                    nxt.append((h, np.zeros(2)))
+                else:
+                    c_old = landmark_region(followed[link][0])[0]
+                    c_new = landmark_region(h)[0]
+                    nxt.append((h, c_new - c_old))
+            followed = nxt
+            prev_step = t
+            # the next model frame: ``stride`` on while every hand held (or none is seen),
+            # the very next frame after a hand was lost or found anew (it moves fast, or the
+            # detector just caught it); always the last frame
+            steady = not lost and len(links) == len(hands)
+            t = n - 1 if t < n - 1 and t + (stride if steady else 1) >= n else \
+                t + (stride if steady else 1)
+        return out
+
+    def _landmarks_counted(self, frame, centre, side, angle, palm) -> Hand | None:
+        self.model_runs["landmark"] += 1
+        return self.landmarks_in_region(frame, centre, side, angle, palm)
+
+    def _landmark_of_palm(self, frame, palm: PalmDetection) -> Hand | None:
+        centre, side, angle = self.hand_region(palm)
+        return self._landmarks_counted(frame, centre, side, angle, palm)
+
+    def _palms_near(self, frame_bgr: np.ndarray, centre: np.ndarray, side: float,
+                    schedule: TrackingSchedule) -> list[PalmDetection]:
+        """Palms in a square of ``schedule.near`` x ``side`` (at least the palm model's input
+        size, at most the frame's short side) around ``centre``, in frame pixels."""
+        h, w = frame_bgr.shape[:2]
+        sq = int(min(min(h, w), max(PALM_INPUT, schedule.near * side)))
+        x0 = int(np.clip(round(centre[0] - sq / 2), 0, w - sq))
+        y0 = int(np.clip(round(centre[1] - sq / 2), 0, h - sq))
+        rgb = cv2.cvtColor(frame_bgr[y0:y0 + sq, x0:x0 + sq], cv2.COLOR_BGR2RGB)
+        self.model_runs["palm"] += 1
+        return self._palms_of_views([(rgb, x0, y0)])
+
+    def _palms_counted(self, frame_bgr: np.ndarray, tiles: bool,
+                       whole: bool = True) -> list[PalmDetection]:
+        """Palms of the whole frame (``whole``) and/or of its square tiles (``tiles``)."""
+        views = self._views(frame_bgr, whole=whole, tiles=tiles)
+        self.model_runs["palm"] += len(views)
+        return self._palms_of_views(views)
+
+
+@dataclass(frozen=True)
+class TrackingSchedule:
+    """How often :meth:`HandLandmarker.track_scheduled` runs the hand models (see there)."""
+
+    #: the models run on every ``stride``-th frame of the clip (and on its last)
+    stride: int = 2
+    #: palms are looked for every ``redetect`` model frames while fewer than ``max_hands``
+    #: hands are followed (and at once when a followed hand is lost or none is followed)
+    redetect: int = 4
+    #: with no hand followed and none in the whole frame, the tiles are searched at most
+    #: every ``tile_every`` model frames
+    tile_every: int = 1
+    #: a lost hand is looked for in a square this many times its landmark region's side
+    near: float = 3.0
+    #: a hand found anew is followed back over at most this many frames without a hand
+    backfill: int = 4
 
 
 #: MediaPipe's landmarks -> next-frame region: the landmarks used for the box, its scale and

@@ -236,3 +236,99 @@ def test_tracking_follows_the_hand_between_detections(rendered, landmarker):
             cx, cy = hands[0].landmarks[:, :2].mean(axis=0)
             pad = 0.5 * max(t["x2"] - t["x1"], t["y2"] - t["y1"])
             assert t["x1"] - pad <= cx <= t["x2"] + pad and t["y1"] - pad <= cy <= t["y2"] + pad
+
+
+class _ScriptedModels(hands_mod.HandLandmarker):
+    """The tracking schedule over scripted models: one hand whose centre moves along a known
+    straight line; the landmark model finds it in any region that holds its centre, the palm
+    detector only from frame ``palm_from`` on (before, it is blurred, say). Each frame's
+    pixels hold its index."""
+
+    def __init__(self, path, palm_from: int) -> None:  # no model files needed
+        self.config = hands_mod.HandLandmarkerConfig(tiles=True)
+        self.model_runs = {"palm": 0, "landmark": 0}
+        self.path, self.palm_from = path, palm_from
+
+    def _hand_at(self, t: int) -> Hand:
+        cx, cy = self.path[t]
+        lm = np.zeros((21, 3))
+        lm[:, 0] = cx + np.linspace(-20, 20, 21)
+        lm[:, 1] = cy + np.linspace(25, -25, 21)  # wrist (0) below, fingertips above
+        palm = PalmDetection(np.array([cx - 15, cy - 15, cx + 15, cy + 15]),
+                             np.array([[cx, cy + 20], [cx, cy], [cx, cy - 20]] + [[cx, cy]] * 4,
+                                      float), 0.9)
+        return Hand(lm, 0.9, 0.9, palm)
+
+    def landmarks_in_region(self, frame_bgr, centre, side, angle, palm):
+        t = int(frame_bgr[0, 0, 0])
+        c = np.array(self.path[t])
+        return self._hand_at(t) if np.all(np.abs(c - centre) <= side / 2) else None
+
+    def _palms_of_views(self, views):
+        t = int(views[0][0][0, 0, 0])
+        cx, cy = self.path[t]
+        seen = any(x0 <= cx < x0 + v.shape[1] and y0 <= cy < y0 + v.shape[0]
+                   for v, x0, y0 in views)
+        return [self._hand_at(t).palm] if t >= self.palm_from and seen else []
+
+
+def test_scheduled_tracking_follows_backfills_and_interpolates():
+    n = 21
+    path = [(100.0 + 12 * t, 300.0 - 6 * t) for t in range(n)]
+    frames = [np.full((480, 640, 3), t, np.uint8) for t in range(n)]
+    models = _ScriptedModels(path, palm_from=6)
+    out = models.track(frames, hands_mod.TrackingSchedule(stride=2, redetect=4, backfill=4))
+    found = [bool(h) for h in out]
+    # found by a palm at frame 6 (a model frame), followed back over the 4 frames before it
+    assert found == [False, False] + [True] * (n - 2)
+    for t in range(2, n):  # every hand where it truly is, model frames and in-between alike
+        np.testing.assert_allclose(out[t][0].landmarks[:, :2].mean(axis=0), path[t], atol=1e-6)
+    # far fewer runs than palms (and tiles) on every frame: the palm detector runs on the
+    # model frames before the hand is found and now and then for a second hand
+    assert models.model_runs["palm"] <= 4 * 4 + 4
+    assert models.model_runs["landmark"] <= n
+
+
+def test_scheduled_tracking_looks_near_a_lost_hand():
+    """A hand the landmark model loses (it jumps) is found again by a palm search in a square
+    around where it was, not only by the whole frame or the tiles."""
+    n = 9
+    path = [(300.0, 240.0)] * 4 + [(340.0, 240.0)] * 5
+    frames = [np.full((480, 640, 3), t, np.uint8) for t in range(n)]
+    models = _ScriptedModels(path, palm_from=0)
+    near = []
+    orig = models._palms_of_views
+
+    def spy(views):
+        near.append(len(views) == 1 and views[0][0].shape[:2] != (480, 640))
+        return orig(views)
+
+    models._palms_of_views = spy
+    lost = models.landmarks_in_region
+
+    def jumpy(frame_bgr, centre, side, angle, palm):  # a region follows no jump
+        t = int(frame_bgr[0, 0, 0])
+        return lost(frame_bgr, centre, side, angle, palm) if path[t] == path[max(0, t - 2)] \
+            or abs(centre[0] - path[t][0]) < 5 else None
+
+    models.landmarks_in_region = jumpy
+    out = models.track(frames, hands_mod.TrackingSchedule(stride=2, redetect=100))
+    assert all(out[t] for t in range(0, n, 2))
+    assert any(near), "the lost hand was looked for near where it was"
+
+
+def test_scheduled_tracking_keeps_the_rendered_hand_with_fewer_model_runs(rendered, landmarker):
+    frames, hand = rendered
+    exhaustive = landmarker.track(frames)
+    fast = landmarker.track(frames, hands_mod.TrackingSchedule())
+    n_ex, n_fast = sum(bool(h) for h in exhaustive), sum(bool(h) for h in fast)
+    assert n_fast >= 0.8 * n_ex > 0, (n_fast, n_ex)
+    # the exhaustive way runs the palm detector on every frame
+    assert landmarker.model_runs["palm"] < len(frames), landmarker.model_runs
+    for i, hands in enumerate(fast):
+        if hands and i in hand.index:
+            t = hand.loc[i]
+            t = t.iloc[0] if getattr(t, "ndim", 1) > 1 else t
+            cx, cy = hands[0].landmarks[:, :2].mean(axis=0)
+            pad = 0.5 * max(t["x2"] - t["x1"], t["y2"] - t["y1"])
+            assert t["x1"] - pad <= cx <= t["x2"] + pad and t["y1"] - pad <= cy <= t["y2"] + pad
