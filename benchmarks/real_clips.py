@@ -184,7 +184,7 @@ class CachedTracker:
     def __init__(self, landmarker, folder: Path | None) -> None:
         self.landmarker, self.folder, self.key = landmarker, folder, ""
 
-    def track(self, frames):
+    def track(self, frames, schedule=None):
         import pickle
 
         path = self.folder / f"{self.key}.hands.pkl" if self.folder else None
@@ -192,14 +192,14 @@ class CachedTracker:
             hands = pickle.loads(path.read_bytes())
             if len(hands) == len(frames):
                 return hands
-        hands = self.landmarker.track(frames)
+        hands = self.landmarker.track(frames, schedule)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(pickle.dumps(hands))
         return hands
 
 
-def run_clip_physical(path: Path, landmarker, namer) -> dict:
+def run_clip_physical(path: Path, landmarker, namer, config=None) -> dict:
     """The recorded-footage path: hands tracked over F~, what moved with them, the action
     from those facts, names from the open vocabulary on the unoccluded crops."""
     from h2r_pipeline.video_understanding.physical_interaction import physical_command
@@ -207,7 +207,7 @@ def run_clip_physical(path: Path, landmarker, namer) -> dict:
     frames, _indices, _positions = clip_with_keyframes(path)
     if isinstance(landmarker, CachedTracker):
         landmarker.key = path.stem
-    r = physical_command(frames, landmarker, namer)
+    r = physical_command(frames, landmarker, namer, config)
     facts = r.decision.facts
     return {"command": r.command, "decision": r.decision, "hands": r.hands, "frames": frames,
             "crops": r.crops, "names": r.names, "hand_frames": facts.hand_frames,
@@ -311,6 +311,12 @@ def main(argv: list[str] | None = None) -> int:
                          "per clip (kept outside the repository) for the 'object right' stage")
     ap.add_argument("--hands-cache", type=Path, default=None,
                     help="keep each clip's tracked hands here and reuse them on reruns")
+    ap.add_argument("--tracking", default="scheduled", choices=("scheduled", "exhaustive"),
+                    help="hand tracking of the physical path: scheduled (default: "
+                         "TrackingSchedule, far fewer model runs) or exhaustive (palms and "
+                         "tiles in every frame)")
+    ap.add_argument("--physical-config", nargs="*", default=[], metavar="FIELD=VALUE",
+                    help="PhysicalConfig fields to override (e.g. body_control=False)")
     args = ap.parse_args(argv)
     if args.action == "physical":
         return main_physical(args)
@@ -387,14 +393,29 @@ def main_physical(args) -> int:
         raise SystemExit(f"{args.folder}: no videos")
     args.out.mkdir(parents=True, exist_ok=True)
     boxes = load_boxes(args.boxes)
+    from h2r_pipeline.video_understanding.physical_interaction import PhysicalConfig
+
     landmarker = CachedTracker(HandLandmarker(HandLandmarkerConfig(tiles=True)),
                                args.hands_cache)
+    overrides = {}
+    for item in args.physical_config:
+        key, _, value = item.partition("=")
+        if key not in PhysicalConfig.__dataclass_fields__ or not value:
+            raise SystemExit(f"--physical-config {item!r}: expected FIELD=VALUE with a "
+                             f"PhysicalConfig field")
+        kind = type(getattr(PhysicalConfig(), key))
+        if kind not in (bool, int, float, str):
+            raise SystemExit(f"--physical-config {item!r}: {key} is not a number or a flag")
+        overrides[key] = (value.lower() in ("1", "true", "yes")) if kind is bool else kind(value)
+    if args.tracking == "exhaustive":
+        overrides["tracking"] = None
+    config = PhysicalConfig(**overrides)
     namer = (PretrainedNamer.load(args.head, open_weight=1.0) if args.head
              else PretrainedNamer.load_default(open_weight=1.0))
     rows = []
     t0 = time.perf_counter()
     for c in clips.itertuples():
-        r = run_clip_physical(args.folder / c.file, landmarker, namer)
+        r = run_clip_physical(args.folder / c.file, landmarker, namer, config)
         pred = command_action(r["command"])
         ref = c.command or NONE_COMMAND
         bleu = sentence_bleu_scores([ref], [r["command"]]) if c.truth else {}
@@ -424,7 +445,8 @@ def main_physical(args) -> int:
     print(df.drop(columns=["reference", "with_hand"]).to_string(index=False,
                                                                  float_format="%.3f"))
     if clips["truth"].all():
-        print(f"\nper stage (action physical, {time.perf_counter() - t0:.0f} s):")
+        print(f"\nper stage (action physical, tracking {args.tracking}, "
+              f"{dict(overrides) or 'default config'}, {time.perf_counter() - t0:.0f} s):")
         print(stage_table(df).to_string(index=False, float_format="%.3f"))
     print(f"contact sheets: {args.out}")
     return 0

@@ -4,7 +4,10 @@ The render-trained action model does not carry over to recorded footage, so on r
 the action is decided from cues that look the same on renders and on real video
 (``DESIGN.md``, "Stage 1 on recorded footage"):
 
-1. Hands in every frame of F~, tracked between detections (``HandLandmarker.track``).
+1. Hands in every frame of F~, tracked between detections (``HandLandmarker.track`` with a
+   ``TrackingSchedule``: the landmark model follows each hand, palms are looked for when a
+   hand is lost or none is followed, the models run on every other frame and the hands are
+   interpolated between).
 2. Camera motion between consecutive frames: a similarity transform fitted (RANSAC) to
    Lucas-Kanade tracks of corners away from the hand, so a hand-held phone's motion is not
    taken for the object's; ``to_first`` maps every frame into the first one's pixels.
@@ -49,7 +52,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from h2r_pipeline.video_understanding.hands import Hand
+from h2r_pipeline.video_understanding.hands import Hand, TrackingSchedule
 from h2r_pipeline.video_understanding.landmark_hoi import forearm_mask
 from h2r_pipeline.video_understanding.objectness import ObjectnessConfig, ObjectProposer
 from h2r_pipeline.vocabulary import ACTION_NAMES, NONE_COMMAND
@@ -86,6 +89,18 @@ class PhysicalConfig:
     #: the way in / out carries something when its mean share exceeds the floor
     #: ``min_carry_share`` and the other way's mean by ``carry_margin``
     carry_margin: float = 0.08
+    #: a way (in or out) with fewer frames where the hand moves than this says nothing about
+    #: what was carried (one or two frames of flow are noise, not a carry)
+    min_way_frames: int = 3
+    #: take the mean share of the region behind the wrist (beside the forearm: the table, or
+    #: the body of a person seen whole) that moves with the hand off each way's mean share:
+    #: what moves with the body as much as with the hand is the body walking, not a held
+    #: object
+    body_control: bool = True
+    #: how often the hand models run (``None``: palms and tiles in every frame, the
+    #: exhaustive way, about 4-8 times the model runs for the same hands on real-dev's
+    #: table-top clips; see ``benchmarks/physical_speed.py``)
+    tracking: TrackingSchedule | None = field(default_factory=TrackingSchedule)
     #: the place changed when the mean Lab distance (lightness counted half) between before
     #: and after exceeds this
     place_change: float = 12.0
@@ -109,6 +124,10 @@ class InteractionFacts:
     share_out: float = 0.0
     moving_in: int = 0
     moving_out: int = 0
+    #: mean share of the region behind the wrist moving with the hand, in and out (the body;
+    #: taken off ``share_in`` / ``share_out`` with ``body_control``)
+    body_in: float = 0.0
+    body_out: float = 0.0
     brought: bool = False
     took: bool = False
     #: the contact place before the hand came and after it left, and how much it changed
@@ -266,6 +285,7 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
     shares: list[float | None] = [None]
     boxes: list[Box | None] = [None]
     masks_small = [_hand_mask_small(hs, (fh, fw), (sh, sw)) for hs in hands]
+    body: list[float | None] = [None] * len(frames)
     for t in range(len(frames) - 1):
         a, b = greys[t], greys[t + 1]
         # the camera's motion from what is away from the hand and anything it holds
@@ -283,7 +303,9 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
         state, share, box = NO_HAND, None, None
         ha, hb = main[t], main[t + 1]
         if ha is not None and hb is not None:
-            state, share, box = _carry_state(a, b, ha, hb, m_small, scale, diag, cfg)
+            got: list[float] = []
+            state, share, box = _carry_state(a, b, ha, hb, m_small, scale, diag, cfg, got)
+            body[t + 1] = got[0] if got else None
         elif hb is not None:
             state = STILL
         states.append(state)
@@ -298,9 +320,19 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
     tc = facts.contact_frame
     s_in = [v for v in shares[:tc + 1] if v is not None]
     s_out = [v for v in shares[tc + 1:] if v is not None]
+    if len(s_in) < cfg.min_way_frames:
+        s_in = []
+    if len(s_out) < cfg.min_way_frames:
+        s_out = []
+    if cfg.body_control:
+        # the share that moved with the hand less the share that moved with the body
+        b_in = [v for v in body[:tc + 1] if v is not None]
+        b_out = [v for v in body[tc + 1:] if v is not None]
+        facts.body_in = float(np.mean(b_in)) if b_in else 0.0
+        facts.body_out = float(np.mean(b_out)) if b_out else 0.0
     facts.moving_in, facts.moving_out = len(s_in), len(s_out)
-    facts.share_in = float(np.mean(s_in)) if s_in else 0.0
-    facts.share_out = float(np.mean(s_out)) if s_out else 0.0
+    facts.share_in = max(0.0, float(np.mean(s_in)) - facts.body_in) if s_in else 0.0
+    facts.share_out = max(0.0, float(np.mean(s_out)) - facts.body_out) if s_out else 0.0
     facts.brought = bool(s_in) and facts.share_in >= cfg.min_carry_share \
         and facts.share_in >= facts.share_out + (cfg.carry_margin if s_out else 0.0)
     facts.took = bool(s_out) and facts.share_out >= cfg.min_carry_share \
@@ -444,11 +476,13 @@ def _hand_mask_small(hands: Sequence[Hand], full: tuple[int, int],
 
 
 def _carry_state(a: np.ndarray, b: np.ndarray, ha: Hand, hb: Hand, cam: np.ndarray,
-                 scale: float, diag: float, cfg: PhysicalConfig
+                 scale: float, diag: float, cfg: PhysicalConfig, bodies: list[float]
                  ) -> tuple[str, float | None, Box | None]:
     """Between working frames ``a`` and ``b``, for the hand ``ha`` -> ``hb``: ``still`` (no
     share) or carry / free, the share of the ring around the hand that moved with it, and
-    the full-resolution box (frame b) of the co-moving pixels joined to the hand."""
+    the full-resolution box (frame b) of the co-moving pixels joined to the hand. The share
+    of the ring behind the wrist that moved with the hand is appended to ``bodies`` (when
+    the hand moved)."""
     sh, sw = a.shape
     pa = ha.landmarks[:, :2] * scale
     pb = hb.landmarks[:, :2] * scale
@@ -479,12 +513,19 @@ def _carry_state(a: np.ndarray, b: np.ndarray, ha: Hand, hb: Hand, cam: np.ndarr
     # a held object is at the fingers and palm, not behind the wrist (the forearm, a sleeve)
     wrist, base = pa[0], pa[9]
     ahead = (xs - wrist[0]) * (base[0] - wrist[0]) + (ys - wrist[1]) * (base[1] - wrist[1])
+    behind = ring & (ahead < 0)
     ring &= ahead >= 0
     if ring.sum() < 4:
+        bodies.append(0.0)
         return FREE, 0.0, None
     err = np.linalg.norm(own - v_hand[None, None, :], axis=2)
-    co = ring & (err < cfg.co_move_tolerance * speed)
+    moving = err < cfg.co_move_tolerance * speed
+    co = ring & moving
     share = float(co.sum() / ring.sum())
+    # what moves with the hand behind the wrist (beside the forearm) moves with the arm and
+    # the body (a person walking), not in the hand
+    body = float((behind & moving).sum() / behind.sum()) if behind.sum() >= 4 else 0.0
+    bodies.append(body)
     if share < cfg.min_carry_share:
         return FREE, share, None
     # the co-moving pixels joined to the hand: the largest component touching it
@@ -606,7 +647,7 @@ def physical_command(frames: Sequence[np.ndarray], landmarker, namer,
     from h2r_pipeline.video_understanding.object_naming import name_candidates
 
     cfg = config or PhysicalConfig()
-    hands = landmarker.track(frames)
+    hands = landmarker.track(frames, cfg.tracking)
     facts = analyse_interaction(frames, hands, cfg)
     decision = decide_action(facts, cfg)
     crops: dict[str, tuple[int, Box]] = {}

@@ -144,7 +144,7 @@ def test_physical_command_names_the_object_with_the_decided_verb():
     frames, hands = clip("pick")
 
     class Tracker:
-        def track(self, fr):
+        def track(self, fr, schedule=None):
             assert len(fr) == len(frames)
             return hands
 
@@ -170,7 +170,7 @@ class _Tracker:
     def __init__(self, hands):
         self.hands = hands
 
-    def track(self, frames):
+    def track(self, frames, schedule=None):
         return self.hands
 
 
@@ -217,3 +217,47 @@ def test_command_table_takes_recorded_videos_from_the_physical_table():
     assert out.loc["rec", "command"] == "pick blue block up"
     assert out.loc["rec", "action"] == "pick"
     assert out.loc["tsm", "command"] == "pretend to pick red ball up"
+
+
+def body_clip(seed: int = 0):
+    """(frames, hands): a person seen whole reaches a block and walks off without it: the
+    hand, and the textured body behind and around it, come up together to the block, stop,
+    and go back down together; the block stays where it was."""
+    rng = np.random.default_rng(seed)
+    table = textured((H, W), (150, 150, 150), 25, rng)
+    body = cv2.resize(textured((H // 3, 50), (90, 60, 120), 70, rng), (150, H),
+                      interpolation=cv2.INTER_NEAREST)  # coarse cloth: 12-pixel patches
+    block = textured((22, 22), (40, 60, 200), 60, rng)
+    frames, hands = [], []
+    path = ([130 - 12 * k for k in range(8)] + [46] * 4 + [46 + 12 * k for k in range(1, 8)])
+    for tip in path:
+        img = table.copy()
+        top = min(H, tip - 10)  # the body, behind the hand, from just above its fingertips
+        img[top:, 45:195] = body[:H - top]
+        img[23:45, 109:131] = block  # on the table, in front of the body
+        hand = upright_hand(120, tip)
+        img[hand.mask((H, W), thickness=0.3)] = SKIN
+        frames.append(img)
+        hands.append([hand])
+    return frames, hands
+
+
+def test_what_moves_with_the_body_as_with_the_hand_is_not_carried():
+    frames, hands = body_clip()
+    facts = pi.analyse_interaction(frames, hands)
+    assert not facts.brought and not facts.took, facts.to_dict()
+    assert pi.decide_action(facts).action == "reach"
+    # without the control behind the wrist, the walking body reads as something held
+    loose = pi.analyse_interaction(frames, hands, pi.PhysicalConfig(body_control=False))
+    assert loose.brought or loose.took, loose.to_dict()
+
+
+def test_a_way_of_one_or_two_moving_frames_carries_nothing():
+    frames, hands = clip("pick")
+    # the hand is seen leaving in two frames only: too few to tell a carry from noise
+    seen = [i for i, h in enumerate(hands) if h]
+    tc = pi.analyse_interaction(frames, hands).contact_frame
+    short = [h if i <= tc + 2 else [] for i, h in enumerate(hands)]
+    facts = pi.analyse_interaction(frames, short)
+    assert facts.moving_out == 0 and not facts.took, facts.to_dict()
+    assert len(seen) > tc + 2
