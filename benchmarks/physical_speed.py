@@ -96,7 +96,7 @@ def child(video: Path, schedule: str) -> dict:
     sched = TrackingSchedule() if schedule == "scheduled" else None
     hands = landmarker.track(frames, sched)
     hands_s = time.perf_counter() - t
-    runs = dict(landmarker.model_runs) if sched is not None else None
+    runs = dict(landmarker.model_runs)
 
     class Given:
         def track(self, _frames, _schedule=None):
@@ -155,8 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         h_s = sum(r["hands_s"] for r in rs)
         rest = sum(r["rest_s"] for r in rs)
         chain = f_s + h_s + rest
-        palm = sum(r["runs"]["palm"] for r in rs) if all(r["runs"] for r in rs) else "-"
-        lm = sum(r["runs"]["landmark"] for r in rs) if all(r["runs"] for r in rs) else "-"
+        palm = sum(r["runs"]["palm"] for r in rs)
+        lm = sum(r["runs"]["landmark"] for r in rs)
         print(f"{s:<11} {video:>8.1f} {dec:>7.2f} {f_s:>6.2f} {h_s:>6.2f} {rest:>11.2f} "
               f"{video / chain:>11.2f} {chain / dec:>8.2f} {palm!s:>9} {lm!s:>7} "
               f"{max(r['peak_mib'] for r in rs):>8.0f}")

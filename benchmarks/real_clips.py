@@ -18,6 +18,10 @@ predictions are printed. The clips are read where they are and never copied.
     python benchmarks/real_clips.py ../shared/real-dev --out /tmp/real_clips
     python benchmarks/real_clips.py ../shared/real-dev --detector classical --namer embedded
     python benchmarks/real_clips.py ../shared/real-dev --trajectory /tmp/trajectory.pt
+    python benchmarks/real_clips.py ../shared/real-dev --tracking exhaustive   # hands as before
+    python benchmarks/real_clips.py ../shared/real-dev --physical-config body_control=False
+
+A ``--hands-cache`` folder holds one tracking's hands: give each ``--tracking`` its own.
 """
 
 from __future__ import annotations

@@ -235,14 +235,16 @@ class HandLandmarker:
         # outputs by name order: landmarks (63), presence (1), handedness (1), world landmarks
         lm_outs = sorted(self._landmark.get_output_details(), key=lambda d: d["name"])
         self._lm_points, self._lm_presence, self._lm_handed = (d["index"] for d in lm_outs[:3])
-        #: model runs of the last :meth:`track_scheduled` call (for speed reports)
+        #: palm / landmark model runs since the last :meth:`track` call began (speed reports)
         self.model_runs = {"palm": 0, "landmark": 0}
 
     # ----------------------------------------------------------------------------------------
     def palms(self, frame_bgr: np.ndarray) -> list[PalmDetection]:
         """Palm detections of one frame (and of its square tiles), best first, after weighted
         NMS."""
-        return self._palms_of_views(self._views(frame_bgr, whole=True, tiles=self.config.tiles))
+        views = self._views(frame_bgr, whole=True, tiles=self.config.tiles)
+        self.model_runs["palm"] += len(views)
+        return self._palms_of_views(views)
 
     def _views(self, frame_bgr: np.ndarray, whole: bool, tiles: bool
                ) -> list[tuple[np.ndarray, int, int]]:
@@ -314,7 +316,7 @@ class HandLandmarker:
     def landmarks(self, frame_bgr: np.ndarray, palm: PalmDetection) -> Hand | None:
         """The hand of one palm detection, or None when the landmark model sees no hand there."""
         centre, side, angle = self.hand_region(palm)
-        return self.landmarks_in_region(frame_bgr, centre, side, angle, palm)
+        return self._landmarks_counted(frame_bgr, centre, side, angle, palm)
 
     def landmarks_in_region(self, frame_bgr: np.ndarray, centre: np.ndarray, side: float,
                             angle: float, palm: PalmDetection) -> Hand | None:
@@ -360,6 +362,7 @@ class HandLandmarker:
         :meth:`track_scheduled`."""
         if schedule is not None:
             return self.track_scheduled(frames, schedule)
+        self.model_runs = {"palm": 0, "landmark": 0}
         out: list[list[Hand]] = []
         previous: list[Hand] = []
         for frame in frames:
@@ -370,7 +373,7 @@ class HandLandmarker:
                 if any(_box_iou(old.box(0.0), h.box(0.0)) > 0.2 for h in hands):
                     continue  # found again by a palm
                 centre, side, angle = landmark_region(old)
-                found = self.landmarks_in_region(frame, centre, side, angle, old.palm)
+                found = self._landmarks_counted(frame, centre, side, angle, old.palm)
                 if found is not None and not any(_box_iou(found.box(0.0), h.box(0.0)) > 0.2
                                                  for h in hands):
                     hands.append(found)
@@ -382,8 +385,9 @@ class HandLandmarker:
                         schedule: TrackingSchedule) -> list[list[Hand]]:
         """The hands of a clip with far fewer model runs than :meth:`track`.
 
-        The models run on every ``stride``-th frame while the hands hold, on the very next
-        frame after a hand was lost or found anew, and on the last frame. There, each hand of the
+        The models run on every ``stride``-th frame while the hands hold, on every
+        ``search_stride``-th while no hand is seen, on the very next frame after a hand was
+        lost or found anew, and on the last frame. There, each hand of the
         last model frame is followed by the landmark model alone, in its landmark region moved
         on by the hand's last step (one landmark run a hand, no palm detection). Palms are
         looked for when a followed hand is lost, when no hand is followed, and every
@@ -505,8 +509,9 @@ class HandLandmarker:
             # the very next frame after a hand was lost or found anew (it moves fast, or the
             # detector just caught it); always the last frame
             steady = not lost and len(links) == len(hands)
-            t = n - 1 if t < n - 1 and t + (stride if steady else 1) >= n else \
-                t + (stride if steady else 1)
+            step = (max(1, int(schedule.search_stride)) if not hands and not lost
+                    else stride if steady else 1)
+            t = n - 1 if t < n - 1 and t + step >= n else t + step
         return out
 
     def _landmarks_counted(self, frame, centre, side, angle, palm) -> Hand | None:
@@ -553,6 +558,9 @@ class TrackingSchedule:
     near: float = 3.0
     #: a hand found anew is followed back over at most this many frames without a hand
     backfill: int = 4
+    #: while no hand is seen, palms are looked for on every ``search_stride``-th frame (a
+    #: hand found is followed back over the frames skipped: ``backfill``)
+    search_stride: int = 4
 
 
 #: MediaPipe's landmarks -> next-frame region: the landmarks used for the box, its scale and

@@ -467,12 +467,15 @@ def _far(hand: Hand, box0: Box, to_first_t: np.ndarray) -> bool:
 
 def _hand_mask_small(hands: Sequence[Hand], full: tuple[int, int],
                      small: tuple[int, int]) -> np.ndarray:
-    m = np.zeros(full, bool)
-    for h in hands:
-        m |= h.mask(full)
-    m |= forearm_mask(hands, full, 1.2)
-    return cv2.resize(m.astype(np.uint8), (small[1], small[0]),
-                      interpolation=cv2.INTER_NEAREST).astype(bool)
+    """The hands' and forearms' mask at the working size, drawn there from the landmarks
+    scaled down (drawing at full size and shrinking costs ten times as much)."""
+    sy, sx = small[0] / full[0], small[1] / full[1]
+    scaled = [Hand(h.landmarks * np.array([sx, sy, 1.0]), h.score, h.handedness, h.palm)
+              for h in hands]
+    m = np.zeros(small, bool)
+    for h in scaled:
+        m |= h.mask(small)
+    return m | forearm_mask(scaled, small, 1.2)
 
 
 def _carry_state(a: np.ndarray, b: np.ndarray, ha: Hand, hb: Hand, cam: np.ndarray,

@@ -277,7 +277,8 @@ def test_scheduled_tracking_follows_backfills_and_interpolates():
     path = [(100.0 + 12 * t, 300.0 - 6 * t) for t in range(n)]
     frames = [np.full((480, 640, 3), t, np.uint8) for t in range(n)]
     models = _ScriptedModels(path, palm_from=6)
-    out = models.track(frames, hands_mod.TrackingSchedule(stride=2, redetect=4, backfill=4))
+    out = models.track(frames, hands_mod.TrackingSchedule(stride=2, redetect=4, backfill=4,
+                                                          search_stride=2))
     found = [bool(h) for h in out]
     # found by a palm at frame 6 (a model frame), followed back over the 4 frames before it
     assert found == [False, False] + [True] * (n - 2)
