@@ -105,6 +105,8 @@ class Hand:
     score: float
     handedness: float
     palm: PalmDetection
+    #: True for a hand filled in between two model frames (not seen by the landmark model)
+    interpolated: bool = False
 
     @property
     def fingertips(self) -> np.ndarray:
@@ -492,7 +494,7 @@ class HandLandmarker:
                         a = (u - prev_step) / (t - prev_step)
                         lm = (1 - a) * old.landmarks + a * new.landmarks
                         out[u].append(Hand(lm, min(old.score, new.score), new.handedness,
-                                           new.palm))
+                                           new.palm, interpolated=True))
             # each hand's next step: how far its region moved since the last model frame
             nxt = []
             for h in hands:

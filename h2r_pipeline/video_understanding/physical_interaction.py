@@ -95,8 +95,10 @@ class PhysicalConfig:
     #: take the mean share of the region behind the wrist (beside the forearm: the table, or
     #: the body of a person seen whole) that moves with the hand off each way's mean share:
     #: what moves with the body as much as with the hand is the body walking, not a held
-    #: object
-    body_control: bool = True
+    #: object. Off by default: on real-dev it took action type on the positives from 0.278
+    #: to 0.222 and on the look-alikes from 0.70 to 0.60 (the sleeve and arm beside the
+    #: forearm band move with the hand too, so real carries lost their share as well)
+    body_control: bool = False
     #: how often the hand models run (``None``: palms and tiles in every frame, the
     #: exhaustive way, about 4-8 times the model runs for the same hands on real-dev's
     #: table-top clips; see ``benchmarks/physical_speed.py``)
@@ -425,7 +427,13 @@ def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
             run = [t] if states[t] == STILL else []
     if run:
         runs.append(run)
-    t = max(runs, key=len)[len(max(runs, key=len)) // 2] if runs else seen[len(seen) // 2]
+    span = max(runs, key=len) if runs else seen
+    t = span[len(span) // 2]
+    # where the landmark model saw the hand (not a hand filled in between its runs): the
+    # fingertips of a filled-in hand are a blend, not where they touched
+    looked = [k for k in span if not main[k].interpolated]
+    if looked:
+        t = min(looked, key=lambda k: abs(k - t))
     hand = main[t]
     frame = frames[t]
     h, w = frame.shape[:2]

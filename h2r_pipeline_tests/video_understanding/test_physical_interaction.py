@@ -244,10 +244,11 @@ def body_clip(seed: int = 0):
 
 def test_what_moves_with_the_body_as_with_the_hand_is_not_carried():
     frames, hands = body_clip()
-    facts = pi.analyse_interaction(frames, hands)
+    facts = pi.analyse_interaction(frames, hands, pi.PhysicalConfig(body_control=True))
     assert not facts.brought and not facts.took, facts.to_dict()
-    assert pi.decide_action(facts).action == "reach"
-    # without the control behind the wrist, the walking body reads as something held
+    assert pi.decide_action(facts, pi.PhysicalConfig(body_control=True)).action == "reach"
+    # without the control behind the wrist (the default), the walking body reads as
+    # something held
     loose = pi.analyse_interaction(frames, hands, pi.PhysicalConfig(body_control=False))
     assert loose.brought or loose.took, loose.to_dict()
 
@@ -261,3 +262,17 @@ def test_a_way_of_one_or_two_moving_frames_carries_nothing():
     facts = pi.analyse_interaction(frames, short)
     assert facts.moving_out == 0 and not facts.took, facts.to_dict()
     assert len(seen) > tc + 2
+
+
+def test_contact_is_taken_where_the_landmark_model_saw_the_hand():
+    """A hand filled in between two runs of the hand models has blended fingertips: contact
+    goes to the nearest frame of the still stretch where the model saw the hand."""
+    import dataclasses
+
+    frames, hands = clip("reach")
+    tc = pi.analyse_interaction(frames, hands).contact_frame
+    seen_at = tc - 1
+    filled = [[dataclasses.replace(h, interpolated=(i != seen_at)) for h in hs]
+              for i, hs in enumerate(hands)]
+    facts = pi.analyse_interaction(frames, filled)
+    assert facts.contact_frame == seen_at, (tc, facts.contact_frame)
