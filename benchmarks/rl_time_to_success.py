@@ -51,6 +51,10 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--env", default="paper", choices=["paper", "learnable"],
                     help="training env: the paper's, or env.LEARNABLE_ENV_KWARGS (goal reward, "
                          "success does not end the episode); evaluation is always the paper's")
+    ap.add_argument("--observation", default="paper", choices=["paper", "paper+hold"],
+                    help="observation option (observations.py): the paper's 37-d state, or "
+                         "it with the hold progress appended (the residual and critics read "
+                         "it; a fine-tuned actor's base still reads the 37 entries)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a configuration field, e.g. --set dagger_rounds=1 (repeatable)")
     return ap.parse_args()
@@ -85,7 +89,10 @@ def env_kwargs(args: argparse.Namespace) -> dict:
     """The training env's options of ``--env``."""
     from h2r_pipeline.robot_imitation.env import LEARNABLE_ENV_KWARGS
 
-    return dict(LEARNABLE_ENV_KWARGS) if args.env == "learnable" else {}
+    kwargs = dict(LEARNABLE_ENV_KWARGS) if args.env == "learnable" else {}
+    if args.observation != "paper":
+        kwargs["observation"] = args.observation
+    return kwargs
 
 
 def evaluate_stage(args: argparse.Namespace, res: training.TrainResult):

@@ -19,6 +19,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecEnv
 from h2r_pipeline.robot_imitation import ENV_ID
 from h2r_pipeline.robot_imitation.asym_ppo import PrivilegedObservation
 from h2r_pipeline.robot_imitation.normalization import WelfordNormalize
+from h2r_pipeline.robot_imitation.observations import PAPER_OBSERVATION, wrap_observation
 from h2r_pipeline.robot_imitation.rl_configs import AnyConfig
 from h2r_pipeline.settings import N_OBJECTS
 
@@ -26,9 +27,11 @@ EnvFactory = Callable[[], gym.Env]
 
 
 def make_env(action: str, seed: int | None = None, n_objects: int = N_OBJECTS,
-             **env_kwargs: Any) -> gym.Env:
-    """The paper's env for one primitive (the package import registers it)."""
-    env = gym.make(ENV_ID, task=action, n_objects=n_objects, **env_kwargs)
+             observation: str = PAPER_OBSERVATION, **env_kwargs: Any) -> gym.Env:
+    """The paper's env for one primitive (the package import registers it), with the
+    observation option ``observation`` (``observations``: the paper's state by default)."""
+    env = wrap_observation(gym.make(ENV_ID, task=action, n_objects=n_objects, **env_kwargs),
+                           observation)
     if seed is not None:
         env.reset(seed=seed)
         env.action_space.seed(seed)

@@ -135,10 +135,13 @@ def rollout_episodes(policy: ActsOnObservations | Callable[[np.ndarray], np.ndar
     One row per episode: seed, steps, return, discounted_return, env success and termination
     reason, final and best distance, and ``success_<t>cm``/``return_<t>cm``/``length_<t>cm``.
     """
+    from h2r_pipeline.robot_imitation.observations import env_for_policy
+
     act = policy.act if hasattr(policy, "act") else policy
     taus = [t / 100.0 for t in thresholds_cm]
     env = make_env()
     _check_env_threshold(env, taus, hold_steps)
+    env = env_for_policy(env, policy)  # a policy trained with the hold observation gets it
     rows = []
     try:
         for i in range(n_episodes):
@@ -259,7 +262,7 @@ EVALUATION_MODULES: tuple[str, ...] = (
     "h2r_pipeline.robot_imitation.evaluation", "h2r_pipeline.robot_imitation.env",
     "h2r_pipeline.robot_imitation.rewards", "h2r_pipeline.robot_imitation.scene",
     "h2r_pipeline.robot_imitation.robot", "h2r_pipeline.robot_imitation.policy",
-    "h2r_pipeline.robot_imitation.normalization")
+    "h2r_pipeline.robot_imitation.normalization", "h2r_pipeline.robot_imitation.observations")
 #: where a committed policy keeps the evaluations of it (``<policy>/evaluation/<key>.parquet``)
 POLICY_EVALUATION_DIR = "evaluation"
 

@@ -165,10 +165,13 @@ def _run_in_simulation(command: str, primitive: str, policy_for_primitive: Polic
 
     record = record_video_path is not None
     env_kwargs: dict[str, Any] = {"command": command, "tau_d": tau_d, "max_steps": max_steps}
+    from h2r_pipeline.robot_imitation.observations import env_for_policy
+
     env = make_env(primitive, n_objects=n_objects, **env_kwargs)
     try:
-        obs, info = env.reset(seed=seed)
         policy = policy_for_primitive(primitive)
+        env = env_for_policy(env, policy)  # the observation the policy was trained with
+        obs, info = env.reset(seed=seed)
         if policy is None:
             planner = ScriptedPlanner(env)
             act: Callable[[np.ndarray], np.ndarray] = lambda _obs: planner.act()  # noqa: E731

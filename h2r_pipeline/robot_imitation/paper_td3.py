@@ -125,7 +125,8 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
         lam = self.bc_alpha / q.abs().mean().detach().clamp_min(1e-6)
         mu = self.actor.mu
         with th.no_grad():
-            base = mu.base(self.actor.extract_features(obs, self.actor.features_extractor))
+            base = mu.base_action(self.actor.extract_features(obs,
+                                                              self.actor.features_extractor))
         reg = (((action - base) / mu.scale) ** 2).mean()
         actor_loss = -lam * q.mean() + self.residual_l2 * reg
         self.actor.optimizer.zero_grad()

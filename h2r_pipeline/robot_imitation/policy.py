@@ -31,17 +31,27 @@ POLICY_FORMAT = "h2r-policy/1"
 class ResidualActor(th.nn.Module):
     """a(s) = clip(a_base(s) + scale * r(s), -1, 1): a frozen base actor (the cloned one) and
     a residual whose last layer starts at zero, so the start is the base exactly and the
-    residual can move each action by at most ``scale`` (residual RL, Silver et al. 2018)."""
+    residual can move each action by at most ``scale`` (residual RL, Silver et al. 2018).
+    The residual may read a longer observation than the base (``observations``: the paper's
+    state plus the hold progress); the base reads the observation's first entries, the
+    ones it was cloned on."""
 
     def __init__(self, base: th.nn.Module, residual: th.nn.Module, scale: float) -> None:
         super().__init__()
         self.base, self.residual, self.scale = base, residual, float(scale)
         for q in self.base.parameters():
             q.requires_grad_(False)
+        first = next((m for m in self.base.modules() if isinstance(m, th.nn.Linear)), None)
+        self.base_inputs = None if first is None else int(first.in_features)
+
+    def base_action(self, x: th.Tensor) -> th.Tensor:
+        """The frozen base's action on the entries it was cloned on."""
+        n = self.base_inputs
+        with th.no_grad():
+            return self.base(x if n is None or x.shape[-1] == n else x[..., :n])
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        with th.no_grad():
-            base = self.base(x)
+        base = self.base_action(x)
         return (base + self.scale * self.residual(x)).clamp(-1.0, 1.0)
 
 

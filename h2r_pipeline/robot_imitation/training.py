@@ -552,6 +552,26 @@ def _check_request(algorithm: str, config: AnyConfig, total_steps: int) -> None:
         raise ValueError(f"total_steps must be positive, got {total_steps}")
 
 
+def _base_normalizer_indices(config: AnyConfig, env_kwargs: dict[str, Any]) -> AnyConfig:
+    """Fine-tuning in a longer observation than the cloned actor's (``observations``, e.g.
+    the hold progress): the frozen normaliser of ``init_policy`` covers the entries it was
+    cloned on, so the run normalises those (the appended ones stay raw, in [0, 1])."""
+    from dataclasses import replace
+
+    from h2r_pipeline.robot_imitation.observations import PAPER_OBSERVATION, check_observation
+
+    name = check_observation(str(env_kwargs.get("observation", PAPER_OBSERVATION)))
+    if (name == PAPER_OBSERVATION or not isinstance(config, TD3Config) or not config.init_policy
+            or not config.normalize or config.normalize_indices is not None):
+        return config
+    from h2r_pipeline.robot_imitation.policy import load_policy
+
+    base = load_policy(config.init_policy)
+    if base.normalizer is None:
+        return config
+    return replace(config, normalize_indices=tuple(int(i) for i in base.normalizer["indices"]))
+
+
 def train_policy(action: str, algorithm: str = "td3", config: AnyConfig | None = None,
                  out_dir: str | Path = "policy_run", seed: int = 0, total_steps: int = 10_000,
                  progress: ProgressFn | None = None, *, env_kwargs: dict[str, Any] | None = None,
@@ -570,6 +590,7 @@ def train_policy(action: str, algorithm: str = "td3", config: AnyConfig | None =
     check_algorithm(algorithm)
     config = config or default_config(algorithm)
     _check_request(algorithm, config, total_steps)
+    config = _base_normalizer_indices(config, env_kwargs or {})
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     runner = _Runner(action, algorithm, config, out, seed, total_steps, progress,
