@@ -202,6 +202,11 @@ def trained_with(meta: dict[str, Any]) -> str:
         bc = f", +bc weight {cfg['bc_weight']:g}" if parts and cfg.get("bc_weight") else ""
         if cfg.get("residual_scale"):
             bc += f", residual {cfg['residual_scale']:g}"
+            if cfg.get("residual_q_filter"):
+                bc += " q-filtered"
+        observation = (meta.get("env_kwargs") or {}).get("observation")
+        if observation and observation != "paper":
+            bc += f", observation {observation}"
         parts.append(f"{algorithm} ({_k(n)} updates, {_k(actor)} actor{bc})")
     else:
         parts.append(f"{algorithm} ({_k(n)} updates)")

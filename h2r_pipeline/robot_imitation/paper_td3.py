@@ -59,6 +59,8 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
     bc_alpha: float = 2.5
     #: residual actor: weight of mean((a - a_base)^2 / scale^2) beside -lambda Q
     residual_l2: float = 0.0
+    #: residual actor: the penalty only where Q1(s, a_base) > Q1(s, pi(s)) (a Q-filter)
+    residual_q_filter: bool = False
     bc_obs: th.Tensor | None = None
     bc_actions: th.Tensor | None = None
 
@@ -117,8 +119,9 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
     def _residual_actor_step(self, data: Any) -> tuple[float, float]:
         """Eq. 11 for a residual actor, held near its base: one Adam step on
         -lambda mean Q_1(s, pi(s)) + residual_l2 mean(((pi(s) - a_base(s)) / scale)^2),
-        lambda = bc_alpha / mean |Q_1| (TD3+BC's normalisation, Fujimoto & Gu 2021);
-        returns (actor loss, the residual term)."""
+        lambda = bc_alpha / mean |Q_1| (TD3+BC's normalisation, Fujimoto & Gu 2021); with
+        ``residual_q_filter`` the penalty counts only the states where Q_1 rates the base's
+        action above the actor's; returns (actor loss, the residual term)."""
         obs = data.observations
         action = self.actor(obs)
         q = self.critic.q1_forward(obs, action)
@@ -127,7 +130,12 @@ class PaperTD3(_PaperOffPolicyMixin, TD3):
         with th.no_grad():
             base = mu.base_action(self.actor.extract_features(obs,
                                                               self.actor.features_extractor))
-        reg = (((action - base) / mu.scale) ** 2).mean()
+        per_state = (((action - base) / mu.scale) ** 2).mean(dim=1, keepdim=True)
+        if self.residual_q_filter:
+            with th.no_grad():
+                keep = (self.critic.q1_forward(obs, base) > q.detach()).float()
+            per_state = keep * per_state
+        reg = per_state.mean()
         actor_loss = -lam * q.mean() + self.residual_l2 * reg
         self.actor.optimizer.zero_grad()
         actor_loss.backward()
@@ -276,5 +284,6 @@ def restore_paper_options(model: BaseAlgorithm, algorithm: str, config: AnyConfi
         if algorithm == "td3":
             model.bc_weight, model.bc_alpha = config.bc_weight, config.bc_alpha  # type: ignore
             model.residual_l2 = config.residual_l2  # type: ignore[attr-defined]
+            model.residual_q_filter = config.residual_q_filter  # type: ignore[attr-defined]
 
 

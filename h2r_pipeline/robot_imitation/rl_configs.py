@@ -127,6 +127,11 @@ class TD3Config(CommonConfig):
     #: residual actor: weight of the penalty on the residual (in units of its scale) beside
     #: TD3+BC's normalised -Q term (0: plain TD3 actor loss)
     residual_l2: float = 0.0
+    #: residual actor: apply the residual penalty only on states where the critic rates the
+    #: base's action above the actor's, Q1(s, a_base) > Q1(s, pi(s)) (the Q-filter of Nair et
+    #: al. 2018 with the cloned actor as the demonstrator): the residual is free where the
+    #: critic finds it better, held to the base elsewhere
+    residual_q_filter: bool = False
 
     @classmethod
     def finetune(cls, init_policy: str | None = None, **overrides: Any) -> TD3Config:

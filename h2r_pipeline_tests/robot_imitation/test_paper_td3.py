@@ -84,3 +84,38 @@ def test_one_td3_bc_update_equals_the_formula():
     assert not all(th.allclose(x, y, atol=1e-6)
                    for x, y in zip(alt.parameters(), model.actor.parameters(), strict=True))
     venv.close()
+
+
+def test_the_q_filtered_residual_penalty_counts_only_states_where_the_base_rates_higher(
+        tmp_path):
+    from h2r_pipeline.robot_imitation.paper_td3 import load_base_actor
+    from h2r_pipeline.robot_imitation.policy import Policy
+    from h2r_pipeline.robot_imitation.rl_configs import TD3Config
+
+    th.manual_seed(0)
+    base = th.nn.Sequential(th.nn.Linear(37, 8), th.nn.ReLU(), th.nn.Linear(8, 7), th.nn.Tanh())
+    Policy(base, None, {"action": "reach"}).save(tmp_path / "base")
+    cfg = TD3Config.finetune(str(tmp_path / "base"), net_arch=(8, 8), batch_size=64,
+                             buffer_size=128, learning_starts=0, normalize=False,
+                             residual_q_filter=True)
+    venv = build_vec_env("reach", "td3", cfg, 0, {"n_objects": 1}, None)
+    model = build_model("td3", cfg, venv, 0)
+    load_base_actor(model, base)
+    mu = model.actor.mu
+    th.nn.init.normal_(mu.residual[-2].weight, std=1.0)  # a residual that moves the action
+    rng = np.random.default_rng(1)
+    for _ in range(64):
+        s, s2 = (rng.normal(size=(1, 37)).astype(np.float32) for _ in range(2))
+        model.replay_buffer.add(s, s2, rng.uniform(-1, 1, (1, 7)).astype(np.float32),
+                                np.array([0.1], np.float32), np.array([0.0], np.float32), [{}])
+    data = model.replay_buffer.sample(64)
+    with th.no_grad():
+        act, base_act = model.actor(data.observations), mu.base_action(data.observations)
+        keep = (model.critic.q1_forward(data.observations, base_act)
+                > model.critic.q1_forward(data.observations, act)).float()
+        per_state = (((act - base_act) / mu.scale) ** 2).mean(dim=1, keepdim=True)
+    _, reg = model._residual_actor_step(data)
+    assert 0 < keep.mean() < 1  # a mixed batch: the filter has something to drop
+    assert np.isclose(reg, float((keep * per_state).mean()), rtol=1e-5)
+    assert reg < float(per_state.mean())  # the unfiltered penalty is larger
+    venv.close()
