@@ -30,14 +30,36 @@ def evaluate(path: str, action: str, episodes: int, seed: int) -> list[dict]:
     if overlap:
         raise SystemExit(f"{path}: evaluation scenes overlap its training seeds: {overlap}")
     t0 = time.perf_counter()
-    table = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(action),
-                                         n_episodes=episodes, seed=seed)
+    table, eps = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(action),
+                                              n_episodes=episodes, seed=seed,
+                                              return_episodes=True)
+    EPISODES[str(path)] = (policy.sha256, eps)
     rows = table.to_dict("records")
     for r in rows:
         r.update(policy=str(path), eval_seconds=round(time.perf_counter() - t0, 1),
                  trained_with=policy.meta.get("trained_with"),
                  rl_updates=policy.meta.get("rl_updates"))
     return rows
+
+
+#: policy path -> (sha256, evaluation episodes) of this run, kept for a committed policy
+EPISODES: dict[str, tuple[str, object]] = {}
+
+
+def keep_episodes(path: str, dest: Path, episodes: int, seed: int) -> None:
+    """Store the episodes just rolled out for ``path`` as the committed policy folder
+    ``dest``'s evaluation (``evaluation/<evaluation_key>.parquet``, the cache Table 7 reads),
+    replacing the evaluations of the weights it had before."""
+    from h2r_pipeline.settings import N_OBJECTS
+    from h2r_pipeline.storage.atomic import atomic_write_with
+
+    sha, eps = EPISODES[str(path)]
+    folder = dest / E.POLICY_EVALUATION_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.glob("*.parquet"):
+        old.unlink()
+    key = E.evaluation_key(sha, episodes, seed, N_OBJECTS)
+    atomic_write_with(folder / f"{key}.parquet", lambda p: eps.to_parquet(p, index=False))
 
 
 def main() -> None:
@@ -104,8 +126,11 @@ def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
                      "evaluation"):
             if (dest / name).exists():
                 shutil.move(str(dest / name), str(keep / name))
+    if Path(start).resolve() == keep.resolve() or Path(start).resolve() == dest.resolve():
+        keep_episodes(start, keep, args.episodes, args.eval_seed)  # the start, same code
     for name in ("actor.pt", "policy.json"):
         shutil.copyfile(Path(tuned) / name, dest / name)
+    keep_episodes(tuned, dest, args.episodes, args.eval_seed)
     meta = json.loads((dest / "policy.json").read_text())
     meta["init_policy"]["path"] = str(keep.relative_to(REPO_ROOT))  # where the start now is
     (dest / "policy.json").write_text(json.dumps(meta, indent=2))
