@@ -4,7 +4,9 @@ Evaluates each policy folder given (``--policy ACTION=DIR``, repeatable; the sta
 from the fine-tuned policy's ``init_policy``, or given as ``--start ACTION=DIR``) with Table
 7's rule (success held 10 steps, 19 objects) on scenes ``--eval-seed`` .. + ``--episodes``
 (default: ``splits.RL_EVALUATION``, never a training seed), and prints success at 1-4 cm with
-Wilson intervals, start and fine-tuned side by side. ``--json`` writes the rows.
+Wilson intervals, start and fine-tuned side by side. ``--json`` writes the rows. A committed
+policy's episodes come from its ``evaluation/`` folder when they were rolled out under the
+same code (``evaluation.evaluation_key``), and are written there otherwise.
 
     python benchmarks/finetune_vs_bc.py --policy reach=/tmp/ft_reach/policy --episodes 100
 """
@@ -29,10 +31,16 @@ def evaluate(path: str, action: str, episodes: int, seed: int) -> list[dict]:
     overlap = seed_overlaps((seed, seed + episodes), policy_training_seeds(policy.meta))
     if overlap:
         raise SystemExit(f"{path}: evaluation scenes overlap its training seeds: {overlap}")
+    from h2r_pipeline.settings import N_OBJECTS
+
     t0 = time.perf_counter()
-    table, eps = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(action),
-                                              n_episodes=episodes, seed=seed,
-                                              return_episodes=True)
+    cache = Path(path) / E.POLICY_EVALUATION_DIR
+    if cache.is_dir():  # a committed policy: its episodes under this code, if rolled out
+        eps, _ = E.cached_rollouts(policy, action, episodes, seed, N_OBJECTS, [cache])
+    else:
+        eps = E.rollout_episodes(policy, E.evaluation_env_factory(action), episodes, seed)
+    table = E.threshold_table(eps, algorithm=policy.algorithm, action=action,
+                              checkpoint_sha256=policy.sha256)
     EPISODES[str(path)] = (policy.sha256, eps)
     rows = table.to_dict("records")
     for r in rows:

@@ -4,6 +4,7 @@ frozen base reads the paper's 37 entries, evaluated in the paper's env."""
 import numpy as np
 import pytest
 import torch as th
+from tiny_rl import SMALL_ENV
 
 from h2r_pipeline.robot_imitation import evaluation as E
 from h2r_pipeline.robot_imitation import observations as O
@@ -13,8 +14,6 @@ from h2r_pipeline.robot_imitation.env_factory import make_env
 from h2r_pipeline.robot_imitation.planner import ScriptedPlanner, holding_env_kwargs
 from h2r_pipeline.robot_imitation.policy import Policy, load_policy
 from h2r_pipeline.robot_imitation.rl_configs import TD3Config
-
-from tiny_rl import SMALL_ENV
 
 
 def test_hold_progress_counts_consecutive_steps_within_2cm_with_the_subgoals_done():
