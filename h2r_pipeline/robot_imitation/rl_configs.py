@@ -149,7 +149,12 @@ class TD3Config(CommonConfig):
         ``splits.RL_EVALUATION`` (benchmarks/finetune_vs_bc.py), start -> fine-tuned: reach
         0.91 -> 0.91, pick 0.93 -> 0.94, move 0.85 -> 0.86, put 0.80 -> 0.84: no collapse,
         and gains inside the Wilson intervals. Going on to 16000 steps (6000 actor updates)
-        gave pick 0.93, move 0.86, put 0.84 and reach 0.86: nothing better, reach worse."""
+        gave pick 0.93, move 0.86, put 0.84 and reach 0.86: nothing better, reach worse.
+        Reach again (2026-12-22, 8000 steps each, same 100 scenes, start 0.91): exploration
+        noise 0.05 gave 0.88; with the hold observation (``observations``, ``"paper+hold"``)
+        and noise 0.05, 0.91; with it and ``residual_q_filter``, noise 0.1, 0.83. With the
+        hold observation the touched-but-not-held timeouts fell from 6 to 3, but the residual
+        drove more episodes out of the workspace or into the table (3 -> 6)."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
