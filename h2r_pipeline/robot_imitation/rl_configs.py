@@ -152,7 +152,9 @@ class TD3Config(CommonConfig):
         gave pick 0.93, move 0.86, put 0.84 and reach 0.86: nothing better, reach worse.
         Reach again (2026-12-22, 8000 steps each, same 100 scenes, start 0.91): exploration
         noise 0.05 gave 0.88; with the hold observation (``observations``, ``"paper+hold"``)
-        and noise 0.05, 0.91; with it and ``residual_q_filter``, noise 0.1, 0.83. With the
+        and noise 0.05, 0.91; the same with ``residual_scale`` 0.05, 0.91 (1 cm 0.67 -> 0.72,
+        3 cm 0.94 -> 0.96, 4 cm 0.96 -> 0.98); with it and ``residual_q_filter``, noise 0.1,
+        0.83. None beats the start at 2 cm, so reach stays ``bc+dagger``. With the
         hold observation the touched-but-not-held timeouts fell from 6 to 3, but the residual
         drove more episodes out of the workspace or into the table (3 -> 6)."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
