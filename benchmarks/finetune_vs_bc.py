@@ -4,7 +4,9 @@ Evaluates each policy folder given (``--policy ACTION=DIR``, repeatable; the sta
 from the fine-tuned policy's ``init_policy``, or given as ``--start ACTION=DIR``) with Table
 7's rule (success held 10 steps, 19 objects) on scenes ``--eval-seed`` .. + ``--episodes``
 (default: ``splits.RL_EVALUATION``, never a training seed), and prints success at 1-4 cm with
-Wilson intervals, start and fine-tuned side by side. ``--json`` writes the rows.
+Wilson intervals, start and fine-tuned side by side. ``--json`` writes the rows. A committed
+policy's episodes come from its ``evaluation/`` folder when they were rolled out under the
+same code (``evaluation.evaluation_key``), and are written there otherwise.
 
     python benchmarks/finetune_vs_bc.py --policy reach=/tmp/ft_reach/policy --episodes 100
 """
@@ -29,15 +31,43 @@ def evaluate(path: str, action: str, episodes: int, seed: int) -> list[dict]:
     overlap = seed_overlaps((seed, seed + episodes), policy_training_seeds(policy.meta))
     if overlap:
         raise SystemExit(f"{path}: evaluation scenes overlap its training seeds: {overlap}")
+    from h2r_pipeline.settings import N_OBJECTS
+
     t0 = time.perf_counter()
-    table = E.evaluate_policy_thresholds(policy, E.evaluation_env_factory(action),
-                                         n_episodes=episodes, seed=seed)
+    cache = Path(path) / E.POLICY_EVALUATION_DIR
+    if cache.is_dir():  # a committed policy: its episodes under this code, if rolled out
+        eps, _ = E.cached_rollouts(policy, action, episodes, seed, N_OBJECTS, [cache])
+    else:
+        eps = E.rollout_episodes(policy, E.evaluation_env_factory(action), episodes, seed)
+    table = E.threshold_table(eps, algorithm=policy.algorithm, action=action,
+                              checkpoint_sha256=policy.sha256)
+    EPISODES[str(path)] = (policy.sha256, eps)
     rows = table.to_dict("records")
     for r in rows:
         r.update(policy=str(path), eval_seconds=round(time.perf_counter() - t0, 1),
                  trained_with=policy.meta.get("trained_with"),
                  rl_updates=policy.meta.get("rl_updates"))
     return rows
+
+
+#: policy path -> (sha256, evaluation episodes) of this run, kept for a committed policy
+EPISODES: dict[str, tuple[str, object]] = {}
+
+
+def keep_episodes(path: str, dest: Path, episodes: int, seed: int) -> None:
+    """Store the episodes just rolled out for ``path`` as the committed policy folder
+    ``dest``'s evaluation (``evaluation/<evaluation_key>.parquet``, the cache Table 7 reads),
+    replacing the evaluations of the weights it had before."""
+    from h2r_pipeline.settings import N_OBJECTS
+    from h2r_pipeline.storage.atomic import atomic_write_with
+
+    sha, eps = EPISODES[str(path)]
+    folder = dest / E.POLICY_EVALUATION_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    for old in folder.glob("*.parquet"):
+        old.unlink()
+    key = E.evaluation_key(sha, episodes, seed, N_OBJECTS)
+    atomic_write_with(folder / f"{key}.parquet", lambda p: eps.to_parquet(p, index=False))
 
 
 def main() -> None:
@@ -104,8 +134,11 @@ def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
                      "evaluation"):
             if (dest / name).exists():
                 shutil.move(str(dest / name), str(keep / name))
+    if Path(start).resolve() == keep.resolve() or Path(start).resolve() == dest.resolve():
+        keep_episodes(start, keep, args.episodes, args.eval_seed)  # the start, same code
     for name in ("actor.pt", "policy.json"):
         shutil.copyfile(Path(tuned) / name, dest / name)
+    keep_episodes(tuned, dest, args.episodes, args.eval_seed)
     meta = json.loads((dest / "policy.json").read_text())
     meta["init_policy"]["path"] = str(keep.relative_to(REPO_ROOT))  # where the start now is
     (dest / "policy.json").write_text(json.dumps(meta, indent=2))

@@ -127,6 +127,11 @@ class TD3Config(CommonConfig):
     #: residual actor: weight of the penalty on the residual (in units of its scale) beside
     #: TD3+BC's normalised -Q term (0: plain TD3 actor loss)
     residual_l2: float = 0.0
+    #: residual actor: apply the residual penalty only on states where the critic rates the
+    #: base's action above the actor's, Q1(s, a_base) > Q1(s, pi(s)) (the Q-filter of Nair et
+    #: al. 2018 with the cloned actor as the demonstrator): the residual is free where the
+    #: critic finds it better, held to the base elsewhere
+    residual_q_filter: bool = False
 
     @classmethod
     def finetune(cls, init_policy: str | None = None, **overrides: Any) -> TD3Config:
@@ -144,7 +149,14 @@ class TD3Config(CommonConfig):
         ``splits.RL_EVALUATION`` (benchmarks/finetune_vs_bc.py), start -> fine-tuned: reach
         0.91 -> 0.91, pick 0.93 -> 0.94, move 0.85 -> 0.86, put 0.80 -> 0.84: no collapse,
         and gains inside the Wilson intervals. Going on to 16000 steps (6000 actor updates)
-        gave pick 0.93, move 0.86, put 0.84 and reach 0.86: nothing better, reach worse."""
+        gave pick 0.93, move 0.86, put 0.84 and reach 0.86: nothing better, reach worse.
+        Reach again (2026-12-22, 8000 steps each, same 100 scenes, start 0.91): exploration
+        noise 0.05 gave 0.88; with the hold observation (``observations``, ``"paper+hold"``)
+        and noise 0.05, 0.91; the same with ``residual_scale`` 0.05, 0.91 (1 cm 0.67 -> 0.72,
+        3 cm 0.94 -> 0.96, 4 cm 0.96 -> 0.98); with it and ``residual_q_filter``, noise 0.1,
+        0.83. None beats the start at 2 cm, so reach stays ``bc+dagger``. With the
+        hold observation the touched-but-not-held timeouts fell from 6 to 3, but the residual
+        drove more episodes out of the workspace or into the table (3 -> 6)."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
