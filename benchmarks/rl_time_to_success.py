@@ -24,6 +24,7 @@ from pathlib import Path
 from h2r_pipeline import model_store
 from h2r_pipeline.robot_imitation import evaluation as E
 from h2r_pipeline.robot_imitation import rl_configs, training
+from h2r_pipeline.robot_imitation.env import ENV_VARIANTS, interface_kwargs
 from h2r_pipeline.robot_imitation.policy import load_policy
 from h2r_pipeline.robot_imitation.training_curve import read_curve
 from h2r_pipeline.settings import N_OBJECTS
@@ -48,9 +49,11 @@ def parse_args() -> argparse.Namespace:
                     help="skip training: evaluate this policy folder (and commit it with "
                          "--commit-to; --made-by names the command that trained it)")
     ap.add_argument("--made-by", default=None)
-    ap.add_argument("--env", default="paper", choices=["paper", "learnable"],
-                    help="training env: the paper's, or env.LEARNABLE_ENV_KWARGS (goal reward, "
-                         "success does not end the episode); evaluation is always the paper's")
+    ap.add_argument("--env", default="paper", choices=list(ENV_VARIANTS),
+                    help="training env: the paper's; 'learnable': env.LEARNABLE_ENV_KWARGS "
+                         "(goal reward, success does not end the episode); "
+                         "'learnable_cartesian': also Cartesian tip actions. Evaluation is the "
+                         "paper's success rule (held 10 steps) in the policy's action mode")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a configuration field, e.g. --set dagger_rounds=1 (repeatable)")
     return ap.parse_args()
@@ -83,9 +86,14 @@ def main() -> None:
 
 def env_kwargs(args: argparse.Namespace) -> dict:
     """The training env's options of ``--env``."""
-    from h2r_pipeline.robot_imitation.env import LEARNABLE_ENV_KWARGS
+    return dict(ENV_VARIANTS[args.env])
 
-    return dict(LEARNABLE_ENV_KWARGS) if args.env == "learnable" else {}
+
+def evaluation_factory(action: str, policy_dir: Path):
+    """The held-out evaluation env of a policy: the paper's env and success rule, rebuilt with
+    the options its interface needs (``env.interface_kwargs`` of its training env)."""
+    meta = json.loads((Path(policy_dir) / "policy.json").read_text())
+    return E.evaluation_env_factory(action, **interface_kwargs(meta.get("env_kwargs")))
 
 
 def evaluate_stage(args: argparse.Namespace, res: training.TrainResult):
@@ -94,7 +102,7 @@ def evaluate_stage(args: argparse.Namespace, res: training.TrainResult):
     t0 = time.perf_counter()
     policy = load_policy(res.policy_path)
     table, episodes = E.evaluate_policy_thresholds(
-        policy, E.evaluation_env_factory(args.action), n_episodes=args.episodes,
+        policy, evaluation_factory(args.action, res.policy_path), n_episodes=args.episodes,
         seed=args.eval_seed, return_episodes=True)
     row = {"steps": res.steps, "train_wall_s": round(meta["seconds"], 1),
            "train_cpu_s": round(meta["cpu_seconds"], 1),
@@ -175,7 +183,7 @@ def evaluate_and_commit(args: argparse.Namespace) -> None:
     policy = load_policy(src)
     t0 = time.perf_counter()
     table, episodes = E.evaluate_policy_thresholds(
-        policy, E.evaluation_env_factory(args.action), n_episodes=args.episodes,
+        policy, evaluation_factory(args.action, src), n_episodes=args.episodes,
         seed=args.eval_seed, return_episodes=True)
     print(table.to_string(index=False))
     print(json.dumps(failure_summary(episodes)))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Literal, TypedDict
@@ -301,7 +301,21 @@ class DRLComparisonProfile:
     #: steps of the paper-faithful TD3 (Table 4 unchanged, no demonstrations) per action;
     #: actions not named here do not run it
     paper_td3_steps: Mapping[str, int]
+    #: the training env (a name of ``env.ENV_VARIANTS``): the paper's, or a learnable variant
+    #: (tier 1 of issue #28: from scratch on ``learnable_cartesian``). Evaluation is always the
+    #: paper's success rule (held 10 steps) in the policy's action mode
+    env_variant: str = "paper"
+    #: the priors (``drl_comparison.PRIORS``) and actions (None: all four) the profile runs
+    priors: tuple[str, ...] = ("demos", "none")
+    actions: tuple[str, ...] | None = None
+    #: per-algorithm overrides on top of ``off_policy`` / ``on_policy``
+    by_algorithm: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    #: other profiles whose cells the assets run and pool with this one's (quick: tier 1)
+    includes: tuple[str, ...] = ()
 
+
+#: steps of every tier-1 run (``tier1``): sized to the measured cost, README "DRL comparison"
+TIER1_STEPS = 10_000
 
 DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
     # a test's: two seeds, tiny nets, a few hundred steps
@@ -323,13 +337,48 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
         off_policy={"buffer_size": 20_000, "train_freq": 2},
         on_policy={"n_steps": 625, "batch_size": 125},
         common={"checkpoint_every": 10_000, "log_every": 1_000},
-        paper_td3_steps={"reach": 200_000}),
+        paper_td3_steps={"reach": 200_000}, includes=("tier1",)),
+    # tier 1 of issue #28: the five algorithms from scratch on reach in the learnable env with
+    # Cartesian tip actions (env.LEARNABLE_CARTESIAN_ENV_KWARGS), the same steps, seeds and
+    # 100 held-out scenes each; small nets and gamma 0.95 (the panda-gym reach recipe) for all,
+    # SAC's entropy weight tuned and its learning rate that of the reach recipe. Measured cost
+    # and the resulting table: README "DRL comparison, tier 1"
+    "tier1_smoke": DRLComparisonProfile(
+        steps=300, seeds=(0, 1, 2), demo_episodes=0, bc_updates=0, learning_starts=100,
+        evaluation_episodes=3, env_variant="learnable_cartesian", priors=("none",),
+        actions=("reach",),
+        off_policy={"buffer_size": 5_000, "batch_size": 32, "train_freq": 2},
+        on_policy={"n_steps": 100, "batch_size": 50, "n_epochs": 2},
+        common={"net_arch": (32, 32), "gamma": 0.95, "checkpoint_every": 150,
+                "log_every": 100},
+        paper_td3_steps={}),
+    "tier1": DRLComparisonProfile(
+        steps=TIER1_STEPS, seeds=(0, 1, 2), demo_episodes=0, bc_updates=0,
+        learning_starts=1_000, evaluation_episodes=100, env_variant="learnable_cartesian",
+        priors=("none",), actions=("reach",),
+        off_policy={"buffer_size": 50_000, "train_freq": 1},
+        on_policy={"n_steps": 1_000, "batch_size": 100},
+        by_algorithm=MappingProxyType({"sac": {"ent_coef": "auto", "learning_rate": 1e-3}}),
+        common={"net_arch": (64, 64), "gamma": 0.95, "checkpoint_every": 2_500,
+                "checkpoint_seconds": 300.0, "log_every": 500, "anneal_reward": False},
+        paper_td3_steps={}),
+    # tier 1 for a GPU or cluster machine: 10 seeds of 200k steps (the issue's bound)
+    "tier1_paper": DRLComparisonProfile(
+        steps=200_000, seeds=tuple(range(10)), demo_episodes=0, bc_updates=0,
+        learning_starts=1_000, evaluation_episodes=100, env_variant="learnable_cartesian",
+        priors=("none",), actions=("reach",),
+        off_policy={"buffer_size": 200_000}, on_policy={"n_steps": 2_000, "batch_size": 100},
+        by_algorithm=MappingProxyType({"sac": {"ent_coef": "auto", "learning_rate": 1e-3}}),
+        common={"net_arch": (64, 64), "gamma": 0.95, "checkpoint_every": 20_000,
+                "log_every": 5_000, "anneal_reward": False},
+        paper_td3_steps={}),
     # the paper's budget (about 3.5 M steps, 35,000 episodes) for a cluster or GPU machine
     "paper": DRLComparisonProfile(
         steps=3_500_000, seeds=(0, 1, 2), demo_episodes=500, bc_updates=20_000,
         learning_starts=10_000, evaluation_episodes=100, off_policy={}, on_policy={},
         common={"checkpoint_every": 50_000, "log_every": 10_000},
-        paper_td3_steps={a: 3_500_000 for a in ("reach", "pick", "move", "put")}),
+        paper_td3_steps={a: 3_500_000 for a in ("reach", "pick", "move", "put")},
+        includes=("tier1_paper",)),
 })
 
 

@@ -279,8 +279,7 @@ def drl_cells_present(profile: H2RProfile, drl_comparison: pd.DataFrame) -> dg.A
     for action in (sorted(set(df["action"])) if len(df) else []):
         for run in sorted({f"{a}-s{s}" for a, s in zip(df["algorithm"], df["seed"],
                                                           strict=True)}):
-            expected_rows += 4 * len(dc.cells_of_partition(
-                action, run, dc.comparison_profile(profile.value)))
+            expected_rows += 4 * len(dc.partition_cells(action, run, profile.value))
     return dg.AssetCheckResult(passed=not missing and not bad and len(df) >= expected_rows,
                                metadata={"rows": len(df), "expected_rows": expected_rows,
                                          "priors": dg.MetadataValue.json(priors),

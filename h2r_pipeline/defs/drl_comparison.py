@@ -61,8 +61,8 @@ def drl_comparison(
     from h2r_pipeline.robot_imitation.evaluation import plot_training_curves
 
     keys = context.partition_key.keys_by_dimension
-    prof = dc.comparison_profile(profile.value)
-    cells = dc.cells_of_partition(keys["action"], keys["run"], prof)
+    # the profile's own cells and those of the profiles it includes (quick: tier 1)
+    cells = dc.partition_cells(keys["action"], keys["run"], profile.value)
     if not cells:
         context.log.info(f"{context.partition_key}: not part of the {profile.value} profile")
         return dg.Output(pd.DataFrame(columns=list(dc.RESULT_COLUMNS)), metadata={
@@ -70,22 +70,32 @@ def drl_comparison(
     run_root = paths.data.artifact_dir("drl_comparison")
     committed = paths.data.drl_comparison if config.reuse_committed else None
     try:
-        results = [dc.run_cell(c, profile.value, run_root, committed_root=committed,
+        results = [dc.run_cell(c, name, run_root, committed_root=committed,
                                allow_training=config.allow_training, n_objects=config.n_objects,
-                               log=context.log.info) for c in cells]
+                               log=context.log.info) for name, c in cells]
     except dc.CellNotAvailable as e:
         raise dg.Failure(f"{e}; drl_comparison_job allows training") from e
     df = pd.concat([dc.cell_rows(r) for r in results], ignore_index=True)
     png = results[0].directory.parent / f"{keys['run']}_curves.png"
-    plot_training_curves({f"{r.cell.algorithm} {r.cell.prior}": r.curve for r in results}, png,
+    plot_training_curves({_run_label(r): r.curve for r in results}, png,
                          title=f"{keys['action']}: {keys['run']}", x="steps", window=20)
     at2 = df[df["threshold_cm"] == 2.0]
     return dg.Output(df, metadata={
         **config_lineage(context), "sources": ", ".join(sorted(set(df["source"]))),
-        "success_at_2cm": dg.MetadataValue.json(dict(zip(at2["prior"], at2["success_rate"],
-                                                         strict=True))),
+        "success_at_2cm": dg.MetadataValue.json(dict(zip(
+            [p if v == "paper" else f"{p} ({v})" for p, v in zip(at2["prior"],
+                                                                  at2["env_variant"],
+                                                                  strict=True)],
+            at2["success_rate"], strict=True))),
         "preview": markdown_preview(df.drop(columns=["cell_dir", "policy_sha256"]), 8),
         "training_curves": picture_metadata(context, png), **file_artifact_metadata([png])})
+
+
+def _run_label(result) -> str:
+    """'<algorithm> <prior>', with the env variant when it is not the paper's."""
+    variant = result.meta.get("env_variant", "paper")
+    label = f"{result.cell.algorithm} {result.cell.prior}"
+    return label if variant == "paper" else f"{label} ({variant})"
 
 
 @dg.multi_asset(
@@ -119,7 +129,7 @@ def drl_comparison_report(context: dg.AssetExecutionContext, paths: H2RPaths,
     best = dc.best_algorithms(table) if len(table) else pd.DataFrame()
     yield dg.Output(table, output_name="drl_comparison_table", metadata={
         "cells": len(results), "success_at_2cm": markdown_preview(
-            at2[["action", "prior", "algorithm", "seeds", "episodes", "success_rate",
+            at2[["env_variant", "action", "prior", "algorithm", "seeds", "episodes", "success_rate",
                  "wilson_low", "wilson_high", "avg_discounted_return",
                  "train_seconds_mean"]] if len(at2) else at2, 60),
         "best_at_2cm": markdown_preview(best, 10),

@@ -102,12 +102,26 @@ def cells_of_partition(action: str, run: str, profile: DRLComparisonProfile) -> 
     if action not in PRIMITIVES:
         raise ValueError(f"unknown action {action!r}; expected one of {', '.join(PRIMITIVES)}")
     seed = int(seed_part)
+    if profile.actions is not None and action not in profile.actions:
+        return []
     if algorithm == PAPER_TD3:
         runs = profile.paper_td3_steps.get(action, 0) > 0 and seed == profile.seeds[0]
         return [Cell(action, algorithm, "none", seed)] if runs else []
     if seed not in profile.seeds:
         return []
-    return [Cell(action, algorithm, prior, seed) for prior in PRIORS]
+    return [Cell(action, algorithm, prior, seed) for prior in profile.priors]
+
+
+def profile_family(name: str) -> list[str]:
+    """A profile and the profiles it includes (quick: its tier 1), which the assets run and
+    pool together."""
+    return [name, *comparison_profile(name).includes]
+
+
+def partition_cells(action: str, run: str, profile_name: str) -> list[tuple[str, Cell]]:
+    """(profile, cell) of every cell one asset partition trains, over the profile's family."""
+    return [(name, c) for name in profile_family(profile_name)
+            for c in cells_of_partition(action, run, comparison_profile(name))]
 
 
 def profile_cells(profile: DRLComparisonProfile,
@@ -117,7 +131,7 @@ def profile_cells(profile: DRLComparisonProfile,
     cells = [c for a in actions for c in cells_of_partition(a, f"{PAPER_TD3}-s{profile.seeds[0]}",
                                                             profile)]
     for seed in profile.seeds:
-        for prior in PRIORS:
+        for prior in profile.priors:
             cells += [c for a in actions for alg in ALGORITHMS
                       for c in cells_of_partition(a, f"{alg}-s{seed}", profile)
                       if c.prior == prior]
@@ -157,6 +171,7 @@ def cell_config(cell: Cell, profile: DRLComparisonProfile) -> Any:
             overrides["learning_starts"] = profile.learning_starts
     if isinstance(cfg, TD3Config):
         overrides["random_steps"] = None  # random actions only until learning starts
+    overrides.update(profile.by_algorithm.get(cell.algorithm, {}))
     assert isinstance(cfg, (TD3Config, SACConfig, PPOConfig))
     return replace(cfg, name=f"comparison-{cell.prior}", **overrides)
 
@@ -171,9 +186,22 @@ def cell_key(cell: Cell, profile: DRLComparisonProfile, n_objects: int = N_OBJEC
     """What a cell's result depends on: its configuration, steps, seed and evaluation."""
     config = {k: v for k, v in config_to_dict(cell_config(cell, profile)).items()
               if not (k in _UNUSED_BY_CELLS and v == _UNUSED_BY_CELLS[k])}
+    # the paper env's cells keep their keys (no env field); a variant's name its options
+    env = ({} if profile.env_variant == "paper"
+           else {"env": {"variant": profile.env_variant, **training_env_kwargs(profile)}})
     return cache_key(cell=cell.name, action=cell.action, config=config,
                      steps=cell_steps(cell, profile), episodes=profile.evaluation_episodes,
-                     eval_seed=RL_EVALUATION.start, n_objects=n_objects)
+                     eval_seed=RL_EVALUATION.start, n_objects=n_objects, **env)
+
+
+def training_env_kwargs(profile: DRLComparisonProfile) -> dict[str, Any]:
+    """The env options of the profile's training env (``env.ENV_VARIANTS``)."""
+    from h2r_pipeline.robot_imitation.env import ENV_VARIANTS
+
+    if profile.env_variant not in ENV_VARIANTS:
+        raise ValueError(f"env_variant {profile.env_variant!r}: expected one of "
+                         f"{', '.join(ENV_VARIANTS)}")
+    return dict(ENV_VARIANTS[profile.env_variant])
 
 
 @dataclass
@@ -260,6 +288,7 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
                         out: Path, n_objects: int, log: Callable[[str], None],
                         progress: Callable[[dict[str, Any]], None] | None) -> CellResult:
     from h2r_pipeline.model_store import policy_training_seeds, trained_with
+    from h2r_pipeline.robot_imitation.env import interface_kwargs
     from h2r_pipeline.robot_imitation.evaluation import (
         evaluate_policy_thresholds,
         evaluation_env_factory,
@@ -273,7 +302,8 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
     # the checkpoints of a run are kept under its key: a changed protocol never resumes them
     trained = train_policy(cell.action, cell.sb3_algorithm, cell_config(cell, profile),
                            out / f"train-{key}", seed=cell.seed, total_steps=steps,
-                           progress=progress, env_kwargs={"n_objects": n_objects},
+                           progress=progress,
+                           env_kwargs={"n_objects": n_objects, **training_env_kwargs(profile)},
                            demo_cache=out.parent.parent / "demonstrations")
     policy = load_policy(trained.policy_path)
     n, first = profile.evaluation_episodes, RL_EVALUATION.start
@@ -282,13 +312,15 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
                            f"seeds {overlap}")
     t0 = time.perf_counter()
     table, episodes = evaluate_policy_thresholds(
-        policy, evaluation_env_factory(cell.action, n_objects=n_objects), n_episodes=n,
+        policy, evaluation_env_factory(cell.action, n_objects=n_objects,
+                                       **interface_kwargs(policy.meta.get("env_kwargs"))),
+        n_episodes=n,
         seed=first, algorithm=cell.algorithm, action=cell.action, return_episodes=True)
     curve = pd.read_csv(trained.curve_path)
     to90 = first_success_step(curve)
     meta = {"key": key, "profile": profile_name, "action": cell.action,
             "algorithm": cell.algorithm, "prior": cell.prior, "seed": cell.seed,
-            "steps": trained.steps, "episodes": trained.episodes,
+            "env_variant": profile.env_variant, "steps": trained.steps, "episodes": trained.episodes,
             "train_seconds": round(trained.seconds, 1),
             "eval_seconds": round(time.perf_counter() - t0, 1),
             "steps_to_90": to90[0], "seconds_to_90": to90[1],
@@ -309,7 +341,7 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
 # aggregation
 # ---------------------------------------------------------------------------------------------
 RESULT_COLUMNS: tuple[str, ...] = (
-    "action", "algorithm", "prior", "seed", "threshold_cm", "success_rate", "wilson_low",
+    "action", "algorithm", "prior", "env_variant", "seed", "threshold_cm", "success_rate", "wilson_low",
     "wilson_high", "single_step_success_rate", "avg_discounted_return", "mean_episode_length",
     "episodes", "steps", "train_seconds", "steps_to_90", "seconds_to_90",
     "final_return_median", "policy_sha256", "trained_with", "source", "cell_dir")
@@ -322,6 +354,7 @@ def cell_rows(result: CellResult) -> pd.DataFrame:
     df["prior"] = result.cell.prior
     df["seed"] = result.cell.seed
     df["algorithm"] = result.cell.algorithm
+    df["env_variant"] = m.get("env_variant", "paper")
     for col in ("steps", "train_seconds", "steps_to_90", "seconds_to_90", "policy_sha256",
                 "trained_with", "source"):
         df[col] = m.get(col)
@@ -333,21 +366,24 @@ def cell_rows(result: CellResult) -> pd.DataFrame:
 
 
 def comparison_table(rows: pd.DataFrame) -> pd.DataFrame:
-    """Table 7 on equal terms: per (action, algorithm, prior, threshold) the success pooled
+    """Table 7 on equal terms: per (env variant, action, algorithm, prior, threshold) the
+    success pooled
     over seeds and episodes with its 95% Wilson interval, the per-seed mean and spread, the
     average discounted return, the median of the final returns, the wall-clock per run and
     the steps to 90% training success (median over the seeds that reached it)."""
     from h2r_pipeline.robot_imitation.evaluation import wilson_interval
 
     out = []
-    for (action, algorithm, prior, t), g in rows.groupby(
-            ["action", "algorithm", "prior", "threshold_cm"], sort=True):
+    rows = _with_variant(rows)
+    for (variant, action, algorithm, prior, t), g in rows.groupby(
+            ["env_variant", "action", "algorithm", "prior", "threshold_cm"], sort=True):
         k = int(round(float((g["success_rate"] * g["episodes"]).sum())))
         n = int(g["episodes"].sum())
         lo, hi = wilson_interval(k, n)
         reached = g["steps_to_90"].dropna()
         out.append({
-            "action": action, "algorithm": algorithm, "prior": prior, "threshold_cm": t,
+            "env_variant": variant, "action": action, "algorithm": algorithm, "prior": prior,
+            "threshold_cm": t,
             "seeds": int(g["seed"].nunique()), "episodes": n,
             "success_rate": k / n if n else math.nan, "wilson_low": lo, "wilson_high": hi,
             "success_seed_mean": float(g["success_rate"].mean()),
@@ -361,6 +397,13 @@ def comparison_table(rows: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
+def _with_variant(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with an ``env_variant`` column ("paper" where rows predate it)."""
+    if "env_variant" not in df.columns:
+        return df.assign(env_variant="paper")
+    return df.assign(env_variant=df["env_variant"].fillna("paper"))
+
+
 def learning_curves(results: Iterable[CellResult]) -> pd.DataFrame:
     """Every training episode of every cell, labelled with its cell (Fig. 12's data)."""
     frames = []
@@ -368,12 +411,14 @@ def learning_curves(results: Iterable[CellResult]) -> pd.DataFrame:
         c = r.curve[["episode", "steps", "seconds", "return", "discounted_return", "length",
                      "is_success"]].copy()
         c.insert(0, "seed", r.cell.seed)
+        c.insert(0, "env_variant", r.meta.get("env_variant", "paper"))
         c.insert(0, "prior", r.cell.prior)
         c.insert(0, "algorithm", r.cell.algorithm)
         c.insert(0, "action", r.cell.action)
         frames.append(c)
     if not frames:
-        return pd.DataFrame(columns=["action", "algorithm", "prior", "seed", "episode", "steps",
+        return pd.DataFrame(columns=["action", "algorithm", "prior", "env_variant", "seed",
+                                     "episode", "steps",
                                      "seconds", "return", "discounted_return", "length",
                                      "is_success"])
     return pd.concat(frames, ignore_index=True)
@@ -399,25 +444,31 @@ def results_of(rows: pd.DataFrame) -> list[CellResult]:
 def pooled_episodes(results: Iterable[CellResult]) -> pd.DataFrame:
     """The held-out evaluation episodes of every cell, labelled with their cell."""
     frames = [r.episodes.assign(action=r.cell.action, algorithm=r.cell.algorithm,
-                                prior=r.cell.prior, seed=r.cell.seed) for r in results]
+                                prior=r.cell.prior, seed=r.cell.seed,
+                                env_variant=r.meta.get("env_variant", "paper"))
+              for r in results]
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(
-        columns=["action", "algorithm", "prior", "seed", "discounted_return"])
+        columns=["action", "algorithm", "prior", "env_variant", "seed", "discounted_return"])
 
 
 def best_algorithms(table: pd.DataFrame, threshold_cm: float = 2.0) -> pd.DataFrame:
-    """Per (action, prior): the algorithm with the highest pooled success at the threshold
-    (ties: the higher average return), the runner-up and the margin between them."""
+    """Per (env variant, action, prior): the algorithm with the highest pooled success at the
+    threshold (ties: the higher average return), the runner-up, the margin between them and
+    whether their Wilson intervals overlap."""
     rows = []
-    at = table[table["threshold_cm"] == threshold_cm]
-    for (action, prior), g in at.groupby(["action", "prior"]):
+    at = _with_variant(table[table["threshold_cm"] == threshold_cm])
+    for (variant, action, prior), g in at.groupby(["env_variant", "action", "prior"]):
         g = g.sort_values(["success_rate", "avg_discounted_return"], ascending=False)
         first, second = g.iloc[0], g.iloc[1] if len(g) > 1 else None
-        rows.append({"action": action, "prior": prior, "best": first["algorithm"],
+        rows.append({"env_variant": variant, "action": action, "prior": prior,
+                     "best": first["algorithm"],
                      "best_success": first["success_rate"],
                      "runner_up": None if second is None else second["algorithm"],
                      "runner_up_success": math.nan if second is None else second["success_rate"],
                      "margin": math.nan if second is None
-                     else first["success_rate"] - second["success_rate"]})
+                     else first["success_rate"] - second["success_rate"],
+                     "intervals_overlap": None if second is None
+                     else bool(second["wilson_high"] >= first["wilson_low"])})
     return pd.DataFrame(rows)
 
 

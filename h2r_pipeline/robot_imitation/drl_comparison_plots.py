@@ -65,6 +65,10 @@ def seed_band(curves: pd.DataFrame, x: str, bins: int = 20,
                 np.nanmin(per_seed, axis=0), np.nanmax(per_seed, axis=0))
 
 
+#: short tags of the env variants in figure keys and file names (keys stay narrow)
+VARIANT_TAGS: dict[str, str] = {"learnable": "learn", "learnable_cartesian": "cart"}
+
+
 def _panels(actions: Sequence[str]):
     """One panel per action, stacked (a 2x2 grid does not fit an asset page's cell)."""
     plt = _pyplot()
@@ -91,10 +95,12 @@ def _finish(plt, fig, axes, title: str, path: Path) -> Path:
 
 
 def learning_curve_figure(curves: pd.DataFrame, prior: str, path: Path, x: str = "steps",
-                          algorithms: Sequence[str] | None = None) -> Path:
+                          algorithms: Sequence[str] | None = None,
+                          actions: Sequence[str] = PRIMITIVES, setting: str = "") -> Path:
     """Fig. 12: return against ``x`` ("steps" or "episode") per action, one line per
-    algorithm (mean over seeds, range shaded), for one prior."""
-    plt, fig, axes = _panels(PRIMITIVES)
+    algorithm (mean over seeds, range shaded), for one prior (``setting``: the env, when
+    not the paper's, for the title)."""
+    plt, fig, axes = _panels(actions)
     sub = curves[curves["prior"] == prior]
     for action, ax in axes.items():
         names = list(algorithms or sorted(sub["algorithm"].unique()))
@@ -110,14 +116,15 @@ def learning_curve_figure(curves: pd.DataFrame, prior: str, path: Path, x: str =
         ax.set_xlabel("training steps" if x == "steps" else "training episodes")
         ax.set_ylabel("episode return")
         ax.grid(alpha=0.3)
-    return _finish(plt, fig, axes, f"Learning curves, prior: {prior}\n(mean over seeds, range "
-                   "shaded)", path)
+    return _finish(plt, fig, axes, f"Learning curves, prior: {prior}{setting}\n(mean over seeds, "
+                   "range shaded)", path)
 
 
-def final_return_figure(episodes: pd.DataFrame, prior: str, path: Path) -> Path:
+def final_return_figure(episodes: pd.DataFrame, prior: str, path: Path,
+                        actions: Sequence[str] = PRIMITIVES, setting: str = "") -> Path:
     """Fig. 13: box plots of the held-out discounted returns per algorithm and action
     (``episodes`` has action, algorithm, prior and discounted_return, all seeds pooled)."""
-    plt, fig, axes = _panels(PRIMITIVES)
+    plt, fig, axes = _panels(actions)
     sub = episodes[episodes["prior"] == prior]
     for action, ax in axes.items():
         g = sub[sub["action"] == action]
@@ -129,14 +136,16 @@ def final_return_figure(episodes: pd.DataFrame, prior: str, path: Path) -> Path:
         ax.set_title(action)
         ax.set_xlabel("discounted return")
         ax.grid(alpha=0.3, axis="x")
-    return _finish(plt, fig, axes, f"Final returns on held-out scenes,\nprior: {prior}", path)
+    return _finish(plt, fig, axes, f"Final returns on held-out scenes,\nprior: {prior}{setting}",
+                   path)
 
 
 def threshold_figure(table: pd.DataFrame, prior: str, path: Path,
-                     value: str = "avg_discounted_return") -> Path:
+                     value: str = "avg_discounted_return", actions: Sequence[str] = PRIMITIVES,
+                     setting: str = "") -> Path:
     """Fig. 14 (``value`` = average discounted return) or Table 7 (``success_rate``, with its
     Wilson interval) against the threshold, per action and algorithm."""
-    plt, fig, axes = _panels(PRIMITIVES)
+    plt, fig, axes = _panels(actions)
     sub = table[table["prior"] == prior]
     names = sorted(map(str, sub["algorithm"].unique()))
     for action, ax in axes.items():
@@ -155,7 +164,8 @@ def threshold_figure(table: pd.DataFrame, prior: str, path: Path,
         ax.set_ylabel("success (%)" if value == "success_rate" else "average discounted return")
         ax.grid(alpha=0.3)
     what = "Success (Wilson 95%)" if value == "success_rate" else "Average return"
-    return _finish(plt, fig, axes, f"{what} against the threshold,\nprior: {prior}", path)
+    return _finish(plt, fig, axes, f"{what} against the threshold,\nprior: {prior}{setting}",
+                   path)
 
 
 def paper_td3_figure(curves: pd.DataFrame, path: Path, window: int = 100) -> Path | None:
@@ -200,19 +210,33 @@ def comparison_figures(table: pd.DataFrame, curves: pd.DataFrame, episodes: pd.D
     """Every figure of the comparison, by name (the asset page shows each)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     figs: dict[str, Path] = {}
-    protocol = curves[curves["algorithm"] != "td3_paper"]
-    for prior in sorted(table["prior"].unique()):
-        # short keys: an asset page's key column is as wide as its longest key
-        figs[f"steps_{prior}"] = learning_curve_figure(
-            protocol, prior, out_dir / f"curves_steps_{prior}.png", "steps")
-        figs[f"episodes_{prior}"] = learning_curve_figure(
-            protocol, prior, out_dir / f"curves_episodes_{prior}.png", "episode")
-        figs[f"box_{prior}"] = final_return_figure(
-            episodes, prior, out_dir / f"final_returns_{prior}.png")
-        figs[f"success_{prior}"] = threshold_figure(
-            table, prior, out_dir / f"success_{prior}.png", "success_rate")
-        figs[f"return_{prior}"] = threshold_figure(
-            table, prior, out_dir / f"return_vs_threshold_{prior}.png")
-    if (paper := paper_td3_figure(curves, out_dir / "paper_td3.png")) is not None:
-        figs["paper_td3"] = paper
+
+    def variant(df: pd.DataFrame) -> pd.Series:
+        col = df["env_variant"] if "env_variant" in df.columns else None
+        return (pd.Series("paper", index=df.index) if col is None else col.fillna("paper"))
+
+    for env_variant in sorted(set(variant(table))):
+        tab = table[variant(table) == env_variant]
+        cur, eps = curves[variant(curves) == env_variant], episodes[variant(episodes) == env_variant]
+        protocol = cur[cur["algorithm"] != "td3_paper"]
+        paper_env = env_variant == "paper"
+        # the paper env's panels show all four actions; a variant's only those it ran
+        acts = PRIMITIVES if paper_env else [a for a in PRIMITIVES if a in set(tab["action"])]
+        setting = "" if paper_env else f", env {env_variant}"
+        for prior in sorted(tab["prior"].unique()):
+            # short keys: an asset page's key column is as wide as its longest key
+            tag = prior if paper_env else f"{prior}_{VARIANT_TAGS.get(env_variant, env_variant)}"
+            kw = {"actions": acts, "setting": setting}
+            figs[f"steps_{tag}"] = learning_curve_figure(
+                protocol, prior, out_dir / f"curves_steps_{tag}.png", "steps", **kw)
+            figs[f"episodes_{tag}"] = learning_curve_figure(
+                protocol, prior, out_dir / f"curves_episodes_{tag}.png", "episode", **kw)
+            figs[f"box_{tag}"] = final_return_figure(
+                eps, prior, out_dir / f"final_returns_{tag}.png", **kw)
+            figs[f"success_{tag}"] = threshold_figure(
+                tab, prior, out_dir / f"success_{tag}.png", "success_rate", **kw)
+            figs[f"return_{tag}"] = threshold_figure(
+                tab, prior, out_dir / f"return_vs_threshold_{tag}.png", **kw)
+        if paper_env and (paper := paper_td3_figure(cur, out_dir / "paper_td3.png")) is not None:
+            figs["paper_td3"] = paper
     return figs

@@ -17,6 +17,7 @@ import numpy as np
 import pybullet as p
 
 from h2r_pipeline import shapes, vocabulary
+from h2r_pipeline.robot_imitation import cartesian_control as cc
 from h2r_pipeline.robot_imitation import rewards as rw
 from h2r_pipeline.robot_imitation.robot import HOME_JOINTS, UR5eSuction
 from h2r_pipeline.robot_imitation.scene import Layout, Scene, SceneConfig, grasp_offset
@@ -29,6 +30,23 @@ OBS_SIZE = 37
 #: the learnable variant's env options (docstring "Deviations"): not the paper's env
 LEARNABLE_ENV_KWARGS: dict[str, object] = {"reward_config": "goal",
                                            "terminate_on_success": False}
+#: the learnable variant with Cartesian tip actions (docstring "Deviations"): what reach
+#: learns from scratch with
+LEARNABLE_CARTESIAN_ENV_KWARGS: dict[str, object] = {**LEARNABLE_ENV_KWARGS,
+                                                     "action_mode": "cartesian"}
+#: named training envs (``--env`` of the benchmarks, ``env_variant`` of the DRL comparison)
+ENV_VARIANTS: dict[str, dict[str, object]] = {
+    "paper": {}, "learnable": LEARNABLE_ENV_KWARGS,
+    "learnable_cartesian": LEARNABLE_CARTESIAN_ENV_KWARGS}
+#: env options that change the policy's interface (its action), so that evaluation and
+#: execution must rebuild the env with them (``interface_kwargs``)
+INTERFACE_OPTIONS: tuple[str, ...] = ("action_mode",)
+
+
+def interface_kwargs(env_kwargs: dict[str, object] | None) -> dict[str, object]:
+    """The options of a training env that its policy needs wherever it runs (evaluation,
+    execution): the action mode; the reward and termination options are training's own."""
+    return {k: v for k, v in (env_kwargs or {}).items() if k in INTERFACE_OPTIONS}
 
 #: (name, first index, size) of each block of the observation, in order (Table 1)
 OBS_LAYOUT: tuple[tuple[str, int, int], ...] = (
@@ -55,6 +73,11 @@ class EnvConfig:
     solver_iterations: int = 50
     #: joint target change per step at action 1 (rad), Eq. (6) with dt folded in
     action_scale: float = 0.03
+    #: "joint" (Eq. 6, the paper) or "cartesian": tip xyz steps + suction, cup kept pointing
+    #: down by inverse kinematics (``cartesian_control``; not the paper's, see "Deviations")
+    action_mode: str = "joint"
+    #: tip step (m) per step at action 1 in the cartesian mode (within ``action_scale``)
+    cartesian_step: float = 0.02
     #: suction turns on when the 7th action value exceeds this
     suction_threshold: float = 0.04
     #: PD gains of PyBullet's position controller
@@ -205,14 +228,19 @@ class UR5eSuctionEnv(gym.Env):
                  max_steps: int | None = None, object_set: str | None = None,
                  scene_config: SceneConfig | None = None,
                  config: EnvConfig | None = None,
-                 terminate_on_success: bool | None = None) -> None:
+                 terminate_on_success: bool | None = None,
+                 action_mode: str | None = None) -> None:
         super().__init__()
         cfg = config or EnvConfig()
         overrides = {k: v for k, v in (("obs_noise", obs_noise), ("tau_d", tau_d),
                                        ("max_steps", max_steps),
-                                       ("terminate_on_success", terminate_on_success))
+                                       ("terminate_on_success", terminate_on_success),
+                                       ("action_mode", action_mode))
                      if v is not None}
         self.config = replace(cfg, **overrides)
+        if self.config.action_mode not in cc.ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {', '.join(cc.ACTION_MODES)}, got "
+                             f"{self.config.action_mode!r}")
         scfg = scene_config or SceneConfig()
         scene_over = {k: v for k, v in (("n_objects", n_objects), ("object_set", object_set))
                       if v is not None}
@@ -265,7 +293,8 @@ class UR5eSuctionEnv(gym.Env):
         self.ws_centre = np.array([*self.scene_config.table_centre, th])
         self.obs_scale = self.scene_config.table_size
 
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (7,), dtype=np.float32)
+        self.action_space = gym.spaces.Box(
+            -1.0, 1.0, (cc.ACTION_SIZES[self.config.action_mode],), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_SIZE,), dtype=np.float32)
 
         self.layout = Layout()
@@ -366,13 +395,19 @@ class UR5eSuctionEnv(gym.Env):
             raise RuntimeError(f"step() after the episode ended ({self._episode_over}); call "
                                "reset() first")
         c = self.config
-        raw = np.asarray(action, dtype=np.float64).reshape(7)
+        size = self.action_space.shape[0]
+        raw = np.asarray(action, dtype=np.float64).reshape(size)
         if not np.all(np.isfinite(raw)):
             raise ValueError(f"action has non-finite values (inf or NaN): {raw}; an action is "
-                             "7 finite numbers in [-1, 1]")
+                             f"{size} finite numbers in [-1, 1]")
         a = np.clip(raw, -1.0, 1.0)
-        self.joint_targets = np.clip(self.joint_targets + a[:6] * c.action_scale,
-                                     self.robot.lower, self.robot.upper)
+        if c.action_mode == "cartesian":
+            targets = cc.joint_targets_for_step(self, a[:3] * c.cartesian_step)
+            # kept as 7 values (tip step, three zeros, suction): a_{t-1} in the observation
+            a = np.concatenate([a[:3], np.zeros(3), a[3:]])
+        else:
+            targets = self.joint_targets + a[:6] * c.action_scale
+        self.joint_targets = np.clip(targets, self.robot.lower, self.robot.upper)
         self.robot.command_joints(self.joint_targets)
         half = c.substeps // 2
         for _ in range(half):

@@ -215,3 +215,54 @@ def test_the_committed_baselines_are_the_comparisons_seed_0_runs_with_demonstrat
             assert policy.meta["comparison_cell"] == f"quick/{action}/{algorithm}-demos-s0"
             manifest = json.loads((d / "manifest.json").read_text())
             assert manifest["eval_episodes"] >= 100 and manifest["sha256"] == policy.sha256
+
+
+TIER1_SMOKE = DRL_COMPARISON_PROFILES["tier1_smoke"]
+
+
+def test_tier_1_runs_every_algorithm_from_scratch_on_reach_in_the_learnable_env():
+    cells = dc.profile_cells(TIER1_SMOKE)
+    assert {(c.action, c.prior) for c in cells} == {("reach", "none")}
+    assert sorted({c.algorithm for c in cells}) == sorted(dc.ALGORITHMS)
+    assert {c.seed for c in cells} == set(TIER1_SMOKE.seeds) and len(TIER1_SMOKE.seeds) >= 3
+    assert dc.cells_of_partition("pick", "td3-s0", TIER1_SMOKE) == []
+    # the quick profile's partitions carry its tier 1 beside its own cells
+    assert ("tier1", dc.Cell("reach", "sac", "none", 0)) in dc.partition_cells(
+        "reach", "sac-s0", "quick")
+    assert all(name == "quick" for name, _ in dc.partition_cells("pick", "sac-s0", "quick"))
+    # the same cell under the paper env and under the variant are different results
+    cell = dc.Cell("reach", "td3", "none", 0)
+    variant = dc.training_env_kwargs(TIER1_SMOKE)
+    assert variant["action_mode"] == "cartesian" and variant["reward_config"] == "goal"
+    from dataclasses import replace
+    assert dc.cell_key(cell, TIER1_SMOKE) != dc.cell_key(
+        cell, replace(TIER1_SMOKE, env_variant="paper"))
+
+
+def test_a_tier_1_cell_trains_in_its_variant_and_is_evaluated_in_its_action_mode(tmp_path):
+    from h2r_pipeline.robot_imitation.policy import load_policy
+
+    result = dc.run_cell(dc.Cell("reach", "sac", "none", 0), "tier1_smoke", tmp_path,
+                         log=lambda _m: None)
+    assert result.meta["env_variant"] == "learnable_cartesian"
+    policy_dir = next((tmp_path / "tier1_smoke" / "reach").glob("sac-none-s0/train-*"))
+    meta = load_policy(next(policy_dir.glob("**/policy.json")).parent).meta
+    assert meta["env_kwargs"]["action_mode"] == "cartesian"
+    rows = dc.cell_rows(result)
+    assert set(rows["env_variant"]) == {"learnable_cartesian"}
+    assert (result.table["episodes"] == TIER1_SMOKE.evaluation_episodes).all()
+    assert result.episodes["seed"].min() == RL_EVALUATION.start
+    table = dc.comparison_table(rows)
+    assert set(table["env_variant"]) == {"learnable_cartesian"}
+
+
+def test_the_table_keeps_env_variants_apart_and_says_where_intervals_overlap():
+    rows = pd.concat([_rows("td3", "none", 0, 0.9).assign(env_variant="learnable_cartesian"),
+                      _rows("sac", "none", 0, 0.85).assign(env_variant="learnable_cartesian"),
+                      _rows("td3", "none", 0, 0.0), _rows("sac", "none", 0, 0.02)])
+    table = dc.comparison_table(rows)
+    assert len(table[(table["algorithm"] == "td3") & (table["threshold_cm"] == 2.0)]) == 2
+    best = dc.best_algorithms(table).set_index("env_variant")
+    assert best.loc["learnable_cartesian", "best"] == "td3"
+    assert best.loc["learnable_cartesian", "intervals_overlap"]  # 45/50 vs 42.5/50
+    assert best.loc["paper", "best"] == "sac"

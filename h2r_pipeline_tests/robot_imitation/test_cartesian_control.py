@@ -1,0 +1,98 @@
+"""Cartesian tip actions (``action_mode="cartesian"``): real PyBullet, real UR5e."""
+
+import numpy as np
+import pytest
+
+from h2r_pipeline.robot_imitation import cartesian_control as cc
+from h2r_pipeline.robot_imitation.env import (
+    ENV_VARIANTS,
+    LEARNABLE_CARTESIAN_ENV_KWARGS,
+    interface_kwargs,
+)
+from h2r_pipeline.robot_imitation.env_factory import make_env
+from h2r_pipeline.robot_imitation.evaluation import evaluation_env_factory
+from h2r_pipeline.robot_imitation.robot import HOME_JOINTS, SUCTION_LENGTH, dh_forward_kinematics
+
+
+@pytest.fixture()
+def cart_env():
+    env = make_env("reach", n_objects=5, action_mode="cartesian", obs_noise=False)
+    yield env
+    env.close()
+
+
+def test_inverse_kinematics_reaches_the_point_with_the_cup_pointing_down():
+    home = dh_forward_kinematics(HOME_JOINTS, SUCTION_LENGTH)
+    goal = home[:3, 3] + np.array([0.03, -0.02, -0.04])
+    q = cc.inverse_kinematics(np.array(HOME_JOINTS), goal)
+    pose = dh_forward_kinematics(q, SUCTION_LENGTH)
+    assert np.linalg.norm(pose[:3, 3] - goal) < 2e-4
+    assert pose[2, 2] == pytest.approx(-1.0, abs=1e-3)  # tool z-axis straight down
+
+
+def test_the_cartesian_mode_takes_tip_steps_and_suction(cart_env):
+    env = cart_env.unwrapped
+    assert cart_env.action_space.shape == (4,)
+    cart_env.reset(seed=3)
+    start = cc.commanded_tip(env.joint_targets)
+    for _ in range(3):
+        obs, *_ = cart_env.step(np.array([0.0, 0.0, 1.0, -1.0], dtype=np.float32))
+    moved = cc.commanded_tip(env.joint_targets) - start
+    # three steps of at most cartesian_step upward, none sideways
+    assert 0.01 < moved[2] <= 3 * env.config.cartesian_step + 1e-6
+    assert np.linalg.norm(moved[:2]) < 2e-3
+    # the observation keeps Table 1's layout: a_{t-1} as 7 values (tip step, zeros, suction)
+    assert obs.shape == (37,)
+    np.testing.assert_allclose(obs[30:37], [0, 0, 1, 0, 0, 0, -1])
+    tip_rot = dh_forward_kinematics(env.joint_targets, SUCTION_LENGTH)[:3, :3]
+    assert tip_rot[2, 2] == pytest.approx(-1.0, abs=1e-2)
+
+
+def test_a_joint_never_moves_faster_than_the_papers_cap(cart_env):
+    env = cart_env.unwrapped
+    cart_env.reset(seed=4)
+    for a in ([1, 1, -1, -1], [-1, 1, 1, -1], [1, -1, 0, -1]):
+        before = env.joint_targets.copy()
+        cart_env.step(np.array(a, dtype=np.float32))
+        assert np.max(np.abs(env.joint_targets - before)) <= env.config.action_scale + 1e-9
+
+
+def test_a_straight_line_to_the_grasp_point_solves_reach(cart_env):
+    """The mode's point: moving the cup toward the target's top is enough to succeed."""
+    env = cart_env.unwrapped
+    solved = 0
+    for seed in range(4):
+        cart_env.reset(seed=seed)
+        for _ in range(100):
+            tip = cc.commanded_tip(env.joint_targets)
+            gap = env.goal - tip
+            if np.linalg.norm(gap) < 0.004:
+                gap = np.zeros(3)  # there: hold still
+            a = np.append(np.clip(gap / env.config.cartesian_step, -1, 1), -1.0)
+            *_, term, trunc, info = cart_env.step(a.astype(np.float32))
+            if term or trunc:
+                break
+        solved += info["termination_reason"] == "success"
+    assert solved >= 2
+
+
+def test_a_bad_action_mode_or_size_is_refused():
+    with pytest.raises(ValueError, match="action_mode must be one of joint, cartesian"):
+        make_env("reach", n_objects=3, action_mode="torque")
+    env = make_env("reach", n_objects=3, action_mode="cartesian")
+    env.reset(seed=0)
+    with pytest.raises(ValueError):
+        env.step(np.zeros(7))
+    env.close()
+
+
+def test_evaluation_rebuilds_the_policys_action_mode_but_not_its_training_reward():
+    kw = interface_kwargs(LEARNABLE_CARTESIAN_ENV_KWARGS)
+    assert kw == {"action_mode": "cartesian"}
+    assert interface_kwargs(ENV_VARIANTS["learnable"]) == {}
+    env = evaluation_env_factory("reach", n_objects=3, **kw)()
+    u = env.unwrapped
+    assert env.action_space.shape == (4,)
+    assert u.config.terminate_on_success and u.config.success_hold_steps == 10
+    assert u.reward_config.form != "goal"
+    env.close()
