@@ -30,6 +30,16 @@ ACTION_MODES: tuple[str, ...] = ("joint", "cartesian")
 #: size of the action in each mode: six joint velocities + suction, or tip xyz + suction
 ACTION_SIZES: dict[str, int] = {"joint": 7, "cartesian": 4}
 
+#: the commanded tip stays this far inside the table's edges and above its top (m)
+TABLE_MARGIN_XY = 0.02
+TABLE_CLEARANCE = 0.012
+#: ... and within this horizontal distance of the base axis (m): the task objects lie within
+#: 0.72 m (``SceneConfig``); at the table's far corners (0.83 m) the stretched arm sagged 2 cm
+#: below its commanded tip and the cup hit the table
+MAX_RADIUS = 0.73
+#: ... and no nearer than this (m): at 0.2 m the folded wrist touched the forearm
+MIN_RADIUS = 0.28
+
 _HOME = dh_forward_kinematics(HOME_JOINTS, SUCTION_LENGTH)
 _HOME_BEARING = math.atan2(_HOME[1, 3], _HOME[0, 3])
 _HOME_YAW = math.atan2(_HOME[1, 0], _HOME[0, 0])
@@ -88,15 +98,30 @@ def inverse_kinematics(q_start: np.ndarray, position: np.ndarray, iterations: in
 def joint_targets_for_step(env: Any, delta_xyz: np.ndarray) -> np.ndarray:
     """New joint targets for a tip step of ``delta_xyz`` (m) from the commanded tip.
 
-    The goal point is kept inside the workspace (the table in x-y; from 5 mm above the table
-    top to ``workspace_z``'s top), and the joint change is scaled down as a whole so that no
-    joint moves more than Eq. (6)'s cap (``action_scale`` rad) in one step: the arm is no
-    faster than in the paper's action mode.
+    The goal point is kept ``TABLE_MARGIN_XY`` inside the table's edges and from
+    ``TABLE_CLEARANCE`` above its top up to ``workspace_z``'s top: the PD controller overshoots
+    a commanded tip by a few mm, so at the table edge or 5 mm above the top the real tip left
+    the workspace or the cup touched the table (also beyond ``MAX_RADIUS``; the wrist hit the forearm nearer than ``MIN_RADIUS``), both failures that end the episode (measured:
+    17 and 11 of 50 held-out episodes of SAC after 5k steps with a 5 mm floor and no margin).
+    Within a few cm of the floor a step goes at most half the way down, so the descent brakes
+    instead of overshooting. The lowest reach goal, a spoon's top, is 15 mm up. The joint change is scaled down as a
+    whole so that no joint moves more than Eq. (6)'s cap (``action_scale`` rad) in one step:
+    the arm is no faster than in the paper's action mode.
     """
     c = env.config
     tip = commanded_tip(env.joint_targets)
-    low = env.ws_low + np.array([0.0, 0.0, 0.005 - c.workspace_z[0]])
-    goal = np.clip(tip + np.asarray(delta_xyz, dtype=float), low, env.ws_high)
+    margin = np.array([TABLE_MARGIN_XY, TABLE_MARGIN_XY, 0.0])
+    low = env.ws_low + margin + np.array([0.0, 0.0, TABLE_CLEARANCE - c.workspace_z[0]])
+    goal = np.clip(tip + np.asarray(delta_xyz, dtype=float), low, env.ws_high - margin)
+    # brake near the table: one step covers at most half the height left above the floor
+    floor = low[2]
+    if goal[2] < tip[2]:
+        goal[2] = max(goal[2], floor + 0.5 * (tip[2] - floor))
+    radius = math.hypot(goal[0], goal[1])
+    if radius > MAX_RADIUS:  # beyond it the stretched arm sags below its targets
+        goal[:2] *= MAX_RADIUS / radius
+    elif 0.0 < radius < MIN_RADIUS:  # nearer, the wrist folds into the arm
+        goal[:2] *= MIN_RADIUS / radius
     q = inverse_kinematics(env.joint_targets, goal)
     delta = q - env.joint_targets
     peak = float(np.max(np.abs(delta))) / c.action_scale

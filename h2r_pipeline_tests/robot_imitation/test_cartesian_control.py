@@ -96,3 +96,15 @@ def test_evaluation_rebuilds_the_policys_action_mode_but_not_its_training_reward
     assert u.config.terminate_on_success and u.config.success_hold_steps == 10
     assert u.reward_config.form != "goal"
     env.close()
+
+
+def test_the_commanded_tip_stays_above_the_table_and_inside_the_reachable_ring(cart_env):
+    """Pushing down at the table's corner ended episodes (cup on the table, sagging arm)."""
+    env = cart_env.unwrapped
+    cart_env.reset(seed=1)
+    for _ in range(60):
+        *_, term, trunc, info = cart_env.step(np.array([1.0, -1.0, -1.0, -1.0], np.float32))
+        assert info["termination_reason"] not in ("collision_ground", "workspace")
+    tip = cc.commanded_tip(env.joint_targets)
+    assert tip[2] == pytest.approx(env.scene_config.table_height + cc.TABLE_CLEARANCE, abs=1e-3)
+    assert np.hypot(tip[0], tip[1]) <= cc.MAX_RADIUS + 1e-3
