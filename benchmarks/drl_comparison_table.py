@@ -22,11 +22,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def store_rows(store: Path, profile: str) -> pd.DataFrame:
-    """The ``cell_rows`` of every complete cell under ``store/profile``."""
+    """The ``cell_rows`` of every complete cell under ``store/<profile>`` and the profiles it
+    includes (quick: its tier 1, ``drl_comparison.profile_family``)."""
     from h2r_pipeline.robot_imitation import drl_comparison as dc
 
     frames = []
-    for result in sorted((store / profile).glob(f"*/*/{dc.RESULT_FILE}")):
+    results = [r for name in dc.profile_family(profile)
+               for r in sorted((store / name).glob(f"*/*/{dc.RESULT_FILE}"))]
+    for result in results:
         meta = json.loads(result.read_text())
         cell = dc.Cell(meta["action"], meta["algorithm"], meta["prior"], int(meta["seed"]))
         loaded = dc.load_cell(result.parent, cell, meta["key"], "store")
@@ -36,15 +39,20 @@ def store_rows(store: Path, profile: str) -> pd.DataFrame:
 
 
 def markdown(table: pd.DataFrame, rows: pd.DataFrame) -> str:
-    """The pooled table as Markdown, one block per prior."""
+    """The pooled table as Markdown, one block per env variant and prior, each headed by what
+    ran: the env variant, steps a run, seeds and held-out episodes."""
     out = []
-    for prior in sorted(table["prior"].unique()):
-        out.append(f"\n**prior: {prior}**\n")
+    for (variant, prior), sub in table.groupby(["env_variant", "prior"]):
+        at2 = sub[sub["threshold_cm"] == 2.0]
+        seeds = "/".join(str(v) for v in sorted(set(at2["seeds"])))
+        steps = "/".join(str(v) for v in sorted(set(at2["steps"])))
+        episodes = "/".join(str(v) for v in sorted(set(at2["episodes"])))
+        out.append(f"\n**env: {variant}, prior: {prior}; {steps} steps a run, {seeds} seeds, "
+                   f"{episodes} held-out episodes pooled per algorithm**\n")
         out.append("| action | algorithm | success 1 / 2 / 3 / 4 cm (%) | 2 cm Wilson 95% | "
                    "return at 2 cm | final return (median) | run wall-clock (s) | "
                    "steps to 90% |")
         out.append("|---|---|---|---|---|---|---|---|")
-        sub = table[table["prior"] == prior]
         for (action, algorithm), g in sub.groupby(["action", "algorithm"]):
             g = g.set_index("threshold_cm")
             rates = " / ".join(f"{100 * g.loc[t, 'success_rate']:.0f}" for t in (1, 2, 3, 4))

@@ -164,11 +164,16 @@ def _run_in_simulation(command: str, primitive: str, policy_for_primitive: Polic
     from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
 
     record = record_video_path is not None
+    from h2r_pipeline.robot_imitation.env import interface_kwargs
+
     env_kwargs: dict[str, Any] = {"command": command, "tau_d": tau_d, "max_steps": max_steps}
-    env = make_env(primitive, n_objects=n_objects, **env_kwargs)
+    policy = policy_for_primitive(primitive)
+    # a policy trained in another action mode runs in it (its card's env options)
+    meta = getattr(policy, "meta", None) or {}
+    env = make_env(primitive, n_objects=n_objects, **env_kwargs,
+                   **interface_kwargs(meta.get("env_kwargs")))
     try:
         obs, info = env.reset(seed=seed)
-        policy = policy_for_primitive(primitive)
         if policy is None:
             planner = ScriptedPlanner(env)
             act: Callable[[np.ndarray], np.ndarray] = lambda _obs: planner.act()  # noqa: E731
