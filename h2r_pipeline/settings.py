@@ -315,7 +315,7 @@ class DRLComparisonProfile:
 
 
 #: steps of every tier-1 run (``tier1``): sized to the measured cost, README "DRL comparison"
-TIER1_STEPS = 10_000
+TIER1_STEPS = 4_000
 
 DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
     # a test's: two seeds, tiny nets, a few hundred steps
@@ -340,9 +340,11 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
         paper_td3_steps={"reach": 200_000}, includes=("tier1",)),
     # tier 1 of issue #28: the five algorithms from scratch on reach in the learnable env with
     # Cartesian tip actions (env.LEARNABLE_CARTESIAN_ENV_KWARGS), the same steps, seeds and
-    # 100 held-out scenes each; small nets and gamma 0.95 (the panda-gym reach recipe) for all,
-    # SAC's entropy weight tuned and its learning rate that of the reach recipe. Measured cost
-    # and the resulting table: README "DRL comparison, tier 1"
+    # held-out scenes each (20 a run, 60 per algorithm); small nets and gamma 0.95
+    # (the panda-gym reach recipe) for all, SAC's entropy weight tuned and its learning rate
+    # that of the reach recipe; off-policy updates every 2nd step, PPO rollouts of 500 steps.
+    # Sized to this session's share of 2 shared cores; the measured cost and the table:
+    # README "DRL comparison, tier 1"
     "tier1_smoke": DRLComparisonProfile(
         steps=300, seeds=(0, 1, 2), demo_episodes=0, bc_updates=0, learning_starts=100,
         evaluation_episodes=3, env_variant="learnable_cartesian", priors=("none",),
@@ -354,10 +356,10 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
         paper_td3_steps={}),
     "tier1": DRLComparisonProfile(
         steps=TIER1_STEPS, seeds=(0, 1, 2), demo_episodes=0, bc_updates=0,
-        learning_starts=1_000, evaluation_episodes=100, env_variant="learnable_cartesian",
+        learning_starts=1_000, evaluation_episodes=20, env_variant="learnable_cartesian",
         priors=("none",), actions=("reach",),
-        off_policy={"buffer_size": 50_000, "train_freq": 1},
-        on_policy={"n_steps": 1_000, "batch_size": 100},
+        off_policy={"buffer_size": 50_000, "train_freq": 2},
+        on_policy={"n_steps": 500, "batch_size": 100},
         by_algorithm=MappingProxyType({"sac": {"ent_coef": "auto", "learning_rate": 1e-3}}),
         common={"net_arch": (64, 64), "gamma": 0.95, "checkpoint_every": 2_500,
                 "checkpoint_seconds": 300.0, "log_every": 500, "anneal_reward": False},

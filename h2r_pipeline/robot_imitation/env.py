@@ -214,6 +214,21 @@ class UR5eSuctionEnv(gym.Env):
     distance fell from 46 to 22 cm, but no held-out scene was solved at 2 cm (0/30 at 10k
     and 20k steps); 200k steps did not fit this session's shared 2 cores.
 
+    ``LEARNABLE_CARTESIAN_ENV_KWARGS`` adds ``action_mode="cartesian"`` (``cartesian_control``):
+    the action is ``Box(-1, 1, (4,))``, a tip step of up to ``cartesian_step`` (2 cm) in x, y, z
+    and the suction signal; inverse kinematics on the DH model turns the step into joint
+    targets with the cup pointing straight down, and no joint moves more than Eq. (6)'s cap
+    (0.03 rad) a step, so the arm is no faster. The commanded tip stays 1.2 cm above the
+    table, 2 cm inside its edges and 0.28-0.73 m from the base axis, and brakes near the
+    table. Why: with joint velocities a learner must find the arm's kinematics before it can
+    move the cup toward a point, and the paper-faithful and learnable joint-action runs never
+    got there (above); the floor, ring and brake remove the failures that ended most of the
+    first Cartesian learner's episodes (cup on the table, tip out of the workspace). The
+    observation keeps Table 1's layout: a_{t-1} is stored as 7 values (tip step, three zeros,
+    suction). A policy trained in this mode records it in ``policy.json`` (``env_kwargs``);
+    evaluation and execution rebuild its env with ``interface_kwargs`` of those options (the
+    action mode only: the reward and termination stay the paper's, success held 10 steps).
+
     ## Version History
     * v0: first version.
     """
