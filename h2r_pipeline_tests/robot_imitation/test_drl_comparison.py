@@ -164,9 +164,12 @@ def test_the_committed_comparison_is_complete_under_the_current_protocol():
     from pathlib import Path
 
     root = Path(dc.__file__).resolve().parents[2] / "data" / "drl_comparison"
-    missing = [f"{c.action}/{c.name}" for c in dc.profile_cells(QUICK)
-               if dc.load_cell(dc.cell_dir(root, "quick", c), c, dc.cell_key(c, QUICK),
-                               "committed") is None]
+    missing = []
+    for name in dc.profile_family("quick"):  # quick and its tier 1
+        prof = dc.comparison_profile(name)
+        missing += [f"{name}/{c.action}/{c.name}" for c in dc.profile_cells(prof)
+                    if dc.load_cell(dc.cell_dir(root, name, c), c, dc.cell_key(c, prof),
+                                    "committed") is None]
     assert not missing, (f"{len(missing)} committed cells do not match the quick protocol, e.g. "
                          f"{missing[:3]}: rerun `drl_comparison run` and "
                          "benchmarks/commit_comparison.py")
