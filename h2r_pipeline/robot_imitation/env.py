@@ -30,8 +30,8 @@ OBS_SIZE = 37
 #: the learnable variant's env options (docstring "Deviations"): not the paper's env
 LEARNABLE_ENV_KWARGS: dict[str, object] = {"reward_config": "goal",
                                            "terminate_on_success": False}
-#: the learnable variant with Cartesian tip actions (docstring "Deviations"): what reach
-#: learns from scratch with
+#: the learnable variant with Cartesian tip actions (docstring "Deviations"): the env of the
+#: from-scratch reach runs and of tier 1 of the DRL comparison
 LEARNABLE_CARTESIAN_ENV_KWARGS: dict[str, object] = {**LEARNABLE_ENV_KWARGS,
                                                      "action_mode": "cartesian"}
 #: named training envs (``--env`` of the benchmarks, ``env_variant`` of the DRL comparison)
@@ -228,6 +228,10 @@ class UR5eSuctionEnv(gym.Env):
     suction). A policy trained in this mode records it in ``policy.json`` (``env_kwargs``);
     evaluation and execution rebuild its env with ``interface_kwargs`` of those options (the
     action mode only: the reward and termination stay the paper's, success held 10 steps).
+    Measured (SAC [64, 64], gamma 0.95, from scratch, README "Status"): over 10k steps the
+    training return rose from 64 to 78.5 and the median final distance fell from 32 to 11 cm,
+    but 0/30 held-out scenes were solved at 2 cm; the issue's bar (>= 90% within 200k steps)
+    was not reached in this session.
 
     ## Version History
     * v0: first version.

@@ -117,6 +117,8 @@ COLUMN_DOCS: dict[str, str] = {
     "mean_episode_length": "Mean steps per episode.",
     "trained_with": "The training phases that ran (BC, DAgger, TD3 updates, ...).",
     "prior": "Prior of the comparison run: none (from scratch) or demonstrations.",
+    "env_variant": "Training env of the comparison run (env.ENV_VARIANTS): paper, or a "
+                   "learnable variant such as learnable_cartesian (tier 1).",
     "steps_to_90": "Training steps until 90% training success (empty if never).",
     "seconds_to_90": "Wall-clock seconds until 90% training success (empty if never).",
     "final_return_median": "Median held-out discounted return of the final policy.",
