@@ -57,10 +57,12 @@ SUMMARY_QUERIES: list[tuple[str, str]] = [
     (
         "DRL comparison on equal terms: held-out success at 2 cm pooled over seeds (%, "
         "Wilson 95%)",
-        "SELECT action, prior, algorithm, seeds, episodes, round(100 * success_rate) AS success, "
+        "SELECT env_variant AS env, action, prior, algorithm, steps, seeds, episodes, "
+        "round(100 * success_rate) AS success, "
         "round(100 * wilson_low) AS low, round(100 * wilson_high) AS high, "
         "round(avg_discounted_return, 2) AS avg_return, round(train_seconds_mean) AS run_s "
-        "FROM drl_comparison_table WHERE threshold_cm = 2 ORDER BY action, prior, success DESC",
+        "FROM drl_comparison_table WHERE threshold_cm = 2 "
+        "ORDER BY env, action, prior, success DESC, avg_return DESC",
     ),
     (
         "Commands executed in simulation",
