@@ -76,7 +76,9 @@ def drl_comparison(
     except dc.CellNotAvailable as e:
         raise dg.Failure(f"{e}; drl_comparison_job allows training") from e
     df = pd.concat([dc.cell_rows(r) for r in results], ignore_index=True)
-    png = results[0].directory.parent / f"{keys['run']}_curves.png"
+    # beside this run's own cells: a committed cell's folder is part of the repository
+    png = run_root / profile.value / keys["action"] / f"{keys['run']}_curves.png"
+    png.parent.mkdir(parents=True, exist_ok=True)
     plot_training_curves({_run_label(r): r.curve for r in results}, png,
                          title=f"{keys['action']}: {keys['run']}", x="steps", window=20)
     at2 = df[df["threshold_cm"] == 2.0]
