@@ -135,15 +135,20 @@ def contact_sheet(frames, dets, hands, selected, title: str) -> np.ndarray:
         cv2.putText(im, f"{d.frame_index}{tag}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(im)
+    return _sheet(tiles, title)
+
+
+
+def _sheet(tiles: list[np.ndarray], title: str, max_chars: int | None = None) -> np.ndarray:
+    """Tiles in rows of 4 (the last row padded black) under a two-line title band."""
     while len(tiles) % 4:
         tiles.append(np.zeros_like(tiles[0]))
-    grid = np.vstack([np.hstack(tiles[r:r + 4]) for r in range(0, len(tiles), 4)])
+    grid = np.vstack([np.hstack(tiles[k:k + 4]) for k in range(0, len(tiles), 4)])
     band = np.zeros((40, grid.shape[1], 3), np.uint8)
     for k, line in enumerate(title.split("\n")[:2]):
-        cv2.putText(band, line, (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+        cv2.putText(band, line[:max_chars], (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (255, 255, 255), 1, cv2.LINE_AA)
     return np.vstack([band, grid])
-
 
 def _pt(xy) -> tuple[int, int]:
     return int(round(float(xy[0]))), int(round(float(xy[1])))
@@ -237,14 +242,7 @@ def physical_sheet(r: dict, title: str) -> np.ndarray:
         cv2.putText(im, f"{i} {state}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(im)
-    while len(tiles) % 4:
-        tiles.append(np.zeros_like(tiles[0]))
-    grid = np.vstack([np.hstack(tiles[k:k + 4]) for k in range(0, len(tiles), 4)])
-    band = np.zeros((40, grid.shape[1], 3), np.uint8)
-    for k, line in enumerate(title.split("\n")[:2]):
-        cv2.putText(band, line[:110], (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                    (255, 255, 255), 1, cv2.LINE_AA)
-    return np.vstack([band, grid])
+    return _sheet(tiles, title, max_chars=110)
 
 
 def load_boxes(path: Path | None) -> dict[str, tuple[float, float, float, float]]:
