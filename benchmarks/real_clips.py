@@ -20,6 +20,7 @@ predictions are printed. The clips are read where they are and never copied.
     python benchmarks/real_clips.py ../shared/real-dev --trajectory /tmp/trajectory.pt
     python benchmarks/real_clips.py ../shared/real-dev --tracking exhaustive   # hands as before
     python benchmarks/real_clips.py ../shared/real-dev --physical-config body_control=False
+    python benchmarks/real_clips.py ../shared/real-dev --physical-config object_track=off contact=longest
 
 A ``--hands-cache`` folder holds one tracking's hands: give each ``--tracking`` its own.
 """
@@ -402,6 +403,9 @@ def main_physical(args) -> int:
     overrides = {}
     for item in args.physical_config:
         key, _, value = item.partition("=")
+        if key == "object_track" and value.lower() in ("off", "none"):
+            overrides[key] = None  # the facts without the object's track (before #27 item 3)
+            continue
         if key not in PhysicalConfig.__dataclass_fields__ or not value:
             raise SystemExit(f"--physical-config {item!r}: expected FIELD=VALUE with a "
                              f"PhysicalConfig field")

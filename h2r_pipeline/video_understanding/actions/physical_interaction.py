@@ -54,6 +54,14 @@ import pandas as pd
 
 from h2r_pipeline.video_understanding.hoi.hands import Hand, TrackingSchedule
 from h2r_pipeline.video_understanding.hoi.landmarks import forearm_mask
+from h2r_pipeline.video_understanding.objects.object_track import (
+    TrackConfig,
+    mask_colour,
+    rest_relation,
+    segment_object,
+    track_facts,
+    track_object,
+)
 from h2r_pipeline.video_understanding.objects.objectness import ObjectnessConfig, ObjectProposer
 from h2r_pipeline.vocabulary import ACTION_NAMES, NONE_COMMAND
 
@@ -109,6 +117,23 @@ class PhysicalConfig:
     #: a placeable at least this many times the object's box area that holds the object's end
     #: centre receives it "in"; otherwise "on"
     into_area: float = 2.0
+    #: which still stretch of the hand is the contact: ``first`` (the first stretch of at
+    #: least ``contact_run`` frames: a hand stops where it first touches, later stops are
+    #: holds and releases) or ``longest`` (the longest stretch, the way before #27 item 3)
+    contact: str = "first"
+    contact_run: int = 2
+    #: split the hand's visit into the way in and the way out at its longest stop (the hold)
+    #: rather than at the first touch: on real-dev, splitting at the first touch took action
+    #: type on the positives from 0.333 to 0.278
+    split_at_hold: bool = True
+    #: decide the action from the object's track (:func:`_decide_from_track`) when it has
+    #: one. Off by default: on real-dev it took action type on the positives from 0.278 to
+    #: 0.222 (tuning figures; see the report of #27 items 3-4)
+    decide_from_track: bool = False
+    #: segment the object where it was touched and follow it through the clip
+    #: (:mod:`..objects.object_track`); the decision then reads its track. ``None``: the
+    #: co-motion and place-change facts alone, the way before #27 item 3
+    object_track: TrackConfig | None = field(default_factory=TrackConfig)
 
 
 @dataclass
@@ -121,6 +146,8 @@ class InteractionFacts:
     #: contact: the frame and the box of what the fingertips reached there
     contact_frame: int | None = None
     contact_box: Box | None = None
+    #: the hand's longest stop, where the way in ends and the way out begins
+    hold_frame: int | None = None
     #: mean share of the ring moving with the hand on the way in and out, and their frames
     share_in: float = 0.0
     share_out: float = 0.0
@@ -147,9 +174,27 @@ class InteractionFacts:
     placeable_box: Box | None = None
     relation: str = ""
     states: list[str] = field(default_factory=list)
+    #: the object's track (``object_track``): segmented on ``object_frame`` (box, and its mask
+    #: over the box), followed through the clip; start / end boxes in frame-0 pixels
+    first_clear: int | None = None
+    last_clear: int | None = None
+    object_frame: int | None = None
+    object_box: Box | None = None
+    object_mask: np.ndarray | None = field(default=None, repr=False)
+    segmented: bool = False
+    start_box: Box | None = None
+    end_box: Box | None = None
+    end_frame: int | None = None
+    displacement: float = 0.0
+    displaced: bool = False
+    lifted: bool = False
+    ends_in_hand: bool = False
+    held_frames: int = 0
+    tracked: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        d.pop("object_mask", None)
         d["states"] = "".join(s[0] for s in self.states)  # c f s n per frame
         return d
 
@@ -316,20 +361,24 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
     facts.states = states
     if facts.hand_frames < cfg.min_hand_frames:
         return facts
-    _touched(frames, hands, main, states, to_first, facts)
+    _touched(frames, hands, main, states, to_first, facts, cfg)
     if facts.contact_frame is None:
         return facts
     tc = facts.contact_frame
-    s_in = [v for v in shares[:tc + 1] if v is not None]
-    s_out = [v for v in shares[tc + 1:] if v is not None]
+    # the way in and the way out are split at the hand's longest stop (the hold), which may
+    # come after the first touch (``contact="first"``)
+    ts = _still_frame(main, states, "longest") if cfg.split_at_hold else tc
+    facts.hold_frame = ts
+    s_in = [v for v in shares[:ts + 1] if v is not None]
+    s_out = [v for v in shares[ts + 1:] if v is not None]
     if len(s_in) < cfg.min_way_frames:
         s_in = []
     if len(s_out) < cfg.min_way_frames:
         s_out = []
     if cfg.body_control:
         # the share that moved with the hand less the share that moved with the body
-        b_in = [v for v in body[:tc + 1] if v is not None]
-        b_out = [v for v in body[tc + 1:] if v is not None]
+        b_in = [v for v in body[:ts + 1] if v is not None]
+        b_out = [v for v in body[ts + 1:] if v is not None]
         facts.body_in = float(np.mean(b_in)) if b_in else 0.0
         facts.body_out = float(np.mean(b_out)) if b_out else 0.0
     facts.moving_in, facts.moving_out = len(s_in), len(s_out)
@@ -343,7 +392,7 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
             and abs(facts.share_in - facts.share_out) < cfg.carry_margin:
         facts.brought = facts.took = True  # in and out alike: held throughout
     # the carried object's box: the co-moving pixels on the carrying way, at its best frame
-    way = range(tc + 1) if facts.brought and not facts.took else range(tc + 1, len(frames))
+    way = range(ts + 1) if facts.brought and not facts.took else range(ts + 1, len(frames))
     cands = [t for t in way if boxes[t] is not None]
     if cands:
         t = max(cands, key=lambda k: shares[k])
@@ -355,6 +404,10 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
              if main[k] is None or _far(main[k], box0, to_first[k])]
     facts.before_frame = before[-1] if before else None
     facts.after_frame = after[0] if after else None
+    # the scene's change is read between the clip's farthest frames from the visit that the
+    # hand is clear of the place (a carried object is still near it just after the hand left)
+    facts.first_clear = before[0] if before else None
+    facts.last_clear = after[-1] if after else None
     if facts.before_frame is not None and facts.after_frame is not None:
         facts.place_change = _place_change(frames, to_first, box0, facts.before_frame,
                                            facts.after_frame)
@@ -386,7 +439,101 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
                                     fw, fh) or facts.clear_box
         end = _map_box(cv2.invertAffineTransform(to_first[k]), obj0)
         _placeable(frames, hands, k, end, facts, cfg)
+    if cfg.object_track is not None:
+        _follow_object(frames, hands, main, to_first, facts, cfg)
     return facts
+
+
+# --------------------------------------------------------------------------------------------
+# the object's track (#27 item 3)
+
+
+def _follow_object(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
+                   main: Sequence[Hand | None], to_first: Sequence[np.ndarray],
+                   facts: InteractionFacts, cfg: PhysicalConfig) -> None:
+    """The touched object segmented where it is seen whole and followed through the clip
+    (:mod:`..objects.object_track`), its track's facts, and where it came to rest: the
+    object's box there against the region it rests on, in or beside (the placeable)."""
+    tcfg = cfg.object_track
+    tc = facts.contact_frame
+    k = facts.clear_frame if facts.clear_frame is not None else tc
+    h, w = frames[0].shape[:2]
+    hand = main[tc]
+    # the fingertips where they touched, in frame k's pixels
+    to_k = _compose(to_first[tc], cv2.invertAffineTransform(to_first[k]))
+    seeds = _apply(to_k, hand.fingertips)
+    exclude = np.zeros((h, w), bool)
+    for hd in hands[k]:
+        exclude |= hd.mask((h, w))
+    exclude |= forearm_mask(hands[k], (h, w), 1.2)
+    changed = None
+    if facts.first_clear is not None and facts.last_clear is not None:
+        changed = _change_mask(frames, hands, to_first, facts.first_clear, facts.last_clear,
+                               k, cfg.place_change)
+    seg = segment_object(frames[k], seeds, _diag(hand.box(0.0)), exclude, tcfg, changed)
+    if seg is not None:
+        box, mask = seg
+        facts.segmented = True
+    else:
+        box = facts.clear_box
+        mask = np.ones((max(1, round(box[3] - box[1])), max(1, round(box[2] - box[0]))), bool)
+    facts.object_frame, facts.object_box, facts.object_mask = k, box, mask
+    facts.clear_frame, facts.clear_box = k, box
+    hand_boxes = [hd.box(0.0) if hd is not None else None for hd in main]
+    centres = [hd.landmarks[:, :2].mean(axis=0) if hd is not None else None for hd in main]
+    track = track_object(frames, hand_boxes, centres, k, box, mask, to_first, tcfg)
+    tf = track_facts(track, to_first, hand_boxes, tcfg)
+    facts.tracked = tf.start_box is not None
+    facts.start_box, facts.end_box = tf.start_box, tf.end_box
+    facts.displacement, facts.displaced = tf.displacement, tf.displaced
+    facts.lifted, facts.ends_in_hand, facts.held_frames = tf.lifted, tf.ends_in_hand, \
+        tf.held_frames
+    if facts.brought or tf.ends_in_hand or not tf.displaced:
+        return
+    # released somewhere else: it rests at its last box; the region there is the placeable,
+    # read on the first frame after the hand let it go
+    seen = [t for t, b in enumerate(track.boxes) if b is not None]
+    free = [t for t in seen if not track.held[t] and t > tc
+            and (hand_boxes[t] is None or not _touches(hand_boxes[t], track.boxes[t]))]
+    end_k = free[0] if free else seen[-1]
+    facts.end_frame = end_k
+    end = track.boxes[end_k]
+    found = _placeable(frames, hands, end_k, end, facts, cfg)
+    if facts.placeable_box is not None:
+        facts.relation = (rest_relation(end, facts.placeable_box, cfg.into_area) if found
+                          else "surface")
+
+
+def _change_mask(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
+                 to_first: Sequence[np.ndarray], k0: int, k1: int, k: int, threshold: float
+                 ) -> np.ndarray:
+    """Pixels of frame ``k`` whose Lab colour (lightness counted half) differs by more than
+    ``threshold`` between frame ``k0`` (before the hand came) and ``k1`` (after it left),
+    both warped into frame ``k``'s pixels; the hands and forearms seen in either are left
+    out (a hand still in view is not a change of the scene)."""
+    h, w = frames[k].shape[:2]
+    labs = []
+    hand_px = np.zeros((h, w), bool)
+    for j in (k0, k1):
+        m = _compose(to_first[j], cv2.invertAffineTransform(to_first[k]))
+        hm = np.zeros(frames[j].shape[:2], bool)
+        for hd in hands[j]:
+            hm |= hd.mask(frames[j].shape[:2])
+        hm |= forearm_mask(hands[j], frames[j].shape[:2], 1.2)
+        if hm.any():
+            hm = cv2.dilate(hm.astype(np.uint8), np.ones((5, 5), np.uint8))
+            hand_px |= cv2.warpAffine(hm, m, (w, h), flags=cv2.INTER_NEAREST).astype(bool)
+        warped = cv2.warpAffine(frames[j], m, (w, h), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+        warped = cv2.GaussianBlur(warped, (5, 5), 0)
+        labs.append(cv2.cvtColor(warped.astype(np.float32) / 255.0, cv2.COLOR_BGR2Lab))
+    d = labs[0] - labs[1]
+    d[..., 0] *= 0.5
+    return (np.sqrt((d * d).sum(axis=2)) > threshold) & ~hand_px
+
+
+def _touches(hand_box: Box, box: Box) -> bool:
+    return _inter(hand_box, box) > 0
 
 
 def _place_change(frames: Sequence[np.ndarray], to_first: Sequence[np.ndarray], box0: Box,
@@ -409,13 +556,14 @@ def _place_change(frames: Sequence[np.ndarray], to_first: Sequence[np.ndarray], 
     return float(np.sqrt((d * d).sum(axis=2)).mean())
 
 
-def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
-             main: Sequence[Hand | None], states: Sequence[str], to_first: Sequence[np.ndarray],
-             facts: InteractionFacts) -> None:
-    """The contact frame and what the fingertips reached there: the middle frame of the
-    hand's longest still stretch (a hand stops where it touches; the middle of its frames when
-    it never stops), and the object proposal most covered by discs around the fingertips,
-    else a square at the fingertips one hand-diagonal wide."""
+def _still_frame(main: Sequence[Hand | None], states: Sequence[str], rule: str,
+                 run_length: int = 2) -> int:
+    """The middle frame of the hand's ``first`` still stretch of ``run_length`` frames, or of
+    its ``longest`` one (the middle of its frames when it never stops), moved to the nearest
+    frame of the stretch where the landmark model saw the hand (the fingertips of a hand
+    filled in between model runs are a blend, not where they touched)."""
+    if rule not in ("first", "longest"):
+        raise ValueError(f"PhysicalConfig.contact {rule!r}: expected first or longest")
     seen = [t for t, h in enumerate(main) if h is not None]
     runs, run = [], []
     for t in seen:
@@ -427,13 +575,28 @@ def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
             run = [t] if states[t] == STILL else []
     if run:
         runs.append(run)
-    span = max(runs, key=len) if runs else seen
+    long_enough = [r for r in runs if len(r) >= run_length]
+    if rule == "first" and long_enough:
+        span = long_enough[0]
+    else:
+        span = max(runs, key=len) if runs else seen
     t = span[len(span) // 2]
-    # where the landmark model saw the hand (not a hand filled in between its runs): the
-    # fingertips of a filled-in hand are a blend, not where they touched
     looked = [k for k in span if not main[k].interpolated]
     if looked:
         t = min(looked, key=lambda k: abs(k - t))
+    return t
+
+
+def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
+             main: Sequence[Hand | None], states: Sequence[str], to_first: Sequence[np.ndarray],
+             facts: InteractionFacts, cfg: PhysicalConfig | None = None) -> None:
+    """The contact frame and what the fingertips reached there: the middle frame of the
+    hand's first still stretch of ``contact_run`` frames (a hand stops where it first touches;
+    later stops are holds and releases; ``contact="longest"``: its longest stretch; the middle
+    of its frames when it never stops), and the object proposal most covered by discs around
+    the fingertips, else a square at the fingertips one hand-diagonal wide."""
+    cfg = cfg or PhysicalConfig()
+    t = _still_frame(main, states, cfg.contact, cfg.contact_run)
     hand = main[t]
     frame = frames[t]
     h, w = frame.shape[:2]
@@ -557,10 +720,10 @@ def _carry_state(a: np.ndarray, b: np.ndarray, ha: Hand, hb: Hand, cam: np.ndarr
 
 
 def _placeable(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]], k: int,
-               end: Box, facts: InteractionFacts, cfg: PhysicalConfig) -> None:
+               end: Box, facts: InteractionFacts, cfg: PhysicalConfig) -> bool:
     """The region the object came to rest on or in, on frame ``k`` (``end``: the object's box
     there): the object proposal overlapping the grown end box most, other than the object
-    itself; the surface under the object when nothing stands out there."""
+    itself; the surface under the object when nothing stands out there (then False)."""
     frame = frames[k]
     h, w = frame.shape[:2]
     last = k
@@ -588,12 +751,16 @@ def _placeable(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]], k:
         # nothing stands out there: the surface under the object
         best = _clip((end[0] - ex, end[1] + 0.5 * ey, end[2] + ex, end[3] + ey), w, h)
         if best is None:
-            return
+            return False
+        found = False
+    else:
+        found = True
     facts.placeable_frame, facts.placeable_box = last, tuple(float(v) for v in best)
     c = _centre(end)
     inside = best[0] <= c[0] <= best[2] and best[1] <= c[1] <= best[3]
     big = (best[2] - best[0]) * (best[3] - best[1]) >= cfg.into_area * end_area
     facts.relation = "in" if inside and big else "on"
+    return found
 
 
 def _inter(a: Box, b: Box) -> float:
@@ -616,6 +783,8 @@ def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
     if facts.brought and facts.took:
         return PhysicalDecision(None, "the hand came and went with the object: nothing was "
                                       "taken or left", facts)
+    if cfg.decide_from_track and facts.tracked and not facts.brought:
+        return _decide_from_track(facts)
     if facts.took:
         return PhysicalDecision("pick", "the hand left with what it reached", facts)
     if facts.brought:
@@ -627,6 +796,40 @@ def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
                                         f"changed ({facts.place_change:.0f}): displaced", facts)
     return PhysicalDecision("reach", "the hand reached the object and left it as it was",
                             facts)
+
+
+def _decide_from_track(facts: InteractionFacts) -> PhysicalDecision:
+    """The action from the touched object's track (#27 item 4), for an object that was there
+    before the hand came:
+
+    * in the hand at the end (or carried out of view), moved or lifted: ``pick``;
+    * released elsewhere: ``put_into`` / ``put_onto`` when it rests in / on another region
+      (``on`` only when it left the surface: an object slid against another looks "on" it in
+      2D), else ``move`` (beside another region, or on the bare surface);
+    * where it was: ``none`` when it was lifted on the way (SSv2's "lifting up and putting
+      back" has no robot primitive), else ``reach`` (contact without displacement).
+    """
+    d = f"{facts.displacement:.1f} object diagonals"
+    if facts.ends_in_hand or facts.took:
+        if facts.lifted or facts.displaced or facts.took:
+            how = "lifted" if facts.lifted else "moved"
+            return PhysicalDecision("pick", f"the object went with the hand ({how}, {d}) and "
+                                            "is held at the end", facts)
+        return PhysicalDecision("reach", f"the hand holds the object where it was ({d})", facts)
+    if facts.displaced:
+        if facts.relation == "in":
+            return PhysicalDecision("put_into", f"released inside another region ({d})", facts)
+        if facts.relation == "on" and facts.lifted:
+            return PhysicalDecision("put_onto", f"lifted and released on another region ({d})",
+                                    facts)
+        where = "beside another region" if facts.relation in ("on", "beside") else \
+            "on the surface"
+        return PhysicalDecision("move", f"displaced and released {where} ({d})", facts)
+    if facts.lifted:
+        return PhysicalDecision(None, f"lifted and put back where it was ({d}): no robot "
+                                      "primitive", facts)
+    return PhysicalDecision("reach", f"the hand reached the object and left it where it was "
+                                     f"({d})", facts)
 
 
 # --------------------------------------------------------------------------------------------
@@ -672,6 +875,7 @@ def physical_command(frames: Sequence[np.ndarray], landmarker, namer,
         images = [cut(frames[crops[r][0]], crops[r][1], pad=0.15) for r in roles]
         for r, c in zip(roles, name_candidates(namer, images, k=k, roles=roles), strict=True):
             names[r] = [(p, s) for p, s in c if p]
+        _colour_from_segment(names, facts, frames)
     if decision.action is None:
         res = CommandResult.none(decision.reason)
     else:
@@ -683,6 +887,20 @@ def physical_command(frames: Sequence[np.ndarray], landmarker, namer,
             res = fuse_command(_one_hot("pick"), names)
     return PhysicalCommand(res.command, res.score, res.reason or decision.reason, decision,
                            names, crops, hands)
+
+
+def _colour_from_segment(names: dict[str, list[tuple[str, float]]], facts: InteractionFacts,
+                         frames: Sequence[np.ndarray]) -> None:
+    """The object's colour word from its segment's own pixels (#27 item 5), in place of the
+    one the namer read off the crop (whose background can outvote a small object)."""
+    if not facts.segmented or not names.get("pickable") or facts.object_frame is None:
+        return
+    colours = mask_colour(frames[facts.object_frame], facts.object_box, facts.object_mask)
+    if not colours:
+        return
+    word = colours[0][0]
+    names["pickable"] = [(f"{word} {p.split(' ', 1)[1]}" if " " in p else p, s)
+                         for p, s in names["pickable"]]
 
 
 #: the columns of :func:`physical_table`

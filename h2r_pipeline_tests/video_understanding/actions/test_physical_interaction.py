@@ -154,8 +154,11 @@ def test_physical_command_names_the_object_with_the_decided_verb():
                     for r in roles]
 
     r = pi.physical_command(frames, Tracker(), Namer())
-    assert r.command == "pick blue block up"
+    # the noun is the namer's; the colour is read off the block's own segmented pixels
+    # (drawn BGR (40, 60, 200): red), not the namer's word
+    assert r.command == "pick red block up"
     assert r.decision.action == "pick" and "pickable" in r.crops
+    assert r.decision.facts.segmented
 
 
 def test_a_hand_in_one_frame_is_taken_for_a_false_detection():
@@ -193,8 +196,9 @@ def test_physical_table_keeps_the_batch_when_one_clip_fails():
     df = pi.physical_table(["a", "broken"], load, _Tracker(hands), _Namer())
     assert list(df.columns) == pi.PHYSICAL_COLUMNS
     a, broken = df.iloc[0], df.iloc[1]
-    assert a["command"] in ("put blue block onto green tray", "put blue block into green tray")
-    assert a["pickable"] == "blue block" and a["placeable"] == "green tray"
+    # the colour is the block's own (drawn red), the noun the namer's
+    assert a["command"] in ("put red block onto green tray", "put red block into green tray")
+    assert a["pickable"] == "red block" and a["placeable"] == "green tray"
     assert json.loads(a["facts"])["brought"] is True
     assert broken["command"] == "none" and "broken.mp4" in broken["reason"]
 
@@ -214,7 +218,7 @@ def test_command_table_takes_recorded_videos_from_the_physical_table():
                            "candidates": '[["red ball", 0.9]]'}])
     dets = pd.DataFrame([{"video_id": v, "kind": "hand"} for v in ("rec", "tsm")])
     out = command_table(["rec", "tsm"], labels, names, dets, phys).set_index("video_id")
-    assert out.loc["rec", "command"] == "pick blue block up"
+    assert out.loc["rec", "command"] == "pick red block up"
     assert out.loc["rec", "action"] == "pick"
     assert out.loc["tsm", "command"] == "pretend to pick red ball up"
 
