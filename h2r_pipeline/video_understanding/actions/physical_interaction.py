@@ -493,8 +493,10 @@ def _follow_object(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]]
     # released somewhere else: it rests at its last box; the region there is the placeable,
     # read on the first frame after the hand let it go
     seen = [t for t, b in enumerate(track.boxes) if b is not None]
-    free = [t for t in seen if not track.held[t] and t > tc
-            and (hand_boxes[t] is None or not _touches(hand_boxes[t], track.boxes[t]))]
+    last_held = max([t for t in seen if track.held[t]], default=tc)
+    free = [t for t in seen if not track.held[t] and t > max(tc, last_held)
+            and (hand_boxes[t] is None
+                 or not _touches(_grow_box(hand_boxes[t], tcfg.touch), track.boxes[t]))]
     end_k = free[0] if free else seen[-1]
     facts.end_frame = end_k
     end = track.boxes[end_k]
@@ -530,6 +532,11 @@ def _change_mask(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
     d = labs[0] - labs[1]
     d[..., 0] *= 0.5
     return (np.sqrt((d * d).sum(axis=2)) > threshold) & ~hand_px
+
+
+def _grow_box(box: Box, m: float) -> Box:
+    d = m * _diag(box)
+    return (box[0] - d, box[1] - d, box[2] + d, box[3] + d)
 
 
 def _touches(hand_box: Box, box: Box) -> bool:
@@ -732,6 +739,9 @@ def _placeable(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]], k:
     not_obj = np.zeros((h, w), bool)
     for hd in hands[last]:
         not_obj |= hd.mask((h, w))
+    if cfg.object_track is not None:
+        # the forearm is no placeable either (it reads as one beside a released object)
+        not_obj |= forearm_mask(hands[last], (h, w), 1.2)
     ex, ey = (end[2] - end[0]), (end[3] - end[1])
     grown = (end[0] - ex, end[1] - 0.5 * ey, end[2] + ex, end[3] + 1.5 * ey)
     best, best_score = None, 0.0
@@ -741,7 +751,9 @@ def _placeable(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]], k:
         inter = _inter(box, grown)
         if inter <= 0:
             continue
-        same = _inter(box, end) / max(1.0, min(area, end_area)) > 0.7 and area < 2.0 * end_area
+        # the object itself, loosely boxed (a proposal's box runs a few pixels past the
+        # object's edge on every side: a third of its size each way is 3x its area)
+        same = _inter(box, end) / max(1.0, min(area, end_area)) > 0.7 and area < 3.0 * end_area
         if same:
             continue
         s = inter / max(1.0, area) + inter / max(1.0, (grown[2] - grown[0]) * (grown[3] - grown[1]))
@@ -802,7 +814,9 @@ def _decide_from_track(facts: InteractionFacts) -> PhysicalDecision:
     """The action from the touched object's track (#27 item 4), for an object that was there
     before the hand came:
 
-    * in the hand at the end (or carried out of view), moved or lifted: ``pick``;
+    * in the hand at the end (or carried out of view), moved or lifted: ``pick`` (the track,
+      not the co-motion of the way out, says whether it was taken: a pushed object moves with
+      the hand too);
     * released elsewhere: ``put_into`` / ``put_onto`` when it rests in / on another region
       (``on`` only when it left the surface: an object slid against another looks "on" it in
       2D), else ``move`` (beside another region, or on the bare surface);
@@ -810,8 +824,8 @@ def _decide_from_track(facts: InteractionFacts) -> PhysicalDecision:
       back" has no robot primitive), else ``reach`` (contact without displacement).
     """
     d = f"{facts.displacement:.1f} object diagonals"
-    if facts.ends_in_hand or facts.took:
-        if facts.lifted or facts.displaced or facts.took:
+    if facts.ends_in_hand:
+        if facts.lifted or facts.displaced:
             how = "lifted" if facts.lifted else "moved"
             return PhysicalDecision("pick", f"the object went with the hand ({how}, {d}) and "
                                             "is held at the end", facts)

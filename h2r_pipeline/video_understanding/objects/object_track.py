@@ -285,9 +285,12 @@ def track_object(frames: Sequence[np.ndarray], hand_boxes: Sequence[Box | None],
             if best >= cfg.min_match and best_box is not None:
                 box, held = best_box, best_held
                 if touching and len(preds) == 2:
-                    # matched: it went with the hand when it is nearer the hand's prediction
+                    # matched: it went with the hand when it is nearer the hand's prediction;
+                    # while the hand barely moves the two agree, and the object stays as held
+                    # or as left as it was
                     dc = [np.linalg.norm(_centre(best_box) - _centre(p)) for p, _ in preds]
-                    held = dc[1] < dc[0]
+                    apart = np.linalg.norm(_centre(preds[1][0]) - _centre(preds[0][0]))
+                    held = dc[1] < dc[0] if apart >= 1.0 else tr.held[t]
             else:
                 best = 0.0
                 # unseen (covered by the hand, or gone): a touched object goes with the hand

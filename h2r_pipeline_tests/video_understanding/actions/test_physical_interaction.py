@@ -280,3 +280,86 @@ def test_contact_is_taken_where_the_landmark_model_saw_the_hand():
               for i, hs in enumerate(hands)]
     facts = pi.analyse_interaction(frames, filled)
     assert facts.contact_frame == seen_at, (tc, facts.contact_frame)
+
+
+def handled_clip(kind: str, seed: int = 0):
+    """(frames, hands): the hand comes up to the block at (120, 60) and stops on it; then
+    ``lift``: it lifts the block 40 pixels and holds it there to the end; ``slide``: it pushes
+    the block 48 pixels right along the table and goes back down out of view."""
+    rng = np.random.default_rng(seed)
+    table = textured((H, W), (150, 150, 150), 25, rng)
+    block = textured((22, 22), (40, 60, 200), 60, rng)
+    tips = [None] * 3 + [(120, 170 - 14 * k) for k in range(7)] + [(120, 72)] * 4
+    if kind == "lift":
+        tips += [(120, 72 - 8 * k) for k in range(1, 6)] + [(120, 32)] * 5
+    else:
+        tips += [(120 + 8 * k, 72) for k in range(1, 7)] + [(168, 72)] * 2
+        tips += [(168, 72 + 16 * k) for k in range(1, 7)] + [None] * 3
+    frames, hands = [], []
+    centre = (120, 60)
+    for t, tip in enumerate(tips):
+        img = table.copy()
+        if tip is not None and t >= 14 and tips[t - 1] is not None and tip[1] <= 72:
+            # the block goes with the hand while the hand moves it
+            centre = (tip[0], tip[1] - 12)
+        x0, y0 = centre[0] - 11, centre[1] - 11
+        img[y0:y0 + 22, x0:x0 + 22] = block
+        found = []
+        if tip is not None:
+            hand = upright_hand(tip[0], tip[1])
+            img[hand.mask((H, W), thickness=0.3)] = SKIN
+            wrist = hand.landmarks[0, :2].astype(int)
+            cv2.rectangle(img, (int(wrist[0]) - 9, int(wrist[1])), (int(wrist[0]) + 9, H - 1),
+                          SKIN, -1)
+            found = [hand]
+        frames.append(img)
+        hands.append(found)
+    return frames, hands
+
+
+#: the action from the object's track, the visit split at the first touch
+TRACKED = pi.PhysicalConfig(decide_from_track=True, split_at_hold=False)
+
+
+def test_the_object_is_segmented_where_it_stood_and_its_track_follows_a_lift():
+    frames, hands = handled_clip("lift")
+    facts = pi.analyse_interaction(frames, hands, TRACKED)
+    assert facts.segmented and facts.tracked, facts.to_dict()
+    # the segment is the block (109..131, 49..71) seen before the hand came
+    x1, y1, x2, y2 = facts.object_box
+    assert abs(x1 - 109) <= 3 and abs(y1 - 49) <= 3 and abs(x2 - 131) <= 3 and abs(y2 - 71) <= 3
+    assert facts.object_frame < facts.contact_frame
+    # it ends 40 pixels up, in the hand: lifted off the surface and held
+    assert facts.end_box[1] == pytest.approx(9, abs=4), facts.end_box
+    assert facts.lifted and facts.ends_in_hand and facts.displaced
+    d = pi.decide_action(facts, TRACKED)
+    assert d.action == "pick" and "lifted" in d.reason
+
+
+def test_a_block_pushed_along_the_table_and_left_is_a_move():
+    frames, hands = handled_clip("slide")
+    facts = pi.analyse_interaction(frames, hands, TRACKED)
+    assert facts.tracked and facts.displaced and not facts.lifted, facts.to_dict()
+    assert not facts.ends_in_hand
+    # it rests 48 pixels right of where it stood
+    assert (facts.end_box[0] + facts.end_box[2]) / 2 == pytest.approx(168, abs=4)
+    assert pi.decide_action(facts, TRACKED).action == "move"
+
+
+def test_a_block_touched_and_left_is_a_reach_by_its_track():
+    frames, hands = clip("reach")
+    facts = pi.analyse_interaction(frames, hands, TRACKED)
+    assert facts.tracked and not facts.displaced and not facts.lifted, facts.to_dict()
+    d = pi.decide_action(facts, TRACKED)
+    assert d.action == "reach" and "where it was" in d.reason
+
+
+def test_contact_is_the_first_stop_and_the_ways_split_at_the_hold():
+    frames, hands = handled_clip("lift")
+    facts = pi.analyse_interaction(frames, hands)
+    # the hand stops on the block (frames 10..13), lifts it and holds it (19..23): the touch
+    # is the first stop, the way in ends at the longest
+    assert 10 <= facts.contact_frame <= 13, facts.states
+    assert facts.hold_frame >= 19
+    longest = pi.analyse_interaction(frames, hands, pi.PhysicalConfig(contact="longest"))
+    assert longest.contact_frame >= 19
