@@ -27,7 +27,21 @@ the action is decided from cues that look the same on renders and on real video
    after the hand left, other than the object; ``in`` when the object's centre lies inside a
    placeable at least twice its size, else ``on``.
 
-The action (:func:`decide_action`), with the robot's verbs only:
+7. The object's track (``object_track``, #27 item 3; :mod:`..objects.object_track`): the
+   contact is the hand's *first* stop (``contact="first"``); the object is segmented at the
+   touched place on the frame where it is seen whole - the region that changed between the
+   clip's first and last frames clear of the hand, else GrabCut seeded at the fingertips with
+   the hands' masks removed - and followed through the clip (patch matching beside a "stays
+   put" and a "goes with the hand" prediction). InteractionFacts gets its start and end boxes,
+   displacement, whether it left the surface and ends in the hand, and where it came to rest
+   (``relation`` in / on / beside, or ``surface``). Its box is the crop that is named; its
+   pixels give the colour word.
+
+The action (:func:`decide_action`), with the robot's verbs only (``decide_from_track``:
+:func:`_decide_from_track` reads the track instead - pick when lifted or moved and held at the
+end, put / move by the rest relation, reach when left where it was, ``none`` when lifted and
+put back; off by default, see ``PhysicalConfig``); ``actions.ssv2.PHYSICAL_VERB`` maps every
+SSv2-derived class to these verbs:
 
 * no hand in any frame, or nothing the hand reached: ``none``;
 * the hand came and went with something (in and out alike, the place unchanged): ``none``

@@ -48,6 +48,25 @@ SSV2_TEMPLATE_MAP: dict[str, str] = {
 }
 
 
+#: What each of our action classes (from SSv2, :data:`SSV2_TEMPLATE_MAP`) becomes as a robot
+#: command verb on the physical path (``physical_interaction``, #27 item 4): the robot's four
+#: verbs or ``none``. It agrees with ``vocabulary.ACTIONS[...].primitive`` except where a class
+#: is one of those verbs done another way:
+#: - reach, pick, move, put_into, put_onto: themselves (put_into / put_onto are the verb ``put``);
+#: - push_left / push_right: ``none`` - a push slides the object with no target to put it by;
+#:   the physical rules read a push that ends beside another object as ``move``;
+#: - lift_put_back: ``none`` - the object ends where it began (the track rule: lifted and
+#:   put back where it was);
+#: - pretend_pick: ``none`` - nothing moved; in 2D it cannot be told from a touch, so the
+#:   physical rules read it as ``reach`` (a known confusion, counted as an error);
+#: - take_out: ``pick`` - the object leaves its container in the hand, which is a pick.
+PHYSICAL_VERB: dict[str, str] = {
+    "reach": "reach", "pick": "pick", "move": "move", "put_into": "put_into",
+    "put_onto": "put_onto", "push_left": "none", "push_right": "none",
+    "lift_put_back": "none", "pretend_pick": "none", "take_out": "pick",
+}
+
+
 def ssv2_template_key(template: str) -> str:
     """A template without its square brackets and extra spaces, as in the SSv2 labels file."""
     return " ".join(template.replace("[", "").replace("]", "").split())

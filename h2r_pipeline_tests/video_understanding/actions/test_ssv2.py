@@ -75,3 +75,13 @@ def test_ssv2_map_covers_every_action_class_with_bracketed_templates():
     assert all("[something]" in t or "[part]" in t for t in SSV2_TEMPLATE_MAP)
     assert ssv2_template_key("Touching (without moving) [part] of [something]") == \
         "Touching (without moving) part of something"
+
+
+def test_every_action_class_has_a_physical_verb_of_the_robot():
+    from h2r_pipeline.video_understanding.actions.physical_interaction import PHYSICAL_ACTIONS
+    from h2r_pipeline.video_understanding.actions.ssv2 import PHYSICAL_VERB, SSV2_TEMPLATE_MAP
+    from h2r_pipeline.vocabulary import ACTION_NAMES
+
+    assert set(PHYSICAL_VERB) == set(ACTION_NAMES) >= set(SSV2_TEMPLATE_MAP.values())
+    assert set(PHYSICAL_VERB.values()) <= set(PHYSICAL_ACTIONS) | {"none"}
+    assert PHYSICAL_VERB["take_out"] == "pick" and PHYSICAL_VERB["pretend_pick"] == "none"
