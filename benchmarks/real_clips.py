@@ -226,7 +226,8 @@ def run_clip_physical(path: Path, landmarker, namer, config=None) -> dict:
 
 def physical_sheet(r: dict, title: str) -> np.ndarray:
     """Frames (at most 8) with the tracked hands, the object's crop box (green) and the
-    placeable's (yellow), and the per-frame states (c carry, f free, s still, n no hand)."""
+    placeable's (yellow), the object's track (thin: magenta where it stays put, orange where it
+    goes with the hand), and the per-frame states (c carry, f free, s still, n no hand)."""
     frames = r["frames"]
     boxes = {role: (fi, box) for role, (fi, box) in r["crops"].items()}
     keep = set(np.unique(np.linspace(0, len(frames) - 1, min(6, len(frames))).round().astype(int)))
@@ -234,6 +235,12 @@ def physical_sheet(r: dict, title: str) -> np.ndarray:
     tiles = []
     for i in sorted(keep)[:8]:
         im = draw_hands(frames[i], r["hands"][i])
+        facts = r["decision"].facts
+        if i < len(facts.object_boxes) and facts.object_boxes[i] is not None:
+            # the object's track: magenta where it stays put, orange where it goes with the hand
+            held = facts.object_held[i]
+            ob = facts.object_boxes[i]
+            cv2.rectangle(im, _pt(ob[:2]), _pt(ob[2:]), (0, 140, 255) if held else (255, 0, 255), 1)
         for role, (fi, box) in boxes.items():
             if fi == i:
                 colour = (0, 255, 0) if role == "pickable" else (0, 255, 255)

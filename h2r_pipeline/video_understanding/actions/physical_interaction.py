@@ -204,11 +204,16 @@ class InteractionFacts:
     lifted: bool = False
     ends_in_hand: bool = False
     held_frames: int = 0
+    vanished: bool = False
     tracked: bool = False
+    #: the track itself: the object's box per frame and whether it went with the hand there
+    object_boxes: list = field(default_factory=list, repr=False)
+    object_held: list = field(default_factory=list, repr=False)
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d.pop("object_mask", None)
+        for k in ("object_mask", "object_boxes", "object_held"):
+            d.pop(k, None)
         d["states"] = "".join(s[0] for s in self.states)  # c f s n per frame
         return d
 
@@ -497,12 +502,14 @@ def _follow_object(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]]
     centres = [hd.landmarks[:, :2].mean(axis=0) if hd is not None else None for hd in main]
     track = track_object(frames, hand_boxes, centres, k, box, mask, to_first, tcfg)
     tf = track_facts(track, to_first, hand_boxes, tcfg)
+    facts.object_boxes, facts.object_held = list(track.boxes), list(track.held)
     facts.tracked = tf.start_box is not None
     facts.start_box, facts.end_box = tf.start_box, tf.end_box
     facts.displacement, facts.displaced = tf.displacement, tf.displaced
     facts.lifted, facts.ends_in_hand, facts.held_frames = tf.lifted, tf.ends_in_hand, \
         tf.held_frames
-    if facts.brought or tf.ends_in_hand or not tf.displaced:
+    facts.vanished = tf.vanished
+    if (facts.brought and k > tc) or tf.ends_in_hand or not tf.displaced:
         return
     # released somewhere else: it rests at its last box; the region there is the placeable,
     # read on the first frame after the hand let it go
@@ -809,7 +816,9 @@ def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
     if facts.brought and facts.took:
         return PhysicalDecision(None, "the hand came and went with the object: nothing was "
                                       "taken or left", facts)
-    if cfg.decide_from_track and facts.tracked and not facts.brought:
+    if cfg.decide_from_track and facts.tracked and (
+            not facts.brought or facts.object_frame < facts.contact_frame):
+        # an object segmented where it stood before the hand came was not brought by it
         return _decide_from_track(facts)
     if facts.took:
         return PhysicalDecision("pick", "the hand left with what it reached", facts)
@@ -839,8 +848,9 @@ def _decide_from_track(facts: InteractionFacts) -> PhysicalDecision:
     """
     d = f"{facts.displacement:.1f} object diagonals"
     if facts.ends_in_hand:
-        if facts.lifted or facts.displaced:
-            how = "lifted" if facts.lifted else "moved"
+        if facts.lifted or facts.displaced or facts.vanished:
+            how = "lifted" if facts.lifted else "taken out of sight" if facts.vanished \
+                else "moved"
             return PhysicalDecision("pick", f"the object went with the hand ({how}, {d}) and "
                                             "is held at the end", facts)
         return PhysicalDecision("reach", f"the hand holds the object where it was ({d})", facts)

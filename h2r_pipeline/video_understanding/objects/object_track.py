@@ -56,6 +56,9 @@ class TrackConfig:
     #: left the surface: while held, the object's bottom rose this share of its height above
     #: its resting bottom
     lifted: float = 0.5
+    #: the object's state (held or at rest) changes when its match is nearer the other
+    #: prediction by this many object diagonals
+    hysteresis: float = 0.25
     #: a patch with a shorter side than this (pixels) matches clutter as well as the object:
     #: its track says nothing
     min_side: int = 12
@@ -87,6 +90,8 @@ class TrackFacts:
     ends_in_hand: bool = False
     #: frames where the object went with the hand
     held_frames: int = 0
+    #: gone from its place once the hand touched it, and not seen at rest after
+    vanished: bool = False
 
 
 def _grow(box: Box, m: float) -> Box:
@@ -229,9 +234,10 @@ def _changed_region(changed: np.ndarray, seeds: np.ndarray, window: tuple[int, i
 # track
 
 
-def _match(grey: np.ndarray, templ: np.ndarray, around: Box, margin: float
-           ) -> tuple[float, Box | None]:
-    """Best normalised cross-correlation of ``templ`` in ``grey`` within ``around`` grown by
+def _match(grey: np.ndarray, templ: np.ndarray, around: Box, margin: float,
+           mask: np.ndarray | None = None) -> tuple[float, Box | None]:
+    """Best normalised cross-correlation of ``templ`` (over its ``mask``'s pixels: the
+    object's, not the background's it was cut with) in ``grey`` within ``around`` grown by
     ``margin`` pixels, and the box it matched."""
     h, w = grey.shape
     th, tw = templ.shape
@@ -241,7 +247,12 @@ def _match(grey: np.ndarray, templ: np.ndarray, around: Box, margin: float
     y2 = int(min(h, around[3] + margin))
     if x2 - x1 < tw or y2 - y1 < th or th < 3 or tw < 3:
         return 0.0, None
-    res = cv2.matchTemplate(grey[y1:y2, x1:x2], templ, cv2.TM_CCOEFF_NORMED)
+    if mask is not None and mask.shape == templ.shape and 9 <= mask.sum() < mask.size:
+        res = cv2.matchTemplate(grey[y1:y2, x1:x2], templ, cv2.TM_CCOEFF_NORMED,
+                                mask=mask.astype(np.uint8))
+        res[~np.isfinite(res)] = -1.0
+    else:
+        res = cv2.matchTemplate(grey[y1:y2, x1:x2], templ, cv2.TM_CCOEFF_NORMED)
     _, best, _, loc = cv2.minMaxLoc(res)
     if not np.isfinite(best):
         return 0.0, None
@@ -261,6 +272,10 @@ def track_object(frames: Sequence[np.ndarray], hand_boxes: Sequence[Box | None],
     greys = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames]
     x1, y1, x2, y2 = (int(round(v)) for v in seed_box)
     templ = greys[seed_frame][y1:y2, x1:x2].copy()
+    tmask = mask
+    if tmask is not None and tmask.shape != templ.shape:
+        tmask = cv2.resize(tmask.astype(np.uint8), (templ.shape[1], templ.shape[0]),
+                           interpolation=cv2.INTER_NEAREST).astype(bool)
     tr = ObjectTrack(seed_frame, seed_box, mask, [None] * n, [0.0] * n, [False] * n)
     tr.boxes[seed_frame], tr.scores[seed_frame] = seed_box, 1.0
     for step in (1, -1):
@@ -279,7 +294,7 @@ def track_object(frames: Sequence[np.ndarray], hand_boxes: Sequence[Box | None],
             margin = cfg.search * _diag(box)
             best, best_box, best_held = 0.0, None, False
             for p, with_hand in preds:
-                s, b = _match(greys[u], templ, p, margin)
+                s, b = _match(greys[u], templ, p, margin, tmask)
                 if s > best:
                     best, best_box, best_held = s, b, with_hand
             if best >= cfg.min_match and best_box is not None:
@@ -288,9 +303,15 @@ def track_object(frames: Sequence[np.ndarray], hand_boxes: Sequence[Box | None],
                     # matched: it went with the hand when it is nearer the hand's prediction;
                     # while the hand barely moves the two agree, and the object stays as held
                     # or as left as it was
+                    # with hysteresis: the state changes only when the match is nearer the
+                    # other prediction by a quarter of the object's size (flow noise and a
+                    # slow hand would flip it every frame)
                     dc = [np.linalg.norm(_centre(best_box) - _centre(p)) for p, _ in preds]
-                    apart = np.linalg.norm(_centre(preds[1][0]) - _centre(preds[0][0]))
-                    held = dc[1] < dc[0] if apart >= 1.0 else tr.held[t]
+                    gap = cfg.hysteresis * _diag(box)
+                    if tr.held[t]:
+                        held = not dc[0] + gap < dc[1]
+                    else:
+                        held = dc[1] + gap < dc[0]
             else:
                 best = 0.0
                 # unseen (covered by the hand, or gone): a touched object goes with the hand
@@ -343,6 +364,15 @@ def track_facts(track: ObjectTrack, to_first: Sequence[np.ndarray],
         out.ends_in_hand = (bool(track.held[t]) and (t == last or track.scores[last] == 0.0)) \
             or (bool(held_late) and held_late[-1] > track.seed_frame and unseen_after
                 and out.displaced)
+    # gone from where it stood and never seen at rest after the hand touched it: it went
+    # with the hand (out of view, or covered by it)
+    touched = [u for u in seen if u > track.seed_frame and hand_boxes[u] is not None
+               and _overlap(_grow(hand_boxes[u], cfg.touch), track.boxes[u])]
+    if touched and not out.ends_in_hand:
+        after = [u for u in seen if u > touched[-1]]
+        out.vanished = bool(after) and all(track.scores[u] == 0.0 for u in after) \
+            and len(after) >= 2
+        out.ends_in_hand = out.vanished
     return out
 
 
