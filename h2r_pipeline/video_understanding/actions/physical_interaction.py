@@ -141,12 +141,15 @@ class PhysicalConfig:
     #: type on the positives from 0.333 to 0.278
     split_at_hold: bool = True
     #: decide the action from the object's track (:func:`_decide_from_track`) when it has
-    #: one. Off by default: on real-dev it took action type on the positives from 0.278 to
-    #: 0.222 (tuning figures; see the report of #27 items 3-4)
+    #: one. Off by default: on real-dev's positives the track's rules gave action type 0.167
+    #: to 0.222 over the variants tried (with ``split_at_hold=False``), the co-motion rules
+    #: 0.333 (tuning figures; the object's patch is lost under the hand and on side-on
+    #: whole-body views, so "held" and "lifted" are unreliable there)
     decide_from_track: bool = False
     #: segment the object where it was touched and follow it through the clip
-    #: (:mod:`..objects.object_track`); the decision then reads its track. ``None``: the
-    #: co-motion and place-change facts alone, the way before #27 item 3
+    #: (:mod:`..objects.object_track`): its box is the crop that is named and its pixels give
+    #: the colour; ``decide_from_track`` reads its track. ``None``: the contact proposal and
+    #: the co-motion facts alone, the way before #27 item 3
     object_track: TrackConfig | None = field(default_factory=TrackConfig)
 
 
@@ -188,10 +191,12 @@ class InteractionFacts:
     placeable_box: Box | None = None
     relation: str = ""
     states: list[str] = field(default_factory=list)
-    #: the object's track (``object_track``): segmented on ``object_frame`` (box, and its mask
-    #: over the box), followed through the clip; start / end boxes in frame-0 pixels
+    #: the first and last frames with the hand clear of the touched place (the scene's
+    #: change is read between them)
     first_clear: int | None = None
     last_clear: int | None = None
+    #: the object's track (``object_track``): segmented on ``object_frame`` (box, and its mask
+    #: over the box), followed through the clip; start / end boxes in frame-0 pixels
     object_frame: int | None = None
     object_box: Box | None = None
     object_mask: np.ndarray | None = field(default=None, repr=False)

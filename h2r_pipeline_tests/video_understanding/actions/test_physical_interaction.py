@@ -285,13 +285,17 @@ def test_contact_is_taken_where_the_landmark_model_saw_the_hand():
 def handled_clip(kind: str, seed: int = 0):
     """(frames, hands): the hand comes up to the block at (120, 60) and stops on it; then
     ``lift``: it lifts the block 40 pixels and holds it there to the end; ``slide``: it pushes
-    the block 48 pixels right along the table and goes back down out of view."""
+    the block 48 pixels right along the table and goes back down out of view; ``away``: it
+    carries the block off to the left, and neither is seen after."""
     rng = np.random.default_rng(seed)
     table = textured((H, W), (150, 150, 150), 25, rng)
     block = textured((22, 22), (40, 60, 200), 60, rng)
     tips = [None] * 3 + [(120, 170 - 14 * k) for k in range(7)] + [(120, 72)] * 4
     if kind == "lift":
         tips += [(120, 72 - 8 * k) for k in range(1, 6)] + [(120, 32)] * 5
+    elif kind == "away":
+        # lifted fast up and to the left, out of view: the hand is not seen after it goes
+        tips += [(120 - 12 * k, 72 - 4 * k) for k in range(1, 5)] + [None] * 6
     else:
         tips += [(120 + 8 * k, 72) for k in range(1, 7)] + [(168, 72)] * 2
         tips += [(168, 72 + 16 * k) for k in range(1, 7)] + [None] * 3
@@ -303,7 +307,8 @@ def handled_clip(kind: str, seed: int = 0):
             # the block goes with the hand while the hand moves it
             centre = (tip[0], tip[1] - 12)
         x0, y0 = centre[0] - 11, centre[1] - 11
-        img[y0:y0 + 22, x0:x0 + 22] = block
+        if not (kind == "away" and tip is None and t > 10):  # gone with the hand
+            img[y0:y0 + 22, x0:x0 + 22] = block
         found = []
         if tip is not None:
             hand = upright_hand(tip[0], tip[1])
@@ -363,3 +368,11 @@ def test_contact_is_the_first_stop_and_the_ways_split_at_the_hold():
     assert facts.hold_frame >= 19
     longest = pi.analyse_interaction(frames, hands, pi.PhysicalConfig(contact="longest"))
     assert longest.contact_frame >= 19
+
+
+def test_a_block_gone_from_its_place_after_the_touch_and_never_seen_at_rest_went_with_the_hand():
+    frames, hands = handled_clip("away")
+    facts = pi.analyse_interaction(frames, hands, TRACKED)
+    assert facts.tracked and facts.ends_in_hand, facts.to_dict()
+    d = pi.decide_action(facts, TRACKED)
+    assert d.action == "pick", d.reason

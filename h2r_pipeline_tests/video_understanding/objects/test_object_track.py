@@ -47,3 +47,18 @@ def test_colour_is_read_from_the_object_pixels_not_its_background():
     mask = np.zeros((70, 80), bool)
     mask[20:50, 20:60] = True  # the box's own pixels inside the crop
     assert ot.mask_colour(img, box, mask)[0][0] == "yellow"
+
+
+def test_an_object_not_seen_at_rest_after_the_hand_touched_it_went_with_the_hand():
+    box = (60.0, 40.0, 100.0, 70.0)
+    eye = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    hand = (70.0, 65.0, 110.0, 120.0)  # over the box's lower edge
+    track = ot.ObjectTrack(0, box, np.ones((30, 40), bool), boxes=[box] * 6,
+                           scores=[1.0, 0.9, 0.8, 0.0, 0.0, 0.0], held=[False] * 6)
+    hands = [None, hand, hand, None, None, None]
+    facts = ot.track_facts(track, [eye] * 6, hands)
+    assert facts.vanished and facts.ends_in_hand and not facts.displaced
+    # seen at rest again after the hand left: it stayed
+    track.scores = [1.0, 0.9, 0.8, 0.0, 0.9, 0.9]
+    facts = ot.track_facts(track, [eye] * 6, hands)
+    assert not facts.vanished and not facts.ends_in_hand
