@@ -151,6 +151,9 @@ class PhysicalConfig:
     #: the colour; ``decide_from_track`` reads its track. ``None``: the contact proposal and
     #: the co-motion facts alone, the way before #27 item 3
     object_track: TrackConfig | None = field(default_factory=TrackConfig)
+    #: the named crops run this share of their box past it on each side (context for the
+    #: ImageNet head)
+    name_pad: float = 0.15
 
 
 @dataclass
@@ -915,7 +918,7 @@ def physical_command(frames: Sequence[np.ndarray], landmarker, namer,
     names: dict[str, list[tuple[str, float]]] = {}
     if decision.action is not None and crops:
         roles = list(crops)
-        images = [cut(frames[crops[r][0]], crops[r][1], pad=0.15) for r in roles]
+        images = [cut(frames[crops[r][0]], crops[r][1], pad=cfg.name_pad) for r in roles]
         for r, c in zip(roles, name_candidates(namer, images, k=k, roles=roles), strict=True):
             names[r] = [(p, s) for p, s in c if p]
         _colour_from_segment(names, facts, frames)
