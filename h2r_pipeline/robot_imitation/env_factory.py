@@ -21,17 +21,22 @@ from h2r_pipeline.robot_imitation.asym_ppo import PrivilegedObservation
 from h2r_pipeline.robot_imitation.normalization import WelfordNormalize
 from h2r_pipeline.robot_imitation.observations import PAPER_OBSERVATION, wrap_observation
 from h2r_pipeline.robot_imitation.rl_configs import AnyConfig
+from h2r_pipeline.robot_imitation.training_rewards import wrap_training_reward
 from h2r_pipeline.settings import N_OBJECTS
 
 EnvFactory = Callable[[], gym.Env]
 
 
 def make_env(action: str, seed: int | None = None, n_objects: int = N_OBJECTS,
-             observation: str = PAPER_OBSERVATION, **env_kwargs: Any) -> gym.Env:
+             observation: str = PAPER_OBSERVATION, training_reward: str = "env",
+             **env_kwargs: Any) -> gym.Env:
     """The paper's env for one primitive (the package import registers it), with the
-    observation option ``observation`` (``observations``: the paper's state by default)."""
+    observation option ``observation`` (``observations``: the paper's state by default) and
+    the training reward option ``training_reward`` (``training_rewards``: the env's own by
+    default; evaluation never passes it)."""
     env = wrap_observation(gym.make(ENV_ID, task=action, n_objects=n_objects, **env_kwargs),
                            observation)
+    env = wrap_training_reward(env, training_reward)
     if seed is not None:
         env.reset(seed=seed)
         env.action_space.seed(seed)

@@ -1,0 +1,61 @@
+"""The training reward option: it replaces the reward while training, from the step's info,
+and never reaches the evaluation env."""
+
+import json
+
+import numpy as np
+import pytest
+from tiny_rl import SMALL_ENV, tiny_config
+
+from h2r_pipeline.robot_imitation import evaluation as E
+from h2r_pipeline.robot_imitation import training as T
+from h2r_pipeline.robot_imitation import training_rewards as R
+from h2r_pipeline.robot_imitation.env import LEARNABLE_CARTESIAN_ENV_KWARGS, interface_kwargs
+from h2r_pipeline.robot_imitation.env_factory import make_env
+
+
+def test_dense_goal_reward_pays_the_info_terms_and_keeps_the_env_reward():
+    kwargs = {**SMALL_ENV, **LEARNABLE_CARTESIAN_ENV_KWARGS}
+    plain = make_env("reach", **kwargs)
+    shaped = make_env("reach", training_reward="dense_goal", **kwargs)
+    plain.reset(seed=3)
+    shaped.reset(seed=3)
+    fn = R.TRAINING_REWARDS["dense_goal"]
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        a = rng.uniform(-1, 1, 4).astype(np.float32)
+        obs_p, r_p, term_p, trunc_p, info_p = plain.step(a)
+        obs_s, r_s, term_s, trunc_s, info_s = shaped.step(a)
+        assert np.array_equal(obs_p, obs_s) and (term_p, trunc_p) == (term_s, trunc_s)
+        assert info_s["env_reward"] == pytest.approx(r_p)  # the env's own, kept
+        assert r_s == pytest.approx(fn(info_s))
+        d = info_s["distance"]
+        floor = max(0.0, 1 - d / fn.linear_range) + np.exp(-d / fn.fine_scale)
+        assert r_s >= floor - fn.object_penalty - 1e-9
+        if term_p or trunc_p:
+            break
+    plain.close()
+    shaped.close()
+    # nearer pays more; touching and success add their bonuses
+    far, near = fn({"distance": 0.30}), fn({"distance": 0.04})
+    assert near > far > 0
+    assert fn({"distance": 0.01, "contact": True, "is_success": True}) == pytest.approx(
+        fn({"distance": 0.01}) + fn.contact_bonus + fn.success_bonus)
+
+
+def test_unknown_training_reward_is_a_clear_error():
+    with pytest.raises(ValueError, match="training_reward must be one of"):
+        make_env("reach", training_reward="nope", **SMALL_ENV)
+
+
+def test_a_policy_trained_with_it_records_it_and_is_evaluated_without_it(tmp_path):
+    kwargs = {**LEARNABLE_CARTESIAN_ENV_KWARGS, "training_reward": "dense_goal"}
+    res = T.train_policy("reach", "sac", tiny_config("sac"), tmp_path, seed=0, total_steps=120,
+                         env_kwargs={**kwargs, **SMALL_ENV})
+    meta = json.loads((res.policy_path / "policy.json").read_text())
+    assert meta["env_kwargs"]["training_reward"] == "dense_goal"
+    rebuilt = interface_kwargs(meta["env_kwargs"])
+    assert rebuilt == {"action_mode": "cartesian"}
+    env = E.evaluation_env_factory("reach", **rebuilt)()
+    assert not isinstance(env, R.TrainingReward)
+    env.close()
