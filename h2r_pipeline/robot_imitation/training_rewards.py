@@ -17,6 +17,20 @@ touches the target; transport tasks: the target held) and "success" the training
 target is worth 0.04 at 30 cm, 0.11 at 10 cm and 0.26 at 4 cm (the goal reward: 0.02 anywhere). It reads only ``info`` (``distance``, ``contact``, ``is_success``,
 ``collision``), so the env, its tables and every evaluation are unchanged; a policy records
 the option in ``policy.json``'s ``env_kwargs`` and ``env.interface_kwargs`` drops it.
+Measured: SAC [64, 64], gamma 0.98, 10k steps, ``learnable_cartesian``: 0/30 held-out scenes at
+2 cm, training return 28 -> 67 (a distance term that is positive everywhere makes Q large and
+the difference between actions a small part of it).
+
+``"progress_goal"`` pays for progress instead, so that a step's reward depends on its action:
+
+    r = (d_prev - d) / progress_unit + contact_bonus * [touching] + success_bonus * [success]
+        - object_penalty * [touched a distractor] - failure_penalty * [failure ended it]
+
+(progress_unit 2 cm: a full tip step straight at the target earns 1). The progress term is a
+potential-based shaping term of -d (Ng et al. 1999) plus a small penalty on the distance, so
+the shaping alone does not change which policy is best; the bonuses make holding the goal
+what pays, and a failure (ground, self collision, joint limit, workspace) costs more than any
+approach earns.
 """
 
 from __future__ import annotations
@@ -50,9 +64,38 @@ class DenseGoalReward:
         return r
 
 
+@dataclass(frozen=True)
+class ProgressGoalReward:
+    """Constants of ``"progress_goal"`` (module docstring); ``__call__`` takes the previous
+    step's task error."""
+
+    progress_unit: float = 0.02
+    contact_bonus: float = 0.5
+    success_bonus: float = 1.5
+    object_penalty: float = 0.2
+    failure_penalty: float = 10.0
+
+    def __call__(self, info: dict[str, Any], previous_distance: float) -> float:
+        d = float(info.get("distance", math.inf))
+        r = 0.0
+        if math.isfinite(d) and math.isfinite(previous_distance):
+            r += (previous_distance - d) / self.progress_unit
+        r += self.contact_bonus * float(bool(info.get("contact", False)))
+        r += self.success_bonus * float(bool(info.get("is_success", False)))
+        if info.get("collision") == "object":
+            r -= self.object_penalty
+        if info.get("termination_reason") in FAILURES:
+            r -= self.failure_penalty
+        return r
+
+
+#: termination reasons that are failures (``env.TERMINATION_REASONS`` less success, timeout)
+FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joint_limit",
+                                      "workspace"})
+
 #: the training reward options: name -> reward of a step's info (None: the env's own)
-TRAINING_REWARDS: dict[str, DenseGoalReward | None] = {"env": None,
-                                                       "dense_goal": DenseGoalReward()}
+TRAINING_REWARDS: dict[str, DenseGoalReward | ProgressGoalReward | None] = {
+    "env": None, "dense_goal": DenseGoalReward(), "progress_goal": ProgressGoalReward()}
 
 
 def check_training_reward(name: str) -> str:
@@ -67,14 +110,25 @@ class TrainingReward(gym.Wrapper):
     """The env with its reward replaced by a training reward option; the env's own reward is
     kept in ``info["env_reward"]``."""
 
-    def __init__(self, env: gym.Env, reward: DenseGoalReward) -> None:
+    def __init__(self, env: gym.Env, reward: DenseGoalReward | ProgressGoalReward) -> None:
         super().__init__(env)
         self.reward_fn = reward
+        self.previous_distance = math.inf
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.previous_distance = float(info.get("distance", math.inf))
+        return obs, info
 
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = {**info, "env_reward": float(reward)}
-        return obs, float(self.reward_fn(info)), terminated, truncated, info
+        if isinstance(self.reward_fn, ProgressGoalReward):
+            shaped = self.reward_fn(info, self.previous_distance)
+        else:
+            shaped = self.reward_fn(info)
+        self.previous_distance = float(info.get("distance", math.inf))
+        return obs, float(shaped), terminated, truncated, info
 
 
 def wrap_training_reward(env: gym.Env, name: str) -> gym.Env:

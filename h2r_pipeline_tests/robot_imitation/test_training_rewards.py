@@ -43,6 +43,31 @@ def test_dense_goal_reward_pays_the_info_terms_and_keeps_the_env_reward():
         fn({"distance": 0.01}) + fn.contact_bonus + fn.success_bonus)
 
 
+def test_progress_goal_reward_pays_the_step_toward_the_goal_and_charges_failures():
+    kwargs = {**SMALL_ENV, **LEARNABLE_CARTESIAN_ENV_KWARGS}
+    env = make_env("reach", training_reward="progress_goal", **kwargs)
+    fn = R.TRAINING_REWARDS["progress_goal"]
+    _, info = env.reset(seed=5)
+    previous = info["distance"]
+    moved_closer = False
+    for _ in range(12):
+        # straight down toward the target's top from the home pose
+        _, r, term, trunc, info = env.step(np.array([0.0, 0.0, -1.0, -1.0], np.float32))
+        expected = (previous - info["distance"]) / fn.progress_unit
+        expected += fn.contact_bonus * info["contact"] + fn.success_bonus * info["is_success"]
+        expected -= fn.object_penalty * (info["collision"] == "object")
+        expected -= fn.failure_penalty * (info["termination_reason"] in R.FAILURES)
+        assert r == pytest.approx(expected)
+        moved_closer |= info["distance"] < previous
+        previous = info["distance"]
+        if term or trunc:
+            break
+    env.close()
+    assert moved_closer
+    assert fn({"distance": 0.1, "termination_reason": "workspace"}, 0.1) == -fn.failure_penalty
+    assert fn({"distance": 0.08}, 0.1) == pytest.approx(1.0)  # a full 2 cm step earns 1
+
+
 def test_unknown_training_reward_is_a_clear_error():
     with pytest.raises(ValueError, match="training_reward must be one of"):
         make_env("reach", training_reward="nope", **SMALL_ENV)
