@@ -58,10 +58,11 @@ def parse_args() -> argparse.Namespace:
                     help="observation option (observations.py): the paper's 37-d state, or "
                          "it with the hold progress appended (the residual and critics read "
                          "it; a fine-tuned actor's base still reads the 37 entries)")
-    ap.add_argument("--training-reward", default="env", choices=["env", "dense_goal", "progress_goal"],
+    ap.add_argument("--training-reward", default="env", choices=["env", "dense_goal", "progress_goal", "progress_smooth"],
                     help="training-only reward (training_rewards.py): the env's own, or "
                          "'dense_goal' (steeper distance terms, contact and success bonuses), "
-                         "'progress_goal' (progress toward the goal, bonuses, failure penalty); "
+                         "'progress_goal' (progress toward the goal, bonuses, failure penalty), "
+                         "'progress_smooth' (it with a penalty on action changes); "
                          "evaluation is unchanged")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a configuration field, e.g. --set dagger_rounds=1 (repeatable)")

@@ -31,6 +31,17 @@ potential-based shaping term of -d (Ng et al. 1999) plus a small penalty on the 
 the shaping alone does not change which policy is best; the bonuses make holding the goal
 what pays, and a failure (ground, self collision, joint limit, workspace) costs more than any
 approach earns.
+Measured (SAC [64, 64], gamma 0.98): 4/30 held-out scenes held 10 steps at 2 cm after 8k
+steps, 3/30 after 20k; most failures came within 2-7 cm, or ended with the target pushed off
+the table (workspace) or the cup on the table.
+
+Why those failures: the real tip lags and overshoots the commanded one (``cartesian_control``
+moves the commanded tip) by up to 6 cm when the action flips direction, which saturated,
+alternating actions do. A proportional controller on the observation with an approach from
+5 cm above held 18/20 scenes with gain 0.3 and 15/20 with gain 0.7 (without the approach from
+above, gain 1: 14/20, 8 of the 20 ending with the target pushed off the table).
+``"progress_smooth"`` adds ``smooth_penalty * |a_t - a_{t-1}|^2`` (tip entries) to ``"progress_goal"``: a steady
+approach costs nothing, an oscillation up to 1.2 a step.
 """
 
 from __future__ import annotations
@@ -40,6 +51,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -74,10 +86,13 @@ class ProgressGoalReward:
     success_bonus: float = 1.5
     object_penalty: float = 0.2
     failure_penalty: float = 10.0
+    #: weight of the squared change of the tip action (0: none)
+    smooth_penalty: float = 0.0
 
-    def __call__(self, info: dict[str, Any], previous_distance: float) -> float:
+    def __call__(self, info: dict[str, Any], previous_distance: float,
+                 action_change: float = 0.0) -> float:
         d = float(info.get("distance", math.inf))
-        r = 0.0
+        r = -self.smooth_penalty * float(action_change)
         if math.isfinite(d) and math.isfinite(previous_distance):
             r += (previous_distance - d) / self.progress_unit
         r += self.contact_bonus * float(bool(info.get("contact", False)))
@@ -95,7 +110,8 @@ FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joi
 
 #: the training reward options: name -> reward of a step's info (None: the env's own)
 TRAINING_REWARDS: dict[str, DenseGoalReward | ProgressGoalReward | None] = {
-    "env": None, "dense_goal": DenseGoalReward(), "progress_goal": ProgressGoalReward()}
+    "env": None, "dense_goal": DenseGoalReward(), "progress_goal": ProgressGoalReward(),
+    "progress_smooth": ProgressGoalReward(smooth_penalty=0.1)}
 
 
 def check_training_reward(name: str) -> str:
@@ -114,17 +130,23 @@ class TrainingReward(gym.Wrapper):
         super().__init__(env)
         self.reward_fn = reward
         self.previous_distance = math.inf
+        self.previous_action: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.previous_distance = float(info.get("distance", math.inf))
+        self.previous_action = None
         return obs, info
 
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
         info = {**info, "env_reward": float(reward)}
+        tip = np.clip(np.asarray(action, dtype=np.float64).ravel()[:3], -1.0, 1.0)
+        change = 0.0 if self.previous_action is None else float(
+            np.sum((tip - self.previous_action) ** 2))
+        self.previous_action = tip
         if isinstance(self.reward_fn, ProgressGoalReward):
-            shaped = self.reward_fn(info, self.previous_distance)
+            shaped = self.reward_fn(info, self.previous_distance, change)
         else:
             shaped = self.reward_fn(info)
         self.previous_distance = float(info.get("distance", math.inf))

@@ -68,6 +68,29 @@ def test_progress_goal_reward_pays_the_step_toward_the_goal_and_charges_failures
     assert fn({"distance": 0.08}, 0.1) == pytest.approx(1.0)  # a full 2 cm step earns 1
 
 
+def test_progress_smooth_charges_the_change_of_the_tip_action():
+    kwargs = {**SMALL_ENV, **LEARNABLE_CARTESIAN_ENV_KWARGS}
+    plain = make_env("reach", training_reward="progress_goal", **kwargs)
+    smooth = make_env("reach", training_reward="progress_smooth", **kwargs)
+    fn = R.TRAINING_REWARDS["progress_smooth"]
+    plain.reset(seed=2)
+    smooth.reset(seed=2)
+    actions = [[0.0, 0.0, -1.0, -1.0], [0.0, 0.0, -1.0, -1.0], [1.0, 0.0, 1.0, 1.0],
+               [-1.0, 0.0, 1.0, -1.0]]
+    previous = None
+    for a in actions:
+        a = np.array(a, np.float32)
+        _, r_p, *_ = plain.step(a)
+        _, r_s, term, trunc, _ = smooth.step(a)
+        change = 0.0 if previous is None else float(np.sum((a[:3] - previous) ** 2))
+        assert r_s == pytest.approx(r_p - fn.smooth_penalty * change)  # suction is free
+        previous = a[:3]
+        if term or trunc:
+            break
+    plain.close()
+    smooth.close()
+
+
 def test_unknown_training_reward_is_a_clear_error():
     with pytest.raises(ValueError, match="training_reward must be one of"):
         make_env("reach", training_reward="nope", **SMALL_ENV)
