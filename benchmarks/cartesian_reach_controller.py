@@ -1,0 +1,75 @@
+"""What a hand-written controller on the observation achieves at reach in the Cartesian action
+mode, and how far the real tip strays from the commanded one: the ceiling and the obstacle a
+learner from scratch faces in ``learnable_cartesian``.
+
+The controller reads only the policy's observation: the tip-to-goal vector is
+p_eo + p_og (entries 14-16 and 21-23, in table sizes), so a = clip(gain * (p_g - p_e) / 2 cm),
+aiming ``--hover`` above the target's top until the tip is within 1.5 cm of it in x-y or
+touching it, and never pushing down while touching. Success is Table 7's (held 10 steps at
+2 cm, evaluation's env with the Cartesian action mode) on the held-out scenes.
+
+    python benchmarks/cartesian_reach_controller.py --gain 0.3 --hover 0.05 --episodes 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from h2r_pipeline.robot_imitation import cartesian_control as cc
+from h2r_pipeline.robot_imitation import evaluation as E
+from h2r_pipeline.splits import RL_EVALUATION
+
+#: the observation's positions are divided by the table size (``UR5eSuctionEnv.obs_scale``)
+TABLE_SIZE = 0.6
+
+
+def controller(gain: float, hover: float):
+    """The proportional tip controller of the module docstring."""
+    def act(obs: np.ndarray) -> np.ndarray:
+        to_goal = (obs[14:17] + obs[21:24]) * TABLE_SIZE
+        touching = obs[13] > 0.5
+        if hover > 0 and np.linalg.norm(to_goal[:2]) > 0.015 and not touching:
+            to_goal = to_goal + np.array([0.0, 0.0, hover])
+        a = np.clip(gain * to_goal / 0.02, -1.0, 1.0)
+        if touching:
+            a[2] = min(a[2], 0.0)
+        return np.array([*a, -1.0], dtype=np.float32)
+    return act
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--gain", type=float, default=0.3)
+    ap.add_argument("--hover", type=float, default=0.05, help="m above the target (0: none)")
+    ap.add_argument("--episodes", type=int, default=20)
+    ap.add_argument("--eval-seed", type=int, default=RL_EVALUATION.start)
+    args = ap.parse_args()
+    act = controller(args.gain, args.hover)
+    env = E.evaluation_env_factory("reach", action_mode="cartesian")()
+    errors: list[float] = []
+
+    def tracked(obs: np.ndarray) -> np.ndarray:
+        u = env.unwrapped
+        if u.steps:
+            errors.append(float(np.linalg.norm(cc.commanded_tip(u.joint_targets)
+                                               - u.robot.tip_pose()[0])))
+        return act(obs)
+
+    t0 = time.perf_counter()
+    table, episodes = E.evaluate_policy_thresholds(
+        tracked, lambda: env, n_episodes=args.episodes, seed=args.eval_seed,
+        algorithm=f"controller gain {args.gain} hover {args.hover}", action="reach",
+        return_episodes=True)
+    print(table[["algorithm", "threshold_cm", "success_rate", "wilson_low",
+                 "wilson_high"]].to_string(index=False))
+    print("endings", episodes["termination_reason"].value_counts().to_dict())
+    e = np.array(errors) * 100
+    print(f"real tip vs commanded tip (cm): median {np.median(e):.1f}, 90th percentile "
+          f"{np.percentile(e, 90):.1f}, max {e.max():.1f}; {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
