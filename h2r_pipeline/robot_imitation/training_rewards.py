@@ -38,7 +38,8 @@ the table (workspace) or the cup on the table.
 Why those failures: the real tip lags and overshoots the commanded one (``cartesian_control``
 moves the commanded tip) by up to 6-9 cm when the action flips direction, which saturated,
 alternating actions do. A proportional controller on the observation with an approach from
-5 cm above held 18/20 scenes with gain 0.3 and 15/20 with gain 0.7; straight at the target
+5 cm above held 18/20 scenes with gain 0.3 (93/100 on ``splits.RL_EVALUATION``) and 15/20
+with gain 0.7; straight at the target
 with gain 1, 11/20, 6 of them ending with the target pushed off the table
 (``benchmarks/cartesian_reach_controller.py``).
 ``"progress_smooth"`` adds ``smooth_penalty * |a_t - a_{t-1}|^2`` (tip entries) to ``"progress_goal"``: a steady
