@@ -39,10 +39,9 @@ Why those failures: the real tip lags and overshoots the commanded one (``cartes
 moves the commanded tip) by up to 6-9 cm when the action flips direction, which saturated,
 alternating actions do. A proportional controller on the observation with an approach from
 5 cm above held 18/20 scenes with gain 0.3 (93/100 on ``splits.RL_EVALUATION``) and 15/20
-with gain 0.7; straight at the target
-with gain 1, 11/20, 6 of them ending with the target pushed off the table
-(``benchmarks/cartesian_reach_controller.py``).
-``"progress_smooth"`` adds ``smooth_penalty * |a_t - a_{t-1}|^2`` (tip entries) to ``"progress_goal"``: a steady
+with gain 0.7; straight at the target with gain 1, 11/20, 6 of them ending with the target
+pushed off the table (``benchmarks/cartesian_reach_controller.py``). ``"progress_smooth"``
+adds ``smooth_penalty * |a_t - a_{t-1}|^2`` (tip entries) to ``"progress_goal"``: a steady
 approach costs nothing, an oscillation up to 1.2 a step. Measured (the ``progress_goal`` run
 continued from its 24.8k-step checkpoint): 8/30 at 32k steps, 5/30 at 40k; at 40k on the 100
 held-out seeds 0.25 [0.18, 0.34] at 2 cm, still short of the issue's 0.90 (README "Status").
