@@ -14,9 +14,11 @@ holding the goal is what pays most) but makes the distance terms steeper:
 with d the task error (reach: tip to the target's top), "touching" the reach sub-goal (the cup
 touches the target; transport tasks: the target held) and "success" the training env's rule
 (sub-goal done and d <= tau_d). With a 0.5 m range and a 5 cm scale a 2 cm step toward the
-target is worth 0.04 at 30 cm, 0.11 at 10 cm and 0.26 at 4 cm (the goal reward: 0.02 anywhere). It reads only ``info`` (``distance``, ``contact``, ``is_success``,
-``collision``), so the env, its tables and every evaluation are unchanged; a policy records
-the option in ``policy.json``'s ``env_kwargs`` and ``env.interface_kwargs`` drops it.
+target is worth 0.04 at 30 cm, 0.11 at 10 cm and 0.26 at 4 cm (the goal reward: 0.02
+anywhere). Every option reads only the step's ``info`` (``distance``, ``contact``,
+``is_success``, ``collision``, ``termination_reason``) and action, so the env, its tables and
+every evaluation are unchanged; a policy records the option in ``policy.json``'s
+``env_kwargs`` and ``env.interface_kwargs`` drops it.
 Measured: SAC [64, 64], gamma 0.98, 10k steps, ``learnable_cartesian``: 0/30 held-out scenes at
 2 cm, training return 28 -> 67 (a distance term that is positive everywhere makes Q large and
 the difference between actions a small part of it).
