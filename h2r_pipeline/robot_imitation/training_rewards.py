@@ -1,0 +1,164 @@
+"""Named training-only rewards (not the paper's Table 2): a wrapper that replaces the env's
+reward while training, and never in evaluation or execution.
+
+Why: with the learnable variant's goal reward (``rewards.goal_reward``) the distance term falls
+linearly over 1 m, so a 2 cm step toward the target changes the step's reward by 0.02, less
+than the observation noise moves it; SAC learned to come within about 11 cm in 10k steps and
+never solved a held-out scene (README "Status"). ``"dense_goal"`` keeps the goal reward's shape
+(every step positive and at most 4, so a failure that ends the episode forfeits the rest, and
+holding the goal is what pays most) but makes the distance terms steeper:
+
+    r = max(0, 1 - d / linear_range) + exp(-d / fine_scale) + contact_bonus * [touching]
+        + success_bonus * [success] - object_penalty * [touched a distractor]
+
+with d the task error (reach: tip to the target's top), "touching" the reach sub-goal (the cup
+touches the target; transport tasks: the target held) and "success" the training env's rule
+(sub-goal done and d <= tau_d). With a 0.5 m range and a 5 cm scale a 2 cm step toward the
+target is worth 0.04 at 30 cm, 0.11 at 10 cm and 0.26 at 4 cm (the goal reward: 0.02
+anywhere). Every option reads only the step's ``info`` (``distance``, ``contact``,
+``is_success``, ``collision``, ``termination_reason``) and action, so the env, its tables and
+every evaluation are unchanged; a policy records the option in ``policy.json``'s
+``env_kwargs`` and ``env.interface_kwargs`` drops it.
+Measured: SAC [64, 64], gamma 0.98, 10k steps, ``learnable_cartesian``: 0/30 held-out scenes at
+2 cm, training return 28 -> 67 (a distance term that is positive everywhere makes Q large and
+the difference between actions a small part of it).
+
+``"progress_goal"`` pays for progress instead, so that a step's reward depends on its action:
+
+    r = (d_prev - d) / progress_unit + contact_bonus * [touching] + success_bonus * [success]
+        - object_penalty * [touched a distractor] - failure_penalty * [failure ended it]
+
+(progress_unit 2 cm: a full tip step straight at the target earns 1). The progress term is a
+potential-based shaping term of -d (Ng et al. 1999) plus a small penalty on the distance, so
+the shaping alone does not change which policy is best; the bonuses make holding the goal
+what pays, and a failure (ground, self collision, joint limit, workspace) costs more than any
+approach earns.
+Measured (SAC [64, 64], gamma 0.98): 4/30 held-out scenes held 10 steps at 2 cm after 8k
+steps, 3/30 after 20k; most failures came within 2-7 cm, or ended with the target pushed off
+the table (workspace) or the cup on the table.
+
+Why those failures: the real tip lags and overshoots the commanded one (``cartesian_control``
+moves the commanded tip) by up to 6-9 cm when the action flips direction, which saturated,
+alternating actions do. A proportional controller on the observation with an approach from
+5 cm above held 18/20 scenes with gain 0.3 (93/100 on ``splits.RL_EVALUATION``) and 15/20
+with gain 0.7; straight at the target with gain 1, 11/20, 6 of them ending with the target
+pushed off the table (``benchmarks/cartesian_reach_controller.py``). ``"progress_smooth"``
+adds ``smooth_penalty * |a_t - a_{t-1}|^2`` (tip entries) to ``"progress_goal"``: a steady
+approach costs nothing, an oscillation up to 1.2 a step. Measured (the ``progress_goal`` run
+continued from its 24.8k-step checkpoint): 8/30 at 32k steps, 5/30 at 40k; at 40k on the 100
+held-out seeds 0.25 [0.18, 0.34] at 2 cm, still short of the issue's 0.90 (README "Status").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+
+@dataclass(frozen=True)
+class DenseGoalReward:
+    """Constants of ``"dense_goal"`` (module docstring)."""
+
+    linear_range: float = 0.5
+    fine_scale: float = 0.05
+    contact_bonus: float = 0.5
+    success_bonus: float = 1.5
+    object_penalty: float = 0.2
+
+    def __call__(self, info: dict[str, Any]) -> float:
+        d = float(info.get("distance", math.inf))
+        if not math.isfinite(d):
+            d = self.linear_range * 100.0
+        r = max(0.0, 1.0 - d / self.linear_range) + math.exp(-d / self.fine_scale)
+        r += self.contact_bonus * float(bool(info.get("contact", False)))
+        r += self.success_bonus * float(bool(info.get("is_success", False)))
+        if info.get("collision") == "object":
+            r -= self.object_penalty
+        return r
+
+
+@dataclass(frozen=True)
+class ProgressGoalReward:
+    """Constants of ``"progress_goal"`` (module docstring); ``__call__`` takes the previous
+    step's task error."""
+
+    progress_unit: float = 0.02
+    contact_bonus: float = 0.5
+    success_bonus: float = 1.5
+    object_penalty: float = 0.2
+    failure_penalty: float = 10.0
+    #: weight of the squared change of the tip action (0: none)
+    smooth_penalty: float = 0.0
+
+    def __call__(self, info: dict[str, Any], previous_distance: float,
+                 action_change: float = 0.0) -> float:
+        d = float(info.get("distance", math.inf))
+        r = -self.smooth_penalty * float(action_change)
+        if math.isfinite(d) and math.isfinite(previous_distance):
+            r += (previous_distance - d) / self.progress_unit
+        r += self.contact_bonus * float(bool(info.get("contact", False)))
+        r += self.success_bonus * float(bool(info.get("is_success", False)))
+        if info.get("collision") == "object":
+            r -= self.object_penalty
+        if info.get("termination_reason") in FAILURES:
+            r -= self.failure_penalty
+        return r
+
+
+#: termination reasons that are failures (``env.TERMINATION_REASONS`` less success, timeout)
+FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joint_limit",
+                                      "workspace"})
+
+#: the training reward options: name -> reward of a step's info (None: the env's own)
+TRAINING_REWARDS: dict[str, DenseGoalReward | ProgressGoalReward | None] = {
+    "env": None, "dense_goal": DenseGoalReward(), "progress_goal": ProgressGoalReward(),
+    "progress_smooth": ProgressGoalReward(smooth_penalty=0.1)}
+
+
+def check_training_reward(name: str) -> str:
+    """``name`` if it is a training reward option, else a ValueError listing them."""
+    if name not in TRAINING_REWARDS:
+        raise ValueError(f"training_reward must be one of {', '.join(TRAINING_REWARDS)}, "
+                         f"got {name!r}")
+    return name
+
+
+class TrainingReward(gym.Wrapper):
+    """The env with its reward replaced by a training reward option; the env's own reward is
+    kept in ``info["env_reward"]``."""
+
+    def __init__(self, env: gym.Env, reward: DenseGoalReward | ProgressGoalReward) -> None:
+        super().__init__(env)
+        self.reward_fn = reward
+        self.previous_distance = math.inf
+        self.previous_action: np.ndarray | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.previous_distance = float(info.get("distance", math.inf))
+        self.previous_action = None
+        return obs, info
+
+    def step(self, action: Any):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info = {**info, "env_reward": float(reward)}
+        tip = np.clip(np.asarray(action, dtype=np.float64).ravel()[:3], -1.0, 1.0)
+        change = 0.0 if self.previous_action is None else float(
+            np.sum((tip - self.previous_action) ** 2))
+        self.previous_action = tip
+        if isinstance(self.reward_fn, ProgressGoalReward):
+            shaped = self.reward_fn(info, self.previous_distance, change)
+        else:
+            shaped = self.reward_fn(info)
+        self.previous_distance = float(info.get("distance", math.inf))
+        return obs, float(shaped), terminated, truncated, info
+
+
+def wrap_training_reward(env: gym.Env, name: str) -> gym.Env:
+    """``env`` with the training reward ``name`` (``"env"``: unchanged)."""
+    reward = TRAINING_REWARDS[check_training_reward(name)]
+    return env if reward is None else TrainingReward(env, reward)
