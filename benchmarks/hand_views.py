@@ -31,23 +31,20 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from h2r_pipeline.video_understanding.hoi.hands import Hand, HandLandmarker, HandLandmarkerConfig
+from h2r_pipeline.video_understanding.hoi.hands import (
+    Hand,
+    HandLandmarker,
+    HandLandmarkerConfig,
+    half_squares,
+)
 
 VIEWS = ("whole", "tiles", "half", "pad", "rot90", "rot180", "rot270")
 _ROTATIONS = {"rot90": cv2.ROTATE_90_CLOCKWISE, "rot180": cv2.ROTATE_180,
               "rot270": cv2.ROTATE_90_COUNTERCLOCKWISE}
 
 
-def squares(h: int, w: int, side: int) -> list[tuple[int, int]]:
-    """Top-left corners of overlapping ``side`` x ``side`` squares (half a side apart at most)
-    that cover an ``h`` x ``w`` frame."""
-    side = min(side, h, w)
-
-    def starts(n: int) -> np.ndarray:
-        k = int(np.ceil((n - side) / (side / 2))) + 1 if n > side else 1
-        return np.unique(np.linspace(0, n - side, k).round().astype(int))
-
-    return [(int(x), int(y)) for y in starts(h) for x in starts(w)]
+#: corners of the ``half`` view's squares (the chain's ``HandLandmarkerConfig.half_tiles``)
+squares = half_squares
 
 
 def unrotate_points(xy: np.ndarray, view: str, shape: tuple[int, int]) -> np.ndarray:
@@ -83,9 +80,7 @@ def hands_in_view(lm: HandLandmarker, frame: np.ndarray, view: str) -> list[Hand
         return found
     views = lm._views(frame, whole=True, tiles=view != "whole")
     if view == "half":
-        rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-        side = max(1, min(h, w) // 2)
-        views += [(rgb[y:y + side, x:x + side], x, y) for x, y in squares(h, w, side)]
+        views += lm._half_views(frame)
     elif view not in ("whole", "tiles"):
         raise ValueError(f"view must be one of {VIEWS}, got {view!r}")
     palms = lm._palms_of_views(views)

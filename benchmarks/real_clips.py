@@ -321,6 +321,9 @@ def main(argv: list[str] | None = None) -> int:
                          "per clip (kept outside the repository) for the 'object right' stage")
     ap.add_argument("--hands-cache", type=Path, default=None,
                     help="keep each clip's tracked hands here and reuse them on reruns")
+    ap.add_argument("--half-tiles", action="store_true",
+                    help="scheduled tracking also searches squares of half the short side when "
+                         "the whole frame and its tiles gave no hand (HandLandmarkerConfig.half_tiles)")
     ap.add_argument("--tracking", default="scheduled", choices=("scheduled", "exhaustive"),
                     help="hand tracking of the physical path: scheduled (default: "
                          "TrackingSchedule, far fewer model runs) or exhaustive (palms and "
@@ -405,7 +408,8 @@ def main_physical(args) -> int:
     boxes = load_boxes(args.boxes)
     from h2r_pipeline.video_understanding.actions.physical_interaction import PhysicalConfig
 
-    landmarker = CachedTracker(HandLandmarker(HandLandmarkerConfig(tiles=True)),
+    landmarker = CachedTracker(HandLandmarker(HandLandmarkerConfig(tiles=True,
+                                                                   half_tiles=args.half_tiles)),
                                args.hands_cache)
     overrides = {}
     for item in args.physical_config:

@@ -204,6 +204,12 @@ class HandLandmarkerConfig:
     #: also detect palms in the square tiles of a wide (or tall) frame, where hands are
     #: larger after the resize to 192 pixels than in the letterboxed whole frame
     tiles: bool = False
+    #: after the tiles gave nothing (and no hand is followed), also squares of half the
+    #: frame's short side, half a side apart: hands twice as large again at the model's input
+    #: (whole-body views, where a hand is 20-30 pixels; real-dev 2026-12-22: they find the
+    #: hands of a standing person that nothing else finds, and false hands on close-ups);
+    #: scheduled tracking only
+    half_tiles: bool = False
     #: interpreter threads (the machine is shared; one is fastest under load)
     num_threads: int = 1
 
@@ -263,6 +269,15 @@ class HandLandmarker:
                 views.append((rgb[:, start:start + side], int(start), 0) if w > h
                              else (rgb[start:start + side], 0, int(start)))
         return views
+
+    def _half_views(self, frame_bgr: np.ndarray) -> list[tuple[np.ndarray, int, int]]:
+        """(RGB square, x offset, y offset) of overlapping squares of half the frame's short
+        side (at least 96 pixels), half a side apart, covering the frame."""
+        _check_frame(frame_bgr)
+        rgb = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2RGB)
+        h, w = rgb.shape[:2]
+        side = min(h, w, max(PALM_INPUT // 2, min(h, w) // 2))
+        return [(rgb[y:y + side, x:x + side], x, y) for x, y in half_squares(h, w, side)]
 
     def _palms_of_views(self, views: list[tuple[np.ndarray, int, int]]) -> list[PalmDetection]:
         cfg = self.config
@@ -469,6 +484,16 @@ class HandLandmarker:
                         if found is not None and not any(
                                 _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
                             hands.append(found)
+                if not hands and use_tiles and cfg.half_tiles:
+                    views = self._half_views(frame)
+                    self.model_runs["palm"] += len(views)
+                    for palm in self._palms_of_views(views):
+                        if len(hands) >= cfg.max_hands:
+                            break
+                        found = self._landmark_of_palm(frame, palm)
+                        if found is not None and not any(
+                                _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+                            hands.append(found)
             out[t] = hands
             # a hand found anew: followed backwards over the frames before it where no hand
             # was known (its approach), one landmark run a frame, until it is lost
@@ -592,6 +617,18 @@ def landmark_region(hand: Hand) -> tuple[np.ndarray, float, float]:
     centre_up = centre_up + np.array([0.0, _REGION_SHIFT * h])
     centre = centre_up @ rot  # back to the frame (rot is orthonormal)
     return centre, float(max(w, h) * _REGION_SCALE), angle
+
+
+def half_squares(h: int, w: int, side: int) -> list[tuple[int, int]]:
+    """Top-left corners of ``side`` x ``side`` squares at most half a side apart that cover an
+    ``h`` x ``w`` frame (one square, the corner, when ``side`` is not below both sides)."""
+    side = min(side, h, w)
+
+    def starts(n: int) -> np.ndarray:
+        k = int(np.ceil((n - side) / (side / 2))) + 1 if n > side else 1
+        return np.unique(np.linspace(0, n - side, k).round().astype(int))
+
+    return [(int(x), int(y)) for y in starts(h) for x in starts(w)]
 
 
 def _box_iou(a: Sequence[float], b: Sequence[float]) -> float:
