@@ -312,10 +312,17 @@ class DRLComparisonProfile:
     by_algorithm: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     #: other profiles whose cells the assets run and pool with this one's (quick: tier 1)
     includes: tuple[str, ...] = ()
+    #: tier 2 (prior ``bc_start``): the cloned policy every algorithm starts from, a folder
+    #: relative to the repository with ``{action}`` in it, and the scale of the residual each
+    #: learns on it (``robot_imitation.residual_start``)
+    start_policy: str | None = None
+    residual_scale: float = 0.0
 
 
 #: steps of every tier-1 run (``tier1``): sized to the measured cost, README "DRL comparison"
 TIER1_STEPS = 4_000
+#: steps of every tier-2 run (``tier2``): sized to the measured cost, README "tier 2"
+TIER2_STEPS = 3_000
 
 DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
     # a test's: two seeds, tiny nets, a few hundred steps
@@ -364,6 +371,31 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
         common={"net_arch": (64, 64), "gamma": 0.95, "checkpoint_every": 2_500,
                 "checkpoint_seconds": 300.0, "log_every": 500, "anneal_reward": False},
         paper_td3_steps={}),
+    # tier 2 of issue #28: the five algorithms fine-tuned from the SAME cloned start per
+    # action (the committed data/policies/<action>/bc_start), each learning a residual of at
+    # most 0.1 per action on it (residual_start.py), in the learnable env (goal reward, as the
+    # committed fine-tuning), the same steps, seeds and held-out scenes. Each keeps its own
+    # hyperparameters (the "paper" configs: Table 4 for TD3, the authors' for DDPG/SAC, SB3's
+    # for PPO) with small shared overrides; sized to 2 shared cores: README "tier 2"
+    "tier2_smoke": DRLComparisonProfile(
+        steps=200, seeds=(0, 1, 2), demo_episodes=0, bc_updates=0, learning_starts=50,
+        evaluation_episodes=2, env_variant="learnable", priors=("bc_start",),
+        actions=("put",),
+        off_policy={"buffer_size": 5_000, "batch_size": 32, "train_freq": 2},
+        on_policy={"n_steps": 100, "batch_size": 50, "n_epochs": 2},
+        common={"net_arch": (32, 32), "checkpoint_every": 100, "log_every": 100},
+        paper_td3_steps={}, start_policy="data/policies/{action}/bc_start",
+        residual_scale=0.1),
+    "tier2": DRLComparisonProfile(
+        steps=TIER2_STEPS, seeds=(0, 1, 2), demo_episodes=0, bc_updates=0,
+        learning_starts=500, evaluation_episodes=20, env_variant="learnable",
+        priors=("bc_start",), actions=("put",),
+        off_policy={"buffer_size": 50_000, "train_freq": 2},
+        on_policy={"n_steps": 500, "batch_size": 100},
+        common={"net_arch": (128, 128), "checkpoint_every": 2_500,
+                "checkpoint_seconds": 300.0, "log_every": 500, "anneal_reward": False},
+        paper_td3_steps={}, start_policy="data/policies/{action}/bc_start",
+        residual_scale=0.1),
     # tier 1 for a GPU or cluster machine: 10 seeds of 200k steps (the issue's bound)
     "tier1_paper": DRLComparisonProfile(
         steps=200_000, seeds=tuple(range(10)), demo_episodes=0, bc_updates=0,

@@ -14,6 +14,10 @@ evaluation scenes (``splits.RL_EVALUATION``). Two priors:
   statistics are frozen on the demonstrations.
 * ``none``: no demonstrations; the off-policy methods act uniformly at random for
   ``learning_starts`` steps, and the Welford statistics freeze at that step.
+* ``bc_start`` (tier 2): every algorithm starts from the SAME cloned policy
+  (``profile.start_policy``) and learns a residual of at most ``profile.residual_scale`` per
+  action on it, reading the observation normalised with the start's frozen statistics
+  (``residual_start``); rows are named by what ran, e.g. ``sac (from bc)``.
 
 The algorithms keep their own hyperparameters (TD3: Table 4; DDPG, SAC: the authors' code; PPO:
 SB3's), with the profile's shared overrides (updates every 2nd step, PPO rollouts of 1024 steps
@@ -59,7 +63,9 @@ from h2r_pipeline.vocabulary import PRIMITIVES
 
 #: the paper-faithful TD3 (Table 4 unchanged), trained longer, beside the protocol's five
 PAPER_TD3 = "td3_paper"
-PRIORS: tuple[str, ...] = ("demos", "none")
+#: tier 2's prior: every algorithm fine-tuned from the same cloned start (``residual_start``)
+START_PRIOR = "bc_start"
+PRIORS: tuple[str, ...] = ("demos", "none", "bc_start")
 #: training seeds of every profile (the partitions of the ``drl_comparison`` asset)
 SEEDS: tuple[int, ...] = (0, 1, 2)
 #: rolling window (training episodes) of the "steps to 90% success" figure
@@ -173,7 +179,34 @@ def cell_config(cell: Cell, profile: DRLComparisonProfile) -> Any:
         overrides["random_steps"] = None  # random actions only until learning starts
     overrides.update(profile.by_algorithm.get(cell.algorithm, {}))
     assert isinstance(cfg, (TD3Config, SACConfig, PPOConfig))
-    return replace(cfg, name=f"comparison-{cell.prior}", **overrides)
+    out = replace(cfg, name=f"comparison-{cell.prior}", **overrides)
+    if cell.prior == START_PRIOR:
+        from h2r_pipeline.robot_imitation.residual_start import learner_config
+
+        return learner_config(out)
+    return out
+
+
+def start_policy_dir(cell: Cell, profile: DRLComparisonProfile) -> Path:
+    """The cloned policy a tier-2 cell starts from (``profile.start_policy``)."""
+    if cell.prior != START_PRIOR or not profile.start_policy or profile.residual_scale <= 0:
+        raise ValueError(f"{cell.action}/{cell.name}: prior {START_PRIOR!r} needs a profile "
+                         "with start_policy and a positive residual_scale")
+    path = Path(profile.start_policy.format(action=cell.action))
+    if not path.is_absolute():
+        path = Path(__file__).resolve().parents[2] / path
+    if not (path / "policy.json").is_file():
+        raise FileNotFoundError(f"{path}: no policy to start {cell.action}/{cell.name} from")
+    return path
+
+
+def _start_key(cell: Cell, profile: DRLComparisonProfile) -> dict[str, Any]:
+    """What a tier-2 cell's result depends on besides its config: the start's weights and
+    the residual scale (empty for the other priors: their keys stay as they were)."""
+    if cell.prior != START_PRIOR:
+        return {}
+    meta = json.loads((start_policy_dir(cell, profile) / "policy.json").read_text())
+    return {"start": {"sha256": meta.get("sha256"), "residual_scale": profile.residual_scale}}
 
 
 #: configuration fields added after the comparison's cells were run, at the values every
@@ -192,7 +225,8 @@ def cell_key(cell: Cell, profile: DRLComparisonProfile, n_objects: int = N_OBJEC
            else {"env": {"variant": profile.env_variant, **training_env_kwargs(profile)}})
     return cache_key(cell=cell.name, action=cell.action, config=config,
                      steps=cell_steps(cell, profile), episodes=profile.evaluation_episodes,
-                     eval_seed=RL_EVALUATION.start, n_objects=n_objects, **env)
+                     eval_seed=RL_EVALUATION.start, n_objects=n_objects, **env,
+                     **_start_key(cell, profile))
 
 
 def training_env_kwargs(profile: DRLComparisonProfile) -> dict[str, Any]:
@@ -301,12 +335,21 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
     steps = cell_steps(cell, profile)
     log(f"{cell.action}/{cell.name}: training {steps} steps ({profile_name})")
     # the checkpoints of a run are kept under its key: a changed protocol never resumes them
-    trained = train_policy(cell.action, cell.sb3_algorithm, cell_config(cell, profile),
-                           out / f"train-{key}", seed=cell.seed, total_steps=steps,
-                           progress=progress,
-                           env_kwargs={"n_objects": n_objects, **training_env_kwargs(profile)},
-                           demo_cache=out.parent.parent / "demonstrations")
-    policy = load_policy(trained.policy_path)
+    env_kwargs = {"n_objects": n_objects, **training_env_kwargs(profile)}
+    if cell.prior == START_PRIOR:
+        from h2r_pipeline.robot_imitation.residual_start import train_from_start
+
+        trained, policy_path = train_from_start(
+            cell.action, cell.sb3_algorithm, cell_config(cell, profile), out / f"train-{key}",
+            start=start_policy_dir(cell, profile), scale=profile.residual_scale,
+            seed=cell.seed, total_steps=steps, env_kwargs=env_kwargs, progress=progress)
+    else:
+        trained = train_policy(cell.action, cell.sb3_algorithm, cell_config(cell, profile),
+                               out / f"train-{key}", seed=cell.seed, total_steps=steps,
+                               progress=progress, env_kwargs=env_kwargs,
+                               demo_cache=out.parent.parent / "demonstrations")
+        policy_path = trained.policy_path
+    policy = load_policy(policy_path)
     n, first = profile.evaluation_episodes, RL_EVALUATION.start
     if overlap := seed_overlaps((first, first + n), policy_training_seeds(policy.meta)):
         raise RuntimeError(f"{cell.action}/{cell.name}: evaluation scenes overlap its training "
@@ -316,7 +359,8 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
         policy, evaluation_env_factory(cell.action, n_objects=n_objects,
                                        **interface_kwargs(policy.meta.get("env_kwargs"))),
         n_episodes=n,
-        seed=first, algorithm=cell.algorithm, action=cell.action, return_episodes=True)
+        seed=first, algorithm=policy.algorithm if cell.prior == START_PRIOR else cell.algorithm,
+        action=cell.action, return_episodes=True)
     curve = pd.read_csv(trained.curve_path)
     to90 = first_success_step(curve)
     meta = {"key": key, "profile": profile_name, "action": cell.action,
@@ -325,8 +369,11 @@ def _train_and_evaluate(cell: Cell, profile_name: str, profile: DRLComparisonPro
             "train_seconds": round(trained.seconds, 1),
             "eval_seconds": round(time.perf_counter() - t0, 1),
             "steps_to_90": to90[0], "seconds_to_90": to90[1],
-            "policy_sha256": policy.sha256, "trained_with": trained_with(policy.meta),
+            "policy_sha256": policy.sha256,
+            "trained_with": policy.meta.get("trained_with") or trained_with(policy.meta),
             "evaluation_seeds": f"{first}..{first + n - 1}", "config": trained.config}
+    if cell.prior == START_PRIOR:  # the row's name says what ran: "sac (from bc)"
+        meta.update(method=policy.algorithm, start_policy=policy.meta["init_policy"])
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_with(out / "table.parquet", lambda p: table.to_parquet(p, index=False))
     atomic_write_with(out / "episodes.parquet", lambda p: episodes.to_parquet(p, index=False))
@@ -354,7 +401,7 @@ def cell_rows(result: CellResult) -> pd.DataFrame:
     df = result.table.copy()
     df["prior"] = result.cell.prior
     df["seed"] = result.cell.seed
-    df["algorithm"] = result.cell.algorithm
+    df["algorithm"] = m.get("method") or result.cell.algorithm
     df["env_variant"] = m.get("env_variant", "paper")
     for col in ("steps", "train_seconds", "steps_to_90", "seconds_to_90", "policy_sha256",
                 "trained_with", "source"):
@@ -414,7 +461,7 @@ def learning_curves(results: Iterable[CellResult]) -> pd.DataFrame:
         c.insert(0, "seed", r.cell.seed)
         c.insert(0, "env_variant", r.meta.get("env_variant", "paper"))
         c.insert(0, "prior", r.cell.prior)
-        c.insert(0, "algorithm", r.cell.algorithm)
+        c.insert(0, "algorithm", r.meta.get("method") or r.cell.algorithm)
         c.insert(0, "action", r.cell.action)
         frames.append(c)
     if not frames:
@@ -444,7 +491,8 @@ def results_of(rows: pd.DataFrame) -> list[CellResult]:
 
 def pooled_episodes(results: Iterable[CellResult]) -> pd.DataFrame:
     """The held-out evaluation episodes of every cell, labelled with their cell."""
-    frames = [r.episodes.assign(action=r.cell.action, algorithm=r.cell.algorithm,
+    frames = [r.episodes.assign(action=r.cell.action,
+                                algorithm=r.meta.get("method") or r.cell.algorithm,
                                 prior=r.cell.prior, seed=r.cell.seed,
                                 env_variant=r.meta.get("env_variant", "paper"))
               for r in results]
