@@ -1,6 +1,7 @@
 """Print the DRL comparison of a store as Markdown: Table 7 on equal terms, returns, cost.
 
     python benchmarks/drl_comparison_table.py [--store data/drl_comparison] [--profile quick]
+        [--figures DIR]
 
 Reads every complete cell of the profile (``drl_comparison.results_of``), pools the seeds
 (``comparison_table``) and prints, per prior, one row per action and algorithm: held-out success
@@ -73,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--store", type=Path, default=REPO / "data" / "drl_comparison")
     ap.add_argument("--profile", default="quick")
+    ap.add_argument("--figures", type=Path, default=None,
+                    help="also draw the comparison's figures (learning curves, box plots of "
+                         "the held-out returns, success and return against the threshold with "
+                         "Wilson intervals) into this folder")
     args = ap.parse_args(argv)
     from h2r_pipeline.robot_imitation import drl_comparison as dc
 
@@ -82,6 +87,13 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     table = dc.comparison_table(rows)
     print(markdown(table, rows))
+    if args.figures is not None:
+        from h2r_pipeline.robot_imitation.drl_comparison_plots import comparison_figures
+
+        results = dc.results_of(rows)
+        figs = comparison_figures(table, dc.learning_curves(results),
+                                  dc.pooled_episodes(results), args.figures)
+        print(f"\nfigures: {', '.join(str(p) for p in figs.values())}")
     for threshold in (2.0, 4.0):
         print(f"\nbest at {threshold:g} cm (pooled success, ties by return):")
         print(dc.best_algorithms(table, threshold).to_string(index=False))

@@ -322,7 +322,7 @@ class DRLComparisonProfile:
 #: steps of every tier-1 run (``tier1``): sized to the measured cost, README "DRL comparison"
 TIER1_STEPS = 4_000
 #: steps of every tier-2 run (``tier2``): sized to the measured cost, README "tier 2"
-TIER2_STEPS = 3_000
+TIER2_STEPS = 2_500
 
 DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
     # a test's: two seeds, tiny nets, a few hundred steps
