@@ -78,7 +78,8 @@ def main() -> None:
     ap.add_argument("--eval-seed", type=int, default=RL_EVALUATION.start)
     ap.add_argument("--json", default=None)
     ap.add_argument("--commit", action="append", default=[], metavar="ACTION",
-                    help="if the fine-tuned policy beats its start at 2 cm: move the start to "
+                    help="if the fine-tuned policy beats its start at 2 cm (and the policy "
+                         "committed now, measured on the same scenes): move the start to "
                          "data/policies/<action>/bc_start and commit the fine-tuned one in its "
                          "place with a manifest (needs --made-by)")
     ap.add_argument("--made-by", default=None, help="the command that trained the policies")
@@ -111,6 +112,19 @@ def main() -> None:
         commit(action, tuned[action], starts[action], out, args)
 
 
+def committed_success_at_2cm(dest: Path, episodes: int, seed: int) -> float | None:
+    """The committed policy's success at 2 cm from its manifest, when it was measured on
+    the same scenes (None: no manifest or other scenes)."""
+    try:
+        doc = json.loads((dest / "manifest.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if doc.get("eval_seed") != seed or doc.get("eval_episodes") != episodes:
+        return None
+    return next((float(r["success_rate"]) for r in doc.get("evaluation", [])
+                 if float(r.get("threshold_cm", 0)) == 2.0), None)
+
+
 def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
     """Put the fine-tuned policy in ``data/policies/<action>`` when it beats its start at
     2 cm on the same scenes; the start moves to ``bc_start/`` beside it."""
@@ -128,6 +142,11 @@ def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
         return
     dest = REPO_ROOT / "data" / "policies" / action
     keep = dest / "bc_start"
+    committed = committed_success_at_2cm(dest, args.episodes, args.eval_seed)
+    if committed is not None and at2["fine-tuned"]["success_rate"] <= committed:
+        print(f"{action}: fine-tuned {at2['fine-tuned']['success_rate']:.2f} beats its start "
+              f"but not the committed policy ({committed:.2f} on the same scenes): not committed")
+        return
     if Path(start).resolve() == dest.resolve():
         keep.mkdir(exist_ok=True)
         for name in ("actor.pt", "policy.json", "manifest.json", "training_curve.png",
