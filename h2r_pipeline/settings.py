@@ -344,7 +344,7 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
         off_policy={"buffer_size": 20_000, "train_freq": 2},
         on_policy={"n_steps": 625, "batch_size": 125},
         common={"checkpoint_every": 10_000, "log_every": 1_000},
-        paper_td3_steps={"reach": 200_000}, includes=("tier1",)),
+        paper_td3_steps={"reach": 200_000}, includes=("tier1", "tier2")),
     # tier 1 of issue #28: the five algorithms from scratch on reach in the learnable env with
     # Cartesian tip actions (env.LEARNABLE_CARTESIAN_ENV_KWARGS), the same steps, seeds and
     # held-out scenes each (20 a run, 60 per algorithm); small nets and gamma 0.95
