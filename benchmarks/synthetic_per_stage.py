@@ -9,7 +9,8 @@ with the committed quick models, and prints, per batch, beside the ground truth 
   hand box at least half inside the truth box of the hand body (hand and sleeve);
 - object right: share of videos whose chosen pickable box overlaps the manipulated object's truth
   box in the same frame with IoU >= 0.3 (the selected pickable of ``selected_objects`` on the
-  TSM path; the contact box of ``physical_interactions`` on the physical path);
+  TSM path; on the physical path the object ``physical_interactions`` segmented and tracked,
+  in the frame it was segmented on, else its contact box);
 - action type: the command's robot primitive (reach, pick, move, put or none) equals the truth's;
 - TSM: top-1 of ``action_labels`` against the ten classes (the TSM runs on both paths);
 - sentence BLEU-1..4 of ``commands`` (the authors' style, mean over videos), and the corpus BLEU
@@ -18,9 +19,11 @@ with the committed quick models, and prints, per batch, beside the ground truth 
 
 ``--path`` picks the chain: ``classical`` (the renderer-tuned detector + the TSM, what ``auto``
 gives a rendered batch), ``landmarks`` (MediaPipe hands + the physical action
-path, what recorded footage runs) or ``default`` (whatever ``auto`` resolves to).
+path, what recorded footage runs), ``default`` (whatever ``auto`` resolves to) or ``both``
+(the default: classical and landmarks on the same renders, each with a warehouse of its own,
+in one table: the pretrained path's figures always beside the classical ones).
 
-    python benchmarks/synthetic_per_stage.py --path classical --data-root /tmp/stage_classical
+    python benchmarks/synthetic_per_stage.py --videos 10 --novel 6 --data-root /tmp/stage
     python benchmarks/synthetic_per_stage.py --path landmarks --data-root /tmp/stage_landmarks
 """
 
@@ -30,6 +33,7 @@ import argparse
 import json
 import multiprocessing
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -90,7 +94,11 @@ def stage_table(root: Path, batch: str, physical: bool):
         phys, clips = table("physical_interactions"), table("downsampled_clips")
         for r in phys.itertuples():
             facts = json.loads(r.facts or "{}")
-            box, pos = facts.get("contact_box"), facts.get("contact_frame")
+            # the object segmented and tracked (``object_box``, where it was seen whole), else
+            # the region the fingertips reached at contact
+            box, pos = facts.get("object_box"), facts.get("object_frame")
+            if box is None or pos is None:
+                box, pos = facts.get("contact_box"), facts.get("contact_frame")
             ok = False
             if box is not None and pos is not None:
                 fi = int(clips[clips["video_id"] == r.video_id].sort_values("frame_index")
@@ -127,31 +135,13 @@ def stage_table(root: Path, batch: str, physical: bool):
             **{f"BLEU-{k}": bleu[f"bleu{k}"] for k in range(1, 5)}}
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--path", choices=sorted(PATHS), default="default")
-    ap.add_argument("--data-root", default="", help="reuse this data root (default: a temp dir)")
-    ap.add_argument("--videos", type=int, default=20, help="standard-object test videos")
-    ap.add_argument("--novel", type=int, default=10, help="novel-object videos")
-    ap.add_argument("--size", default="640x480")
-    args = ap.parse_args(argv)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    root = Path(args.data_root or tempfile.mkdtemp(prefix="per_stage_")) / "data"
-    os.environ.update(H2R_DATA_ROOT=str(root), H2R_PROFILE="quick")
-    import dagster as dg
-    import pandas as pd
-    import torch
-
-    torch.set_num_threads(1)
-    from h2r_pipeline.definitions import defs
-    from h2r_pipeline.defs.common import video_batches
+def render_batches(root: Path, videos: int, novel: int, size: tuple[int, int]) -> dict | None:
+    """Render the two held-out batches under ``root/raw`` (kept when already there)."""
     from h2r_pipeline.splits import video_batch
-    from h2r_pipeline.storage.catalog import Catalog
     from h2r_pipeline.synthetic import SynthConfig, generate_batch
 
-    w, h = (int(v) for v in args.size.split("x"))
-    batches = {"stage_std": ("standard", args.videos, video_batch("sample").seed),
-               "stage_novel": ("novel", args.novel, video_batch("sample_novel").seed)}
+    batches = {"stage_std": ("standard", videos, video_batch("sample").seed),
+               "stage_novel": ("novel", novel, video_batch("sample_novel").seed)}
     for name, (objset, n, seed) in batches.items():
         if not (root / "raw" / name / "annotations.csv").is_file():
             t0 = time.time()
@@ -159,16 +149,30 @@ def main(argv: list[str] | None = None) -> int:
             # PyBullet's EGL renderer (Mesa llvmpipe) before it loads the TSM
             child = multiprocessing.get_context("spawn").Process(
                 target=generate_batch, args=(root / "raw" / name, SynthConfig(
-                    n_videos=n, seed=seed, object_set=objset, size=(w, h), test_fraction=1.0)))
+                    n_videos=n, seed=seed, object_set=objset, size=size, test_fraction=1.0)))
             child.start()
             child.join()
             if child.exitcode != 0:
                 print(f"rendering {name} failed (exit code {child.exitcode})")
-                return 1
+                return None
             print(f"rendered {name}: {n} videos in {time.time() - t0:.0f} s", flush=True)
+    return batches
+
+
+def run_path(root: Path, path: str, batches: dict):
+    """Run the chain named by ``path`` on the batches under ``root``: (per-stage rows, corpus
+    BLEU table), or None when a job failed."""
+    os.environ.update(H2R_DATA_ROOT=str(root), H2R_PROFILE="quick")
+    import dagster as dg
+    import pandas as pd
+
+    from h2r_pipeline.definitions import defs
+    from h2r_pipeline.defs.common import video_batches
+    from h2r_pipeline.storage.catalog import Catalog
+
     if not (root / "models").exists():
         (root / "models").symlink_to(REPO / "data" / "models")
-    detector, source = PATHS[args.path]
+    detector, source = PATHS[path]
     instance = dg.DagsterInstance.ephemeral()
     instance.add_dynamic_partitions(video_batches.name, list(batches))
     chain = [dg.AssetKey(k) for k in (
@@ -183,33 +187,73 @@ def main(argv: list[str] | None = None) -> int:
                                                                  raise_on_error=False)
     if not res.success:
         print("models_job failed")
-        return 1
+        return None
     for name in batches:
         res = defs.resolve_job_def("video_batch_job").execute_in_process(
             instance=instance, partition_key=name, asset_selection=chain, run_config=batch_cfg,
             raise_on_error=False)
         if not res.success:
             print(f"video_batch_job failed on {name}")
-            return 1
-        print(f"chain on {name} done at {time.time() - t0:.0f} s", flush=True)
+            return None
+        print(f"{path}: chain on {name} done at {time.time() - t0:.0f} s", flush=True)
     res = defs.resolve_job_def("video_evaluation_job").execute_in_process(
         instance=instance, raise_on_error=False,
         run_config={"ops": {"command_bleu": {"config": {"hoi": {"backend": detector}}}}})
     if not res.success:
         print("video_evaluation_job failed")
-        return 1
-    print(f"chain and evaluation in {time.time() - t0:.0f} s")
-    physical = args.path == "landmarks" or (args.path == "default" and all(
+        return None
+    print(f"{path}: chain and evaluation in {time.time() - t0:.0f} s", flush=True)
+    physical = path == "landmarks" or (path == "default" and all(
         pd.read_parquet(root / "warehouse" / "physical_interactions" / f"{b}.parquet").shape[0]
         for b in batches))
-    rows = [stage_table(root, b, physical) for b in batches]
-    print(f"\npath: {args.path} (hand_object_crops backend {detector}, action source {source})")
-    print(pd.DataFrame(rows).round(3).to_string(index=False))
+    rows = [{"path": f"{path} ({detector} + {'physical' if physical else 'TSM'})",
+             **stage_table(root, b, physical)} for b in batches]
     cat = Catalog(root / "h2r.duckdb", root / "warehouse")
     bleu = cat.query("SELECT method, split, bleu1, bleu2, bleu3, bleu4, videos FROM command_bleu "
                      "WHERE style = 'corpus' ORDER BY split, method")
+    bleu.insert(0, "path", path)
+    return rows, bleu
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--path", choices=[*sorted(PATHS), "both"], default="both",
+                    help="the chain; both (the default): classical and landmarks on the same "
+                         "renders, side by side")
+    ap.add_argument("--data-root", default="", help="reuse this data root (default: a temp dir)")
+    ap.add_argument("--videos", type=int, default=20, help="standard-object test videos")
+    ap.add_argument("--novel", type=int, default=10, help="novel-object videos")
+    ap.add_argument("--size", default="640x480")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    base = Path(args.data_root or tempfile.mkdtemp(prefix="per_stage_"))
+    w, h = (int(v) for v in args.size.split("x"))
+    paths = ["classical", "landmarks"] if args.path == "both" else [args.path]
+    first = base / "data"
+    batches = render_batches(first, args.videos, args.novel, (w, h))
+    if batches is None:
+        return 1
+    import pandas as pd
+    import torch
+
+    torch.set_num_threads(1)
+    rows, bleus = [], []
+    for i, path in enumerate(paths):
+        root = first if i == 0 else base / f"data_{path}"
+        if i and not (root / "raw").exists():
+            # the same renders, a warehouse of its own
+            root.mkdir(parents=True, exist_ok=True)
+            shutil.copytree(first / "raw", root / "raw")
+        got = run_path(root, path, batches)
+        if got is None:
+            return 1
+        rows += got[0]
+        bleus.append(got[1])
+    print("\nper stage (hand found on keyframes; object right: IoU >= 0.3; action type: the "
+          "robot primitive):")
+    print(pd.DataFrame(rows).round(3).to_string(index=False))
     print("\ncommand_bleu (corpus BLEU, ours and the ablations):")
-    print(bleu.round(3).to_string(index=False))
+    print(pd.concat(bleus).round(3).to_string(index=False))
     return 0
 
 

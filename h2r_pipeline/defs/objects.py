@@ -26,6 +26,7 @@ from h2r_pipeline.defs.common import (
 )
 from h2r_pipeline.defs.held_out import HELD_OUT_CHECK, held_out_rows, write_trained_on
 from h2r_pipeline.defs.object_backends import (
+    RENDERED_BATCH_MARKER,
     ActionSourceParams,
     BLEUParams,
     HOIParams,
@@ -86,6 +87,7 @@ CAPTION_VERSION = code_version(
 )
 PHYSICAL_VERSION = code_version(
     "h2r_pipeline.video_understanding.actions.physical_interaction",
+    "h2r_pipeline.video_understanding.hoi.arm_region",
     "h2r_pipeline.video_understanding.hoi.hands", "h2r_pipeline.video_understanding.objects.objectness",
     "h2r_pipeline.video_understanding.hoi.landmarks",
     "h2r_pipeline.video_understanding.language.captioning",
@@ -381,10 +383,15 @@ def physical_interactions(
     source = resolve_action_source(config.source, paths.data.batch_dir(context.partition_key),
                                    config.detector)
     videos = sorted(downsampled_clips["video_id"].unique()) if source == "physical" else []
+    # names from the open vocabulary on recorded footage; a batch rendered by `h2r synth` is a
+    # catalogue domain, named as its TSM path names it (the catalogue head and the open
+    # vocabulary mixed by the head's own weighting)
+    rendered = (paths.data.batch_dir(context.partition_key) / RENDERED_BATCH_MARKER).is_file()
+    namer_kw = {} if rendered else {"open_weight": 1.0}
     df = physical_table(
         videos, lambda v: _clip_frames(downsampled_clips, v)[0],
         HandLandmarker(HandLandmarkerConfig(tiles=True)) if videos else None,
-        PretrainedNamer.load_default(open_weight=1.0) if videos else None, log=context.log.info)
+        PretrainedNamer.load_default(**namer_kw) if videos else None, log=context.log.info)
     return dg.Output(df, metadata={
         "source": source, "videos": len(df),
         "actions": dg.MetadataValue.json(df["action"].fillna("none").value_counts().to_dict()),

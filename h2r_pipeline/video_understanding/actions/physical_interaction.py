@@ -66,6 +66,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from h2r_pipeline.video_understanding.hoi.arm_region import hand_and_arm_mask
 from h2r_pipeline.video_understanding.hoi.hands import Hand, TrackingSchedule
 from h2r_pipeline.video_understanding.hoi.landmarks import forearm_mask
 from h2r_pipeline.video_understanding.objects.object_track import (
@@ -493,6 +494,7 @@ def _follow_object(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]]
     for hd in hands[k]:
         exclude |= hd.mask((h, w))
     exclude |= forearm_mask(hands[k], (h, w), 1.2)
+    exclude |= hand_and_arm_mask(frames[k], hands[k], hull=False)  # a sleeve off the band
     changed = None
     if facts.first_clear is not None and facts.last_clear is not None:
         changed = _change_mask(frames, hands, to_first, facts.first_clear, facts.last_clear,
@@ -641,10 +643,7 @@ def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
     discs = np.zeros((h, w), np.uint8)
     for tip in hand.fingertips:
         cv2.circle(discs, (round(float(tip[0])), round(float(tip[1]))), r, 1, -1)
-    not_obj = np.zeros((h, w), bool)
-    for hd in hands[t]:
-        not_obj |= hd.mask((h, w))
-    not_obj |= forearm_mask(hands[t], (h, w), 1.2)
+    not_obj = _not_object_mask(frame, hands[t])
     proposer = ObjectProposer(ObjectnessConfig(max_objects=10))
     proposer.fit_background(frames)
     best, best_n = None, 0
@@ -661,14 +660,27 @@ def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
     facts.contact_frame, facts.contact_box = t, tuple(float(v) for v in best)
 
 
+def _not_object_mask(frame: np.ndarray, hands: Sequence[Hand]) -> np.ndarray:
+    """What is hand or arm in ``frame`` and so never the object: the landmark skeleton, the
+    forearm band, the dilated landmark hull and the region joined to the wrist in the arm's
+    colours (a sleeve, a bare forearm; ``hoi/arm_region.py``)."""
+    h, w = frame.shape[:2]
+    m = hand_and_arm_mask(frame, hands)
+    for hd in hands:
+        m |= hd.mask((h, w))
+    return m | forearm_mask(hands, (h, w), 1.2)
+
+
 def _clip(box: Box, w: int, h: int) -> Box | None:
     x1, y1, x2, y2 = max(0.0, box[0]), max(0.0, box[1]), min(float(w), box[2]), min(float(h), box[3])
     return (x1, y1, x2, y2) if x2 - x1 >= 2 and y2 - y1 >= 2 else None
 
 
 def _far(hand: Hand, box0: Box, to_first_t: np.ndarray) -> bool:
-    """True when the hand (frame t) is clear of a frame-0 box."""
-    hb = _map_box(to_first_t, hand.box(0.0))
+    """True when the hand (frame t) is clear of a frame-0 box, with a margin of a tenth of
+    its size (the landmarks lie inside the fingers' outline; a box fitted tightly to the
+    object, with the hand's hull kept out of it, is otherwise "clear" while fingers cover it)."""
+    hb = _map_box(to_first_t, hand.box(0.1))
     return hb[2] < box0[0] or hb[0] > box0[2] or hb[3] < box0[1] or hb[1] > box0[3]
 
 
@@ -765,9 +777,7 @@ def _placeable(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]], k:
     last = k
     proposer = ObjectProposer(ObjectnessConfig(max_objects=10))
     proposer.fit_background(frames)
-    not_obj = np.zeros((h, w), bool)
-    for hd in hands[last]:
-        not_obj |= hd.mask((h, w))
+    not_obj = _not_object_mask(frame, hands[last])
     if cfg.object_track is not None:
         # the forearm is no placeable either (it reads as one beside a released object)
         not_obj |= forearm_mask(hands[last], (h, w), 1.2)
