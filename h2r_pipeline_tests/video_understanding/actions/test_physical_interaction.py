@@ -7,26 +7,16 @@ import numpy as np
 import pytest
 
 from h2r_pipeline.video_understanding.actions import physical_interaction as pi
-from h2r_pipeline.video_understanding.hoi.hands import Hand, PalmDetection, landmark_region
+from h2r_pipeline.video_understanding.hoi.hands import Hand, landmark_region
+from h2r_pipeline_tests.video_understanding.drawn_hands import upright_hand as drawn_upright_hand
 
 W, H = 240, 180
 SKIN = (140, 170, 215)
 
 
 def upright_hand(cx: float, tip_y: float, size: float = 44.0) -> Hand:
-    """A hand pointing up: fingertips at ``tip_y``, the wrist ``size`` pixels below."""
-    wrist = np.array([cx, tip_y + size])
-    pts = [wrist]
-    # thumb: out to the left
-    for k in range(1, 5):
-        pts.append(wrist + np.array([-0.12 * size * k, -0.15 * size * k]))
-    for dx in (-0.18, -0.06, 0.06, 0.18):  # index, middle, ring, pinky
-        for k in range(4):
-            pts.append(np.array([cx + dx * size, tip_y + size * (0.55 - 0.55 * k / 3)]))
-    lm = np.concatenate([np.array(pts), np.zeros((21, 1))], axis=1)
-    palm = PalmDetection(np.array([cx - 10, tip_y + 20, cx + 10, tip_y + size]),
-                         np.zeros((7, 2)), 0.9)
-    return Hand(lm, 0.9, 0.9, palm)
+    """The drawn upright hand at this test's size."""
+    return drawn_upright_hand(cx, tip_y, size)
 
 
 def textured(shape, base, spread, rng) -> np.ndarray:
