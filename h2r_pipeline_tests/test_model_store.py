@@ -9,6 +9,7 @@ import pytest
 import torch as th
 
 from h2r_pipeline import model_store
+from h2r_pipeline.robot_imitation import observations
 from h2r_pipeline.robot_imitation.policy import Policy, load_policy
 
 
@@ -37,7 +38,10 @@ def test_committed_policies_load_match_their_manifest_and_act():
         manifest = json.loads((d / "manifest.json").read_text())
         assert manifest["sha256"] == policy.sha256 and manifest["action"] == d.name
         assert (d / "actor.pt").stat().st_size < 5 * 2 ** 20
-        assert policy.act(np.zeros(37, dtype=np.float32)).shape == (7,)
+        # the paper's 37 state entries, or the 38 of a policy trained with the hold progress
+        size = observations.actor_input_size(policy.actor)
+        assert size == 37 + observations.OBSERVATIONS[observations.policy_observation(policy.meta)]
+        assert policy.act(np.zeros(size, dtype=np.float32)).shape == (7,)
 
 
 def test_trained_with_names_the_phases_that_ran():
