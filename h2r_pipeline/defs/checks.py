@@ -277,8 +277,10 @@ def drl_cells_present(profile: H2RProfile, drl_comparison: pd.DataFrame) -> dg.A
     bad = quality.values_outside(df, RATE_COLUMNS, 0.0, 1.0) if len(df) else 0
     expected_rows = 0
     for action in (sorted(set(df["action"])) if len(df) else []):
-        for run in sorted({f"{a}-s{s}" for a, s in zip(df["algorithm"], df["seed"],
-                                                          strict=True)}):
+        # rows are named by what ran ("sac (from bc)"); partitions by the algorithm slot
+        runs = {f"{dc.algorithm_slot(a)}-s{s}"
+                for a, s in zip(df["algorithm"], df["seed"], strict=True)}
+        for run in sorted(runs):
             expected_rows += 4 * len(dc.partition_cells(action, run, profile.value))
     return dg.AssetCheckResult(passed=not missing and not bad and len(df) >= expected_rows,
                                metadata={"rows": len(df), "expected_rows": expected_rows,

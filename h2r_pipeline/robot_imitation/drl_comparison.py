@@ -98,6 +98,16 @@ def partition_runs() -> list[str]:
     return [f"{a}-s{s}" for a in (*ALGORITHMS, PAPER_TD3) for s in SEEDS]
 
 
+def algorithm_slot(name: str) -> str:
+    """The algorithm (the partitions' ``<algorithm>-s<seed>`` part) of a row named by what
+    ran: ``sac (from bc)`` is a ``sac`` run that started from a cloned actor."""
+    slot = name.split(" (from ", 1)[0]
+    if slot not in (*ALGORITHMS, PAPER_TD3):
+        raise ValueError(f"row algorithm {name!r}: not one of {', '.join((*ALGORITHMS, PAPER_TD3))}"
+                         " (optionally followed by ' (from <start>)')")
+    return slot
+
+
 def cells_of_partition(action: str, run: str, profile: DRLComparisonProfile) -> list[Cell]:
     """The cells one partition trains: both priors of a protocol algorithm; the paper TD3
     without demonstrations, on the actions and first seed the profile runs it on."""

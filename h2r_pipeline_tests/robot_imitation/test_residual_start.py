@@ -110,6 +110,8 @@ def test_a_tier_2_cell_trains_a_residual_on_the_start_and_is_evaluated_as_one_po
     assert policy.normalizer == start.normalizer
     rows = dc.cell_rows(result)
     assert set(rows["algorithm"]) == {policy.algorithm}
+    # the row's name still leads back to its partition's algorithm (the asset check counts cells so)
+    assert {dc.algorithm_slot(a) for a in rows["algorithm"]} == {algorithm}
     assert (result.table["episodes"] == TIER2_SMOKE.evaluation_episodes).all()
     assert result.episodes["seed"].min() == RL_EVALUATION.start
     assert result.meta["policy_sha256"] == policy.sha256
