@@ -155,6 +155,22 @@ class PhysicalConfig:
     #: the named crops run this share of their box past it on each side (context for the
     #: ImageNet head)
     name_pad: float = 0.15
+    #: ``pick`` when the object's place is empty at the end and the hand is still in view
+    #: (lifted off the surface and held at the end, #27's rule), read from the scene itself:
+    #: the object's start box before the hand came against the last frame, the hands and
+    #: arms of both left out (``vacated``). It goes before the co-motion rules, which on a
+    #: lift read the hand's way up as "brought" whenever the split at the hold falls after
+    #: it. On by default: on real-dev it took action type on the positives from 0.333 to
+    #: 0.389 and left the look-alikes at 0.700 (tuning figures; a push with the hand still
+    #: on the object in the last frame would read as a pick too)
+    pick_when_vacated: bool = True
+    #: the place is empty when this share of its visible pixels changed (Lab distance over
+    #: ``place_change``) ...
+    vacated_share: float = 0.5
+    #: ... and at least this share of it is visible (clear of the hands and arms) in both
+    vacated_visible: float = 0.3
+    #: the hand is "still in view" when it is seen in one of the clip's last this many frames
+    end_frames: int = 2
 
 
 @dataclass
@@ -218,6 +234,14 @@ class InteractionFacts:
     #: the track itself: the object's box per frame and whether it went with the hand there
     object_boxes: list = field(default_factory=list, repr=False)
     object_held: list = field(default_factory=list, repr=False)
+    #: the object's start place (frame-0 pixels) before the hand came against the last frame:
+    #: the share of its pixels visible in both (hands and arms left out), the share of those
+    #: that changed, and whether it is empty at the end (``pick_when_vacated``)
+    vacated_visible: float = 0.0
+    vacated_share: float = 0.0
+    vacated: bool = False
+    #: the hand is seen in one of the clip's last ``end_frames`` frames
+    hand_at_end: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -469,7 +493,48 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
         _placeable(frames, hands, k, end, facts, cfg)
     if cfg.object_track is not None:
         _follow_object(frames, hands, main, to_first, facts, cfg)
+    facts.hand_at_end = any(main[t] is not None
+                            for t in range(max(0, len(frames) - cfg.end_frames), len(frames)))
+    if facts.first_clear is not None:
+        # where the object stood (its track's start, else what the fingertips reached)
+        place = facts.start_box if facts.start_box is not None else box0
+        facts.vacated_visible, facts.vacated_share = _visible_change(
+            frames, hands, to_first, place, facts.first_clear, len(frames) - 1,
+            cfg.place_change)
+        facts.vacated = facts.vacated_visible >= cfg.vacated_visible \
+            and facts.vacated_share >= cfg.vacated_share
     return facts
+
+
+def _visible_change(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
+                    to_first: Sequence[np.ndarray], box0: Box, k0: int, k1: int,
+                    threshold: float) -> tuple[float, float]:
+    """A frame-0 box between frames ``k0`` and ``k1`` (each warped into frame-0 pixels): the
+    share of its pixels clear of the hands and arms in both (``_not_object_mask``), and the
+    share of those whose Lab distance (lightness counted half) exceeds ``threshold``. A hand
+    still holding the lifted object over its old place hides only part of it."""
+    h, w = frames[0].shape[:2]
+    x1, y1, x2, y2 = (int(round(v)) for v in box0)
+    x1, y1, x2, y2 = max(0, x1), max(0, y1), min(w, x2), min(h, y2)
+    if x2 - x1 < 2 or y2 - y1 < 2:
+        return 0.0, 0.0
+    hidden = np.zeros((y2 - y1, x2 - x1), bool)
+    labs = []
+    for k in (k0, k1):
+        m = to_first[k]
+        cover = _not_object_mask(frames[k], hands[k]).astype(np.uint8)
+        hidden |= cv2.warpAffine(cover, m, (w, h), flags=cv2.INTER_NEAREST)[y1:y2, x1:x2] > 0
+        warped = cv2.warpAffine(frames[k], m, (w, h), flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_REPLICATE)
+        patch = cv2.GaussianBlur(warped, (5, 5), 0)[y1:y2, x1:x2]
+        labs.append(cv2.cvtColor(patch.astype(np.float32) / 255.0, cv2.COLOR_BGR2Lab))
+    d = labs[0] - labs[1]
+    d[..., 0] *= 0.5
+    changed = np.sqrt((d * d).sum(axis=2)) > threshold
+    seen = ~hidden
+    if not seen.any():
+        return 0.0, 0.0
+    return float(seen.mean()), float((changed & seen).sum() / seen.sum())
 
 
 # --------------------------------------------------------------------------------------------
@@ -831,6 +896,10 @@ def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
                                       f"frames (fewer than {cfg.min_hand_frames})", facts)
     if facts.contact_box is None:
         return PhysicalDecision(None, "a hand, but nothing it reached", facts)
+    if cfg.pick_when_vacated and facts.vacated and facts.hand_at_end:
+        return PhysicalDecision("pick", f"the object's place is empty at the end "
+                                        f"({facts.vacated_share:.0%} of it changed) and the "
+                                        "hand is still in view: lifted and held", facts)
     if facts.brought and facts.took:
         return PhysicalDecision(None, "the hand came and went with the object: nothing was "
                                       "taken or left", facts)

@@ -274,7 +274,8 @@ def test_contact_is_taken_where_the_landmark_model_saw_the_hand():
 
 def handled_clip(kind: str, seed: int = 0):
     """(frames, hands): the hand comes up to the block at (120, 60) and stops on it; then
-    ``lift``: it lifts the block 40 pixels and holds it there to the end; ``slide``: it pushes
+    ``lift``: it lifts the block 40 pixels and holds it there to the end (``lift_aside``: 40
+    up and 40 right, so its place is seen empty); ``slide``: it pushes
     the block 48 pixels right along the table and goes back down out of view; ``away``: it
     carries the block off to the left, and neither is seen after."""
     rng = np.random.default_rng(seed)
@@ -283,6 +284,9 @@ def handled_clip(kind: str, seed: int = 0):
     tips = [None] * 3 + [(120, 170 - 14 * k) for k in range(7)] + [(120, 72)] * 4
     if kind == "lift":
         tips += [(120, 72 - 8 * k) for k in range(1, 6)] + [(120, 32)] * 5
+    elif kind == "lift_aside":
+        # lifted up and to the right, clear of its place, and held there to the end
+        tips += [(120 + 8 * k, 72 - 8 * k) for k in range(1, 6)] + [(160, 32)] * 5
     elif kind == "away":
         # lifted fast up and to the left, out of view: the hand is not seen after it goes
         tips += [(120 - 12 * k, 72 - 4 * k) for k in range(1, 5)] + [None] * 6
@@ -366,3 +370,27 @@ def test_a_block_gone_from_its_place_after_the_touch_and_never_seen_at_rest_went
     assert facts.tracked and facts.ends_in_hand, facts.to_dict()
     d = pi.decide_action(facts, TRACKED)
     assert d.action == "pick", d.reason
+
+
+def test_a_block_lifted_clear_of_its_place_and_held_to_the_end_is_a_pick():
+    frames, hands = handled_clip("lift_aside")
+    facts = pi.analyse_interaction(frames, hands)
+    # the place the block stood on is seen bare in the last frame, the hand still holds it
+    assert facts.hand_at_end and facts.vacated_visible > 0.9, facts.to_dict()
+    assert facts.vacated and facts.vacated_share > 0.8
+    d = pi.decide_action(facts)
+    assert d.action == "pick" and "empty at the end" in d.reason
+    # without the rule the co-motion of the way in decides (the lift reads as brought)
+    off = pi.PhysicalConfig(pick_when_vacated=False)
+    d_off = pi.decide_action(pi.analyse_interaction(frames, hands, off), off)
+    assert d_off.action != "pick" and "empty at the end" not in d_off.reason
+
+
+def test_a_place_left_as_it_was_or_hidden_by_the_arm_is_not_vacated():
+    frames, hands = clip("reach")
+    facts = pi.analyse_interaction(frames, hands)
+    assert facts.vacated_visible > 0.9 and facts.vacated_share < 0.1 and not facts.vacated
+    # lifted straight up: the forearm covers the place in the last frame, so it says nothing
+    frames, hands = handled_clip("lift")
+    facts = pi.analyse_interaction(frames, hands)
+    assert facts.hand_at_end and facts.vacated_visible < 0.3 and not facts.vacated
