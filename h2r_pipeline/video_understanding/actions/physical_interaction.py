@@ -171,6 +171,15 @@ class PhysicalConfig:
     vacated_visible: float = 0.3
     #: the hand is "still in view" when it is seen in one of the clip's last this many frames
     end_frames: int = 2
+    #: ``put`` rather than ``move`` when nothing was seen carried but the touched place changed
+    #: and the hand, between the touch and its last stop (the release), rose at least
+    #: ``hand_lift`` of its own box diagonals (camera motion taken off): the object was lifted
+    #: off the surface and set down elsewhere, not slid (#27's rules; the hand's own motion
+    #: where the object's track is lost under it). On by default: on real-dev it took action
+    #: type on the positives from 0.389 to 0.444 and left the look-alikes at 0.700 (tuning
+    #: figures)
+    put_when_lifted: bool = True
+    hand_lift: float = 0.5
 
 
 @dataclass
@@ -242,6 +251,10 @@ class InteractionFacts:
     vacated: bool = False
     #: the hand is seen in one of the clip's last ``end_frames`` frames
     hand_at_end: bool = False
+    #: how far the hand rose above where it touched, up to its last stop, in its own box
+    #: diagonals (frame-0 pixels), and whether that is a lift (``hand_lift``)
+    hand_rise: float = 0.0
+    hand_lifted: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -493,6 +506,8 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
         _placeable(frames, hands, k, end, facts, cfg)
     if cfg.object_track is not None:
         _follow_object(frames, hands, main, to_first, facts, cfg)
+    facts.hand_rise = _hand_rise(main, states, to_first, tc)
+    facts.hand_lifted = facts.hand_rise >= cfg.hand_lift
     facts.hand_at_end = any(main[t] is not None
                             for t in range(max(0, len(frames) - cfg.end_frames), len(frames)))
     if facts.first_clear is not None:
@@ -504,6 +519,21 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
         facts.vacated = facts.vacated_visible >= cfg.vacated_visible \
             and facts.vacated_share >= cfg.vacated_share
     return facts
+
+
+def _hand_rise(main: Sequence[Hand | None], states: Sequence[str],
+               to_first: Sequence[np.ndarray], tc: int) -> float:
+    """How far the hand's landmark centre rose (frame-0 pixels, y up) above where it was at
+    the contact frame ``tc``, over the frames up to its last still frame after the contact
+    (where it let go), in the hand's box diagonals at the contact."""
+    stops = [t for t in range(tc + 1, len(main)) if main[t] is not None and states[t] == STILL]
+    if not stops:
+        return 0.0
+    size = max(1.0, _diag(main[tc].box(0.0)))
+    y0 = float(_apply(to_first[tc], main[tc].landmarks[:, :2]).mean(axis=0)[1])
+    ys = [float(_apply(to_first[t], main[t].landmarks[:, :2]).mean(axis=0)[1])
+          for t in range(tc + 1, stops[-1] + 1) if main[t] is not None]
+    return max(0.0, (y0 - min(ys)) / size)
 
 
 def _visible_change(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
@@ -913,6 +943,12 @@ def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
         verb = "put_into" if facts.relation == "in" else "put_onto"
         return PhysicalDecision(verb, f"the hand brought the object and left it "
                                       f"{facts.relation or 'on'} another region", facts)
+    if facts.changed and cfg.put_when_lifted and facts.hand_lifted:
+        verb = "put_into" if facts.relation == "in" else "put_onto"
+        return PhysicalDecision(verb, f"the touched place changed and the hand rose "
+                                      f"{facts.hand_rise:.1f} hand diagonals before it let go: "
+                                      f"lifted and set {facts.relation or 'on'} another region",
+                                facts)
     if facts.changed:
         return PhysicalDecision("move", "nothing was carried in or out, but the touched place "
                                         f"changed ({facts.place_change:.0f}): displaced", facts)

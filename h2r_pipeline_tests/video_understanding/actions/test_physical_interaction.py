@@ -394,3 +394,30 @@ def test_a_place_left_as_it_was_or_hidden_by_the_arm_is_not_vacated():
     frames, hands = handled_clip("lift")
     facts = pi.analyse_interaction(frames, hands)
     assert facts.hand_at_end and facts.vacated_visible < 0.3 and not facts.vacated
+
+
+def test_the_hand_rise_is_measured_to_its_last_stop_in_its_own_size():
+    frames, hands = handled_clip("lift")
+    facts = pi.analyse_interaction(frames, hands)
+    size = pi._diag(hands[facts.contact_frame][0].box(0.0))
+    # it lifts the block 40 pixels from where it touched and holds it there
+    assert facts.hand_rise * size == pytest.approx(40, abs=4), facts.hand_rise
+    assert facts.hand_lifted
+    # pushed along the table: it never rises
+    frames, hands = handled_clip("slide")
+    facts = pi.analyse_interaction(frames, hands)
+    assert facts.hand_rise < 0.05 and not facts.hand_lifted
+
+
+def test_a_changed_place_is_a_put_when_the_hand_rose_before_it_let_go_else_a_move():
+    facts = pi.InteractionFacts(frames=20, hand_frames=12, contact_frame=8,
+                                contact_box=(10.0, 10.0, 30.0, 30.0), changed=True,
+                                place_change=20.0, relation="on", hand_rise=1.2,
+                                hand_lifted=True)
+    d = pi.decide_action(facts)
+    assert d.action == "put_onto" and "rose 1.2 hand diagonals" in d.reason
+    facts.relation = "in"
+    assert pi.decide_action(facts).action == "put_into"
+    assert pi.decide_action(facts, pi.PhysicalConfig(put_when_lifted=False)).action == "move"
+    facts.hand_lifted = False
+    assert pi.decide_action(facts).action == "move"
