@@ -44,12 +44,17 @@ put back; off by default, see ``PhysicalConfig``); ``actions.ssv2.PHYSICAL_VERB`
 SSv2-derived class to these verbs:
 
 * no hand in any frame, or nothing the hand reached: ``none``;
+* the object's place (where it stood before the hand came) is empty in the last frame and the
+  hand is still in view: ``pick`` (lifted and held at the end; ``pick_when_vacated``, read
+  from the place's pixels clear of the hands and arms, before the co-motion rules below);
 * the hand came and went with something (in and out alike, the place unchanged): ``none``
   (SSv2's "pretending to put", holding, showing);
 * it left with something it did not bring: ``pick`` (SSv2's "taking out" reads as ``pick``);
 * it brought something and left without it: ``put_into`` / ``put_onto`` by the relation;
 * it brought and took nothing, but the place changed: ``move`` (the object was displaced
-  along the surface: SSv2's "pushing" and "moving" map here);
+  along the surface: SSv2's "pushing" and "moving" map here), or ``put_into`` /
+  ``put_onto`` when the hand rose half its size or more between the touch and its last stop
+  (lifted and set down elsewhere, not slid; ``put_when_lifted``);
 * it brought and took nothing, and the place is as before: ``reach`` (contact cannot be told
   from hovering in 2D, so SSv2's "pretending to pick" and hovering read as reach; "lifting up
   and putting back" reads as reach too: the scene ends as it began).
