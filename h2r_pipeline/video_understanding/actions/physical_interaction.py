@@ -55,6 +55,8 @@ SSv2-derived class to these verbs:
   along the surface: SSv2's "pushing" and "moving" map here), or ``put_into`` /
   ``put_onto`` when the hand rose half its size or more between the touch and its last stop
   (lifted and set down elsewhere, not slid; ``put_when_lifted``);
+* it brought and took nothing, the place is as before around the visit, but the object's
+  place is empty at the end: ``pick`` (``vacated_is_taken``: displaced, and not seen released);
 * it brought and took nothing, and the place is as before: ``reach`` (contact cannot be told
   from hovering in 2D, so SSv2's "pretending to pick" and hovering read as reach; "lifting up
   and putting back" reads as reach too: the scene ends as it began).
@@ -184,6 +186,14 @@ class PhysicalConfig:
     #: type on the positives from 0.389 to 0.444 and left the look-alikes at 0.700 (tuning
     #: figures)
     put_when_lifted: bool = True
+    #: ``pick`` rather than ``reach`` when the co-motion rules find nothing carried and the
+    #: touched place unchanged around the visit, but the object's place is empty at the end
+    #: (``vacated``) though the hand is no longer in view: contact with displacement is no
+    #: reach, and an object not seen released went with the hand. On by default: on real-dev
+    #: it took action type on the positives from 0.444 to 0.500 and left the look-alikes at
+    #: 0.700 (tuning figures; a person still standing over the place in the last frame would
+    #: read as a change too: only the hands and arms are left out)
+    vacated_is_taken: bool = True
     hand_lift: float = 0.5
 
 
@@ -957,6 +967,11 @@ def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
     if facts.changed:
         return PhysicalDecision("move", "nothing was carried in or out, but the touched place "
                                         f"changed ({facts.place_change:.0f}): displaced", facts)
+    if cfg.vacated_is_taken and facts.vacated:
+        return PhysicalDecision("pick", "nothing was seen carried and the touched place looks as "
+                                        "before, but the object's place is empty at the end "
+                                        f"({facts.vacated_share:.0%} of it changed): taken",
+                                facts)
     return PhysicalDecision("reach", "the hand reached the object and left it as it was",
                             facts)
 

@@ -421,3 +421,14 @@ def test_a_changed_place_is_a_put_when_the_hand_rose_before_it_let_go_else_a_mov
     assert pi.decide_action(facts, pi.PhysicalConfig(put_when_lifted=False)).action == "move"
     facts.hand_lifted = False
     assert pi.decide_action(facts).action == "move"
+
+
+def test_an_emptied_place_is_no_reach_even_with_the_hand_gone():
+    facts = pi.InteractionFacts(frames=20, hand_frames=12, contact_frame=8,
+                                contact_box=(10.0, 10.0, 30.0, 30.0), vacated=True,
+                                vacated_visible=1.0, vacated_share=0.7, hand_at_end=False)
+    d = pi.decide_action(facts)
+    assert d.action == "pick" and "empty at the end (70%" in d.reason
+    assert pi.decide_action(facts, pi.PhysicalConfig(vacated_is_taken=False)).action == "reach"
+    facts.vacated = False
+    assert pi.decide_action(facts).action == "reach"
