@@ -432,3 +432,41 @@ def test_an_emptied_place_is_no_reach_even_with_the_hand_gone():
     assert pi.decide_action(facts, pi.PhysicalConfig(vacated_is_taken=False)).action == "reach"
     facts.vacated = False
     assert pi.decide_action(facts).action == "reach"
+
+
+def lingering_put_clip(seed: int = 0):
+    """(frames, hands): the hand brings the block up from the bottom edge, leaves it on a
+    tray at (120, 60), draws back to the right and stays in view there to the end."""
+    rng = np.random.default_rng(seed)
+    table = textured((H, W), (150, 150, 150), 25, rng)
+    block = textured((22, 22), (40, 60, 200), 60, rng)
+    path = [None] * 3 + [(120, 170 - 14 * k) for k in range(7)] + [(120, 72)] * 4
+    path += [(120 + 14 * k, 72 + 8 * k) for k in range(1, 6)] + [(190, 112)] * 5
+    frames, hands = [], []
+    for t, tip in enumerate(path):
+        img = table.copy()
+        cv2.rectangle(img, (92, 36), (150, 92), (60, 170, 60), -1)
+        if tip is not None:
+            cx, cy = (120, tip[1] - 12) if t < 10 else (120, 60)
+            if cy - 11 >= 0 and cy + 11 <= H:
+                img[cy - 11:cy + 11, cx - 11:cx + 11] = block
+            hand = upright_hand(tip[0], tip[1])
+            img[hand.mask((H, W), thickness=0.3)] = SKIN
+            wrist = hand.landmarks[0, :2].astype(int)
+            cv2.rectangle(img, (int(wrist[0]) - 9, int(wrist[1])), (int(wrist[0]) + 9, H - 1),
+                          SKIN, -1)
+            hands.append([hand])
+        else:
+            hands.append([])
+        frames.append(img)
+    return frames, hands
+
+
+def test_a_block_brought_and_left_with_the_hand_still_in_view_is_not_taken_for_a_pick():
+    frames, hands = lingering_put_clip()
+    facts = pi.analyse_interaction(frames, hands)
+    # where the block was first seen (in the hand, on the way in) is bare table before and
+    # after, in view at the end: nothing there was emptied
+    assert facts.hand_at_end and facts.vacated_visible > 0.9, facts.to_dict()
+    assert facts.vacated_share < 0.1 and not facts.vacated
+    assert pi.decide_action(facts).action != "pick"
