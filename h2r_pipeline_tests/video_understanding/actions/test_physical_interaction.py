@@ -470,3 +470,19 @@ def test_a_block_brought_and_left_with_the_hand_still_in_view_is_not_taken_for_a
     assert facts.hand_at_end and facts.vacated_visible > 0.9, facts.to_dict()
     assert facts.vacated_share < 0.1 and not facts.vacated
     assert pi.decide_action(facts).action != "pick"
+
+
+def test_a_reach_filmed_by_a_drifting_camera_leaves_its_place_as_it_was():
+    frames, hands = clip("reach", seed=3)
+    moved_frames, moved_hands = [], []
+    for t, (frame, found) in enumerate(zip(frames, hands, strict=True)):
+        # a hand-held camera: the view drifts 1.5 pixels right and 1 down a frame
+        dx, dy = 1.5 * t, 1.0 * t
+        m = np.float32([[1, 0, dx], [0, 1, dy]])
+        moved_frames.append(cv2.warpAffine(frame, m, (W, H), borderMode=cv2.BORDER_REFLECT))
+        moved_hands.append([Hand(h.landmarks + np.array([dx, dy, 0.0]), h.score, h.handedness,
+                                 h.palm) for h in found])
+    facts = pi.analyse_interaction(moved_frames, moved_hands)
+    # the camera's motion is taken off before the place is compared: nothing emptied
+    assert facts.vacated_visible > 0.9 and facts.vacated_share < 0.2, facts.to_dict()
+    assert pi.decide_action(facts).action == "reach"
