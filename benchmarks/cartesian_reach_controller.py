@@ -9,6 +9,7 @@ touching it, and never pushing down while touching. Success is Table 7's (held 1
 2 cm, evaluation's env with the Cartesian action mode) on the held-out scenes.
 
     python benchmarks/cartesian_reach_controller.py --gain 0.3 --hover 0.05 --episodes 20
+    python benchmarks/cartesian_reach_controller.py --gain 1 --hover 0 --reference measured
 """
 
 from __future__ import annotations
@@ -46,9 +47,12 @@ def main() -> None:
     ap.add_argument("--hover", type=float, default=0.05, help="m above the target (0: none)")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--eval-seed", type=int, default=RL_EVALUATION.start)
+    ap.add_argument("--reference", default="commanded", choices=list(cc.CARTESIAN_REFERENCES),
+                    help="where a tip step starts (EnvConfig.cartesian_reference)")
     args = ap.parse_args()
     act = controller(args.gain, args.hover)
-    env = E.evaluation_env_factory("reach", action_mode="cartesian")()
+    env = E.evaluation_env_factory("reach", action_mode="cartesian",
+                                   cartesian_reference=args.reference)()
     errors: list[float] = []
 
     def tracked(obs: np.ndarray) -> np.ndarray:
@@ -61,7 +65,8 @@ def main() -> None:
     t0 = time.perf_counter()
     table, episodes = E.evaluate_policy_thresholds(
         tracked, lambda: env, n_episodes=args.episodes, seed=args.eval_seed,
-        algorithm=f"controller gain {args.gain} hover {args.hover}", action="reach",
+        algorithm=f"controller gain {args.gain} hover {args.hover} {args.reference}",
+        action="reach",
         return_episodes=True)
     print(table[["algorithm", "threshold_cm", "success_rate", "wilson_low",
                  "wilson_high"]].to_string(index=False))

@@ -27,6 +27,10 @@ from h2r_pipeline.robot_imitation.robot import (
 
 #: names of the action modes: "joint" (Eq. 6, the paper) and "cartesian"
 ACTION_MODES: tuple[str, ...] = ("joint", "cartesian")
+#: where a Cartesian step starts (``EnvConfig.cartesian_reference``): "commanded", the forward
+#: kinematics of the joint targets (the first version), or "measured", that of the measured
+#: joint positions (``joint_targets_for_step``)
+CARTESIAN_REFERENCES: tuple[str, ...] = ("commanded", "measured")
 #: size of the action in each mode: six joint velocities + suction, or tip xyz + suction
 ACTION_SIZES: dict[str, int] = {"joint": 7, "cartesian": 4}
 
@@ -96,7 +100,8 @@ def inverse_kinematics(q_start: np.ndarray, position: np.ndarray, iterations: in
 
 
 def joint_targets_for_step(env: Any, delta_xyz: np.ndarray) -> np.ndarray:
-    """New joint targets for a tip step of ``delta_xyz`` (m) from the commanded tip.
+    """New joint targets for a tip step of ``delta_xyz`` (m) from the commanded tip, or from
+    the measured one (``step_reference``).
 
     The goal point is kept ``TABLE_MARGIN_XY`` inside the table's edges and from
     ``TABLE_CLEARANCE`` above its top up to ``workspace_z``'s top: the PD controller overshoots
@@ -109,7 +114,8 @@ def joint_targets_for_step(env: Any, delta_xyz: np.ndarray) -> np.ndarray:
     the arm is no faster than in the paper's action mode.
     """
     c = env.config
-    tip = commanded_tip(env.joint_targets)
+    start = step_reference(env)
+    tip = commanded_tip(start)
     margin = np.array([TABLE_MARGIN_XY, TABLE_MARGIN_XY, 0.0])
     low = env.ws_low + margin + np.array([0.0, 0.0, TABLE_CLEARANCE - c.workspace_z[0]])
     goal = np.clip(tip + np.asarray(delta_xyz, dtype=float), low, env.ws_high - margin)
@@ -122,9 +128,25 @@ def joint_targets_for_step(env: Any, delta_xyz: np.ndarray) -> np.ndarray:
         goal[:2] *= MAX_RADIUS / radius
     elif 0.0 < radius < MIN_RADIUS:  # nearer, the wrist folds into the arm
         goal[:2] *= MIN_RADIUS / radius
-    q = inverse_kinematics(env.joint_targets, goal)
-    delta = q - env.joint_targets
+    q = inverse_kinematics(start, goal)
+    delta = q - start
     peak = float(np.max(np.abs(delta))) / c.action_scale
     if peak > 1.0:
         delta = delta / peak
-    return env.joint_targets + delta
+    return start + delta
+
+
+def step_reference(env: Any) -> np.ndarray:
+    """The joints a Cartesian step starts from: the joint targets (``"commanded"``) or the
+    measured joint positions (``"measured"``), by ``env.config.cartesian_reference``.
+
+    Why "measured": from the commanded tip, steps accumulate ahead of the real tip, which lags
+    and overshoots it by up to 6-9 cm when the action flips (the controller benchmark), and
+    the joint targets are not in the observation, so the same observation can mean the arm is
+    about to travel several cm more: the state a learner sees is not Markov. From the measured
+    joints (in the observation, up to its noise) the new joint targets are a function of the
+    observation and the action, and the arm never runs more than one step ahead.
+    """
+    if env.config.cartesian_reference == "measured":
+        return np.asarray(env.robot.joint_states()[0], dtype=float)
+    return np.asarray(env.joint_targets, dtype=float)

@@ -66,7 +66,8 @@ def seed_band(curves: pd.DataFrame, x: str, bins: int = 20,
 
 
 #: short tags of the env variants in figure keys and file names (keys stay narrow)
-VARIANT_TAGS: dict[str, str] = {"learnable": "learn", "learnable_cartesian": "cart"}
+VARIANT_TAGS: dict[str, str] = {"learnable": "learn", "learnable_cartesian": "cart",
+                                "learnable_cartesian_measured": "cartm"}
 
 
 def _panels(actions: Sequence[str]):

@@ -34,13 +34,18 @@ LEARNABLE_ENV_KWARGS: dict[str, object] = {"reward_config": "goal",
 #: from-scratch reach runs and of tier 1 of the DRL comparison
 LEARNABLE_CARTESIAN_ENV_KWARGS: dict[str, object] = {**LEARNABLE_ENV_KWARGS,
                                                      "action_mode": "cartesian"}
+#: it with each tip step starting from the measured tip (docstring "Deviations"), so that the
+#: next joint targets depend only on the observed state and the action
+LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS: dict[str, object] = {
+    **LEARNABLE_CARTESIAN_ENV_KWARGS, "cartesian_reference": "measured"}
 #: named training envs (``--env`` of the benchmarks, ``env_variant`` of the DRL comparison)
 ENV_VARIANTS: dict[str, dict[str, object]] = {
     "paper": {}, "learnable": LEARNABLE_ENV_KWARGS,
-    "learnable_cartesian": LEARNABLE_CARTESIAN_ENV_KWARGS}
+    "learnable_cartesian": LEARNABLE_CARTESIAN_ENV_KWARGS,
+    "learnable_cartesian_measured": LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS}
 #: env options that change the policy's interface (its action), so that evaluation and
 #: execution must rebuild the env with them (``interface_kwargs``)
-INTERFACE_OPTIONS: tuple[str, ...] = ("action_mode",)
+INTERFACE_OPTIONS: tuple[str, ...] = ("action_mode", "cartesian_reference")
 
 
 def interface_kwargs(env_kwargs: dict[str, object] | None) -> dict[str, object]:
@@ -76,6 +81,10 @@ class EnvConfig:
     #: "joint" (Eq. 6, the paper) or "cartesian": tip xyz steps + suction, cup kept pointing
     #: down by inverse kinematics (``cartesian_control``; not the paper's, see "Deviations")
     action_mode: str = "joint"
+    #: where a cartesian step starts: "commanded" (the joint targets' tip; the first version)
+    #: or "measured" (the measured joints' tip: the next targets depend only on the observed
+    #: state and the action; ``cartesian_control.step_reference``, see "Deviations")
+    cartesian_reference: str = "commanded"
     #: tip step (m) per step at action 1 in the cartesian mode (within ``action_scale``)
     cartesian_step: float = 0.02
     #: suction turns on when the 7th action value exceeds this
@@ -248,18 +257,24 @@ class UR5eSuctionEnv(gym.Env):
                  scene_config: SceneConfig | None = None,
                  config: EnvConfig | None = None,
                  terminate_on_success: bool | None = None,
-                 action_mode: str | None = None) -> None:
+                 action_mode: str | None = None,
+                 cartesian_reference: str | None = None) -> None:
         super().__init__()
         cfg = config or EnvConfig()
         overrides = {k: v for k, v in (("obs_noise", obs_noise), ("tau_d", tau_d),
                                        ("max_steps", max_steps),
                                        ("terminate_on_success", terminate_on_success),
-                                       ("action_mode", action_mode))
+                                       ("action_mode", action_mode),
+                                       ("cartesian_reference", cartesian_reference))
                      if v is not None}
         self.config = replace(cfg, **overrides)
         if self.config.action_mode not in cc.ACTION_MODES:
             raise ValueError(f"action_mode must be one of {', '.join(cc.ACTION_MODES)}, got "
                              f"{self.config.action_mode!r}")
+        if self.config.cartesian_reference not in cc.CARTESIAN_REFERENCES:
+            raise ValueError("cartesian_reference must be one of "
+                             f"{', '.join(cc.CARTESIAN_REFERENCES)}, got "
+                             f"{self.config.cartesian_reference!r}")
         scfg = scene_config or SceneConfig()
         scene_over = {k: v for k, v in (("n_objects", n_objects), ("object_set", object_set))
                       if v is not None}

@@ -108,3 +108,62 @@ def test_the_commanded_tip_stays_above_the_table_and_inside_the_reachable_ring(c
     tip = cc.commanded_tip(env.joint_targets)
     assert tip[2] == pytest.approx(env.scene_config.table_height + cc.TABLE_CLEARANCE, abs=1e-3)
     assert np.hypot(tip[0], tip[1]) <= cc.MAX_RADIUS + 1e-3
+
+
+def _measured_env(reference: str = "measured"):
+    return make_env("reach", n_objects=5, action_mode="cartesian",
+                    cartesian_reference=reference, obs_noise=False)
+
+
+@pytest.mark.parametrize("reference", cc.CARTESIAN_REFERENCES)
+def test_a_measured_step_depends_only_on_the_observed_joints(reference):
+    """The same joints, reached by a run of steps or given at reset, give the same next joint
+    targets from the measured tip (the state is Markov); from the commanded tip they differ by
+    how far the targets ran ahead of the arm."""
+    moved, fresh = _measured_env(reference), _measured_env(reference)
+    moved.reset(seed=2)
+    for _ in range(6):
+        moved.step(np.array([1.0, 0.0, 0.0, -1.0], np.float32))
+    q = moved.unwrapped.robot.joint_states()[0].copy()
+    fresh.reset(seed=2, options={"joint_positions": q})
+    flip = np.array([-1.0, 0.0, 0.0, -1.0], np.float32)
+    moved.step(flip)
+    fresh.step(flip)
+    gap = np.linalg.norm(cc.commanded_tip(moved.unwrapped.joint_targets)
+                         - cc.commanded_tip(fresh.unwrapped.joint_targets))
+    if reference == "measured":
+        assert gap < 1e-4
+    else:
+        assert gap > 2e-3
+    moved.close()
+    fresh.close()
+
+
+def test_a_measured_step_moves_the_real_tip_toward_the_goal_and_a_zero_step_holds_it():
+    env = _measured_env()
+    u = env.unwrapped
+    env.reset(seed=0)
+    start = u.robot.tip_pose()[0].copy()
+    d0 = np.linalg.norm(u.goal - start)
+    for _ in range(5):
+        gap = u.goal - u.robot.tip_pose()[0]
+        env.step(np.append(np.clip(gap / u.config.cartesian_step, -1, 1), -1.0)
+                 .astype(np.float32))
+    assert np.linalg.norm(u.goal - u.robot.tip_pose()[0]) < d0 - 0.03
+    # stepping from the measured joints could creep under gravity; it does not
+    held = u.robot.tip_pose()[0].copy()
+    for _ in range(30):
+        env.step(np.array([0.0, 0.0, 0.0, -1.0], np.float32))
+    assert np.linalg.norm(u.robot.tip_pose()[0] - held) < 2e-3
+    env.close()
+
+
+def test_the_reference_is_part_of_the_policys_interface():
+    from h2r_pipeline.robot_imitation.env import LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS
+    kw = interface_kwargs(LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS)
+    assert kw == {"action_mode": "cartesian", "cartesian_reference": "measured"}
+    env = evaluation_env_factory("reach", n_objects=3, **kw)()
+    assert env.unwrapped.config.cartesian_reference == "measured"
+    env.close()
+    with pytest.raises(ValueError, match="cartesian_reference must be one of"):
+        make_env("reach", n_objects=3, action_mode="cartesian", cartesian_reference="goal")
