@@ -27,6 +27,7 @@ from h2r_pipeline.robot_imitation import rl_configs, training
 from h2r_pipeline.robot_imitation.env import ENV_VARIANTS, interface_kwargs
 from h2r_pipeline.robot_imitation.policy import load_policy
 from h2r_pipeline.robot_imitation.training_curve import read_curve
+from h2r_pipeline.robot_imitation.training_rewards import TRAINING_REWARDS
 from h2r_pipeline.settings import N_OBJECTS
 
 BAR = {"reach": 0.95, "pick": 0.90, "move": 0.90, "put": 0.90}
@@ -58,11 +59,12 @@ def parse_args() -> argparse.Namespace:
                     help="observation option (observations.py): the paper's 37-d state, or "
                          "it with the hold progress appended (the residual and critics read "
                          "it; a fine-tuned actor's base still reads the 37 entries)")
-    ap.add_argument("--training-reward", default="env", choices=["env", "dense_goal", "progress_goal", "progress_smooth"],
+    ap.add_argument("--training-reward", default="env", choices=list(TRAINING_REWARDS),
                     help="training-only reward (training_rewards.py): the env's own, or "
                          "'dense_goal' (steeper distance terms, contact and success bonuses), "
                          "'progress_goal' (progress toward the goal, bonuses, failure penalty), "
-                         "'progress_smooth' (it with a penalty on action changes); "
+                         "'progress_smooth' (it with a penalty on action changes), "
+                         "'progress_funnel' (progress toward a funnel above the target); "
                          "evaluation is unchanged")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a configuration field, e.g. --set dagger_rounds=1 (repeatable)")

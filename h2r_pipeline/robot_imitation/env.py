@@ -646,6 +646,7 @@ class UR5eSuctionEnv(gym.Env):
             "target": self.target_object.phrase,
             "place": None if place is None else place.phrase,
             "goal": state["p_g"].copy(),
+            "tip": state["p_e"].copy(),
         })
         return info
 

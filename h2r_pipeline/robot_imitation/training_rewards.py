@@ -109,6 +109,28 @@ class ProgressGoalReward:
         return r
 
 
+@dataclass(frozen=True)
+class FunnelProgressReward(ProgressGoalReward):
+    """Constants of ``"progress_funnel"`` (module docstring): ``"progress_goal"`` with the
+    reach error measured to a funnel above the target's top instead of to the top itself."""
+
+    #: height of the funnel's rim above the target's top (m)
+    hover: float = 0.05
+    #: rise of the funnel per m of horizontal distance from the top (1: a 45 degree cone)
+    funnel_slope: float = 1.0
+
+    def funnel_distance(self, info: dict[str, Any]) -> float:
+        """The distance from the tip to the funnel's axis point at its height: the horizontal
+        gap and how far the tip is below the funnel (or above it), in quadrature; equal to the
+        task error at the top itself. Transport tasks, and steps without a tip: ``distance``."""
+        tip, goal = info.get("tip"), info.get("goal")
+        if info.get("task") != "reach" or tip is None or goal is None:
+            return float(info.get("distance", math.inf))
+        gap = float(np.hypot(tip[0] - goal[0], tip[1] - goal[1]))
+        rim = goal[2] + min(self.hover, self.funnel_slope * gap)
+        return float(math.hypot(gap, tip[2] - rim))
+
+
 #: termination reasons that are failures (``env.TERMINATION_REASONS`` less success, timeout)
 FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joint_limit",
                                       "workspace"})
@@ -116,7 +138,8 @@ FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joi
 #: the training reward options: name -> reward of a step's info (None: the env's own)
 TRAINING_REWARDS: dict[str, DenseGoalReward | ProgressGoalReward | None] = {
     "env": None, "dense_goal": DenseGoalReward(), "progress_goal": ProgressGoalReward(),
-    "progress_smooth": ProgressGoalReward(smooth_penalty=0.1)}
+    "progress_smooth": ProgressGoalReward(smooth_penalty=0.1),
+    "progress_funnel": FunnelProgressReward()}
 
 
 def check_training_reward(name: str) -> str:
@@ -139,9 +162,15 @@ class TrainingReward(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.previous_distance = float(info.get("distance", math.inf))
+        self.previous_distance = self._distance(info)
         self.previous_action = None
         return obs, info
+
+    def _distance(self, info: dict[str, Any]) -> float:
+        """The error the progress term measures: the task error, or the funnel's."""
+        if isinstance(self.reward_fn, FunnelProgressReward):
+            return self.reward_fn.funnel_distance(info)
+        return float(info.get("distance", math.inf))
 
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -150,11 +179,15 @@ class TrainingReward(gym.Wrapper):
         change = 0.0 if self.previous_action is None else float(
             np.sum((tip - self.previous_action) ** 2))
         self.previous_action = tip
-        if isinstance(self.reward_fn, ProgressGoalReward):
+        distance = self._distance(info)
+        if isinstance(self.reward_fn, FunnelProgressReward):
+            shaped = self.reward_fn({**info, "distance": distance}, self.previous_distance,
+                                    change)
+        elif isinstance(self.reward_fn, ProgressGoalReward):
             shaped = self.reward_fn(info, self.previous_distance, change)
         else:
             shaped = self.reward_fn(info)
-        self.previous_distance = float(info.get("distance", math.inf))
+        self.previous_distance = distance
         return obs, float(shaped), terminated, truncated, info
 
 

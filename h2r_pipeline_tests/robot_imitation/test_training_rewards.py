@@ -91,6 +91,43 @@ def test_progress_smooth_charges_the_change_of_the_tip_action():
     smooth.close()
 
 
+def test_progress_funnel_pays_progress_toward_a_funnel_above_the_target():
+    fn = R.TRAINING_REWARDS["progress_funnel"]
+    top = np.array([0.1, -0.5, 0.03])
+
+    def at(offset):
+        return fn.funnel_distance({"task": "reach", "goal": top, "tip": top + np.array(offset),
+                                   "distance": float(np.linalg.norm(offset))})
+
+    assert at([0.0, 0.0, 0.0]) == pytest.approx(0.0)
+    assert at([0.0, 0.0, 0.01]) == pytest.approx(0.01)  # over the top: the task error
+    # 10 cm to the side: at the rim's height only the horizontal gap counts; down beside the
+    # target (where a sideways approach pushes it) the tip is also 5 cm below the funnel
+    assert at([0.1, 0.0, fn.hover]) == pytest.approx(0.1)
+    assert at([0.1, 0.0, 0.0]) == pytest.approx(np.hypot(0.1, fn.hover))
+    assert at([0.1, 0.0, 0.0]) > at([0.1, 0.0, fn.hover])
+    # transport tasks keep the task error
+    assert fn.funnel_distance({"task": "pick", "goal": top, "tip": top,
+                               "distance": 0.2}) == 0.2
+
+    kwargs = {**SMALL_ENV, **LEARNABLE_CARTESIAN_ENV_KWARGS}
+    env = make_env("reach", training_reward="progress_funnel", **kwargs)
+    _, info = env.reset(seed=5)
+    previous = fn.funnel_distance(info)
+    for _ in range(8):
+        _, r, term, trunc, info = env.step(np.array([0.0, 0.0, -1.0, -1.0], np.float32))
+        now = fn.funnel_distance(info)
+        expected = (previous - now) / fn.progress_unit
+        expected += fn.contact_bonus * info["contact"] + fn.success_bonus * info["is_success"]
+        expected -= fn.object_penalty * (info["collision"] == "object")
+        expected -= fn.failure_penalty * (info["termination_reason"] in R.FAILURES)
+        assert r == pytest.approx(expected)
+        previous = now
+        if term or trunc:
+            break
+    env.close()
+
+
 def test_unknown_training_reward_is_a_clear_error():
     with pytest.raises(ValueError, match="training_reward must be one of"):
         make_env("reach", training_reward="nope", **SMALL_ENV)
