@@ -242,6 +242,20 @@ class UR5eSuctionEnv(gym.Env):
     but 0/30 held-out scenes were solved at 2 cm; the issue's bar (>= 90% within 200k steps)
     was not reached in this session.
 
+    ``LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS`` (variant ``learnable_cartesian_measured``) adds
+    ``cartesian_reference="measured"``: a tip step starts from the tip of the measured joints
+    instead of that of the joint targets (``cartesian_control.step_reference``), and the
+    joint change is capped from them. Why: from the commanded tip the steps run ahead of the
+    arm, which lags and overshoots by up to 6-9 cm when the action flips, and the joint
+    targets are not in the observation, so one observation could mean the arm still has
+    several cm to travel: the state was not Markov. From the measured joints (observed, up to
+    Table 1's noise) the next targets are a function of the observation and the action. A
+    zero action still holds the tip (no creep under gravity; tested). The option is part of
+    the policy's interface (``INTERFACE_OPTIONS``): evaluation and execution rebuild it.
+    Measured (``benchmarks/cartesian_reach_controller.py``, 20 held-out scenes, held 10 steps
+    at 2 cm): gain 1 straight at the target 0.55 -> 0.75, real tip behind its target 90th
+    percentile 4.1 -> 1.0 cm (max 9.0 -> 4.1); gain 0.3 from 5 cm above 0.90 -> 1.00.
+
     ## Version History
     * v0: first version.
     """

@@ -47,6 +47,18 @@ adds ``smooth_penalty * |a_t - a_{t-1}|^2`` (tip entries) to ``"progress_goal"``
 approach costs nothing, an oscillation up to 1.2 a step. Measured (the ``progress_goal`` run
 continued from its 24.8k-step checkpoint): 8/30 at 32k steps, 5/30 at 40k; at 40k on the 100
 held-out seeds 0.25 [0.18, 0.34] at 2 cm, still short of the issue's 0.90 (README "Status").
+
+``"progress_funnel"`` (reach; transport tasks: ``"progress_goal"``) measures the progress term's
+error to a funnel above the target's top instead of to the top: with g the horizontal gap
+from the tip to the top, the reference height is the top's plus min(hover, slope * g) (5 cm,
+a 45 degree cone) and the error is sqrt(g^2 + (z_tip - reference)^2), which is the task
+error over the top itself. Why: with the Euclidean error, going down first earns as much as
+going across, and SAC's policies did go down early, ending beside the target 3-5 cm below its
+top, where a sideways step pushes it (15 of 100 held-out episodes pushed it off the table)
+and the cup can touch the table; the hand-written controller that reaches 0.93-1.00 comes in
+from 5 cm above. The funnel is a potential like -d, so the shaping does not change which
+policy is best at the top; the bonuses and the failure penalty are ``"progress_goal"``'s. It
+reads the tip from ``info["tip"]`` and the top from ``info["goal"]``.
 """
 
 from __future__ import annotations
