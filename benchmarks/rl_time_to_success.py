@@ -25,6 +25,7 @@ from h2r_pipeline import model_store
 from h2r_pipeline.robot_imitation import evaluation as E
 from h2r_pipeline.robot_imitation import rl_configs, training
 from h2r_pipeline.robot_imitation.env import ENV_VARIANTS, interface_kwargs
+from h2r_pipeline.robot_imitation.observations import OBSERVATIONS
 from h2r_pipeline.robot_imitation.policy import load_policy
 from h2r_pipeline.robot_imitation.training_curve import read_curve
 from h2r_pipeline.robot_imitation.training_rewards import TRAINING_REWARDS
@@ -55,10 +56,11 @@ def parse_args() -> argparse.Namespace:
                          "(goal reward, success does not end the episode); "
                          "'learnable_cartesian': also Cartesian tip actions. Evaluation is the "
                          "paper's success rule (held 10 steps) in the policy's action mode")
-    ap.add_argument("--observation", default="paper", choices=["paper", "paper+hold"],
+    ap.add_argument("--observation", default="paper", choices=list(OBSERVATIONS),
                     help="observation option (observations.py): the paper's 37-d state, or "
                          "it with the hold progress appended (the residual and critics read "
-                         "it; a fine-tuned actor's base still reads the 37 entries)")
+                         "it; a fine-tuned actor's base still reads the 37 entries), or "
+                         "'paper+goal': it with the squashed tip-to-goal vector appended")
     ap.add_argument("--training-reward", default="env", choices=list(TRAINING_REWARDS),
                     help="training-only reward (training_rewards.py): the env's own, or "
                          "'dense_goal' (steeper distance terms, contact and success bonuses), "

@@ -11,7 +11,18 @@ threshold the goals are stated at). It is computed from the env's own ``ready_di
 (the task error while the sub-goals are complete, inf otherwise), so it does not depend on
 the env's tau_d: training (tau_d 2 cm) and evaluation (tau_d 1 cm) see the same feature.
 
-The option is a wrapper around the env (``make_env(..., observation="paper+hold")``), so
+``"paper+goal"`` appends three numbers, tanh((p_g - p_e) / ``GOAL_SCALE_M``) per axis, where
+p_g - p_e is read off the observation itself (p_eo + p_og, entries 14-16 and 21-23, times the
+table size): a feature of the paper's state, with its noise, not more information. Why: the
+paper's blocks are in table sizes, so after the Welford standardisation a 1 cm error from the
+goal is a change of about 0.05 in the network's input, and SAC's reach policies that came
+within 2-5 cm of the target often pushed on, saturated, in the wrong direction (against the
+reachable ring) for the rest of the episode. The squashed vector is about 0.2 at 1 cm and
+0.96 at 10 cm. Train it with ``normalize_indices`` = the 37 paper entries (0-36): the
+appended entries are already in [-1, 1], and their spread over the first steps (far from
+the goal, all near +-1) is too small to divide by.
+
+The options are wrappers around the env (``make_env(..., observation="paper+hold")``), so
 the env, its tables and every committed 37-d policy are unchanged.
 """
 
@@ -23,12 +34,16 @@ import gymnasium as gym
 import numpy as np
 
 #: the observation options: name -> entries appended to the paper's state
-OBSERVATIONS: dict[str, int] = {"paper": 0, "paper+hold": 1}
+OBSERVATIONS: dict[str, int] = {"paper": 0, "paper+hold": 1, "paper+goal": 3}
 PAPER_OBSERVATION = "paper"
 #: the radius the hold count counts within (the 2 cm of the goals)
 HOLD_RADIUS_M = 0.02
 #: the hold the success rule asks for (``evaluation.SUCCESS_HOLD_STEPS``)
 HOLD_STEPS = 10
+#: the tip-to-goal distance (m) at which ``"paper+goal"``'s entries are tanh(1) = 0.76
+GOAL_SCALE_M = 0.05
+#: where p_eo and p_og lie in the paper's observation (``env.OBS_LAYOUT``)
+P_EO, P_OG = slice(14, 17), slice(21, 24)
 
 
 def check_observation(name: str) -> str:
@@ -67,10 +82,30 @@ class HoldObservation(gym.Wrapper):
                 {**info, "hold_count": self.count})
 
 
+class GoalVectorObservation(gym.ObservationWrapper):
+    """The paper's observation with tanh((p_g - p_e) / ``GOAL_SCALE_M``) appended (module
+    docstring), computed from the observation's own p_eo and p_og."""
+
+    def __init__(self, env: gym.Env, scale: float = GOAL_SCALE_M) -> None:
+        super().__init__(env)
+        self.scale = float(scale)
+        self.table_size = float(env.unwrapped.obs_scale)
+        size = int(np.prod(env.observation_space.shape)) + 3
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (size,), dtype=np.float32)
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        obs = np.asarray(observation, dtype=np.float32)
+        to_goal = (obs[P_EO] + obs[P_OG]).astype(np.float64) * self.table_size
+        return np.concatenate([obs, np.tanh(to_goal / self.scale).astype(np.float32)])
+
+
 def wrap_observation(env: gym.Env, name: str) -> gym.Env:
     """``env`` with the observation option ``name`` (``"paper"``: unchanged)."""
-    if check_observation(name) == "paper+hold":
+    name = check_observation(name)
+    if name == "paper+hold":
         return HoldObservation(env)
+    if name == "paper+goal":
+        return GoalVectorObservation(env)
     return env
 
 

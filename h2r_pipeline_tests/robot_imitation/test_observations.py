@@ -42,6 +42,29 @@ def test_hold_progress_counts_consecutive_steps_within_2cm_with_the_subgoals_don
     assert max(seen) == 1.0 and min(seen) == 0.0  # the planner reached and held the goal
 
 
+def test_the_goal_observation_appends_the_squashed_tip_to_goal_vector():
+    kwargs = {**SMALL_ENV, "action_mode": "cartesian", "obs_noise": False}
+    paper = make_env("reach", **kwargs)
+    goal = make_env("reach", observation="paper+goal", **kwargs)
+    assert goal.observation_space.shape == (OBS_SIZE + 3,)
+    obs_p, _ = paper.reset(seed=4)
+    obs_g, _ = goal.reset(seed=4)
+    u = goal.unwrapped
+    for _ in range(6):
+        assert np.array_equal(obs_g[:OBS_SIZE], obs_p)  # the paper's state, unchanged
+        to_goal = u.goal - u.robot.tip_pose()[0]
+        np.testing.assert_allclose(obs_g[OBS_SIZE:], np.tanh(to_goal / O.GOAL_SCALE_M),
+                                   atol=1e-5)
+        a = np.append(np.clip(to_goal / 0.02, -1, 1), -1.0).astype(np.float32)
+        obs_p, *_ = paper.step(a)
+        obs_g, *_ = goal.step(a)
+    paper.close()
+    goal.close()
+    assert np.all(np.abs(obs_g[OBS_SIZE:]) < 1.0)
+    # 1 cm from the goal is about 0.2, 10 cm nearly saturated
+    assert np.tanh(0.01 / O.GOAL_SCALE_M) == pytest.approx(0.197, abs=1e-3)
+
+
 def test_an_unknown_observation_option_is_refused():
     with pytest.raises(ValueError, match="observation must be one of"):
         make_env("reach", observation="paper+velocity", **SMALL_ENV)
