@@ -59,6 +59,14 @@ and the cup can touch the table; the hand-written controller that reaches 0.93-1
 from 5 cm above. The funnel is a potential like -d, so the shaping does not change which
 policy is best at the top; the bonuses and the failure penalty are ``"progress_goal"``'s. It
 reads the tip from ``info["tip"]`` and the top from ``info["goal"]``.
+
+``"progress_funnel_touch"`` is ``"progress_funnel"`` with reach's contact and success bonuses
+paid only while the target is not held by suction. Why: reach's sub-goal is "touching or
+held", so a policy that switched suction on at its first touch was paid the contact bonus on
+every step after, wherever on the target it had grabbed; the target then moved with the cup,
+the error froze (at 1.6-7.7 cm), and no step could earn progress. SAC with
+``"progress_funnel"`` and the ``paper+goal`` observation ended 26 of 30 held-out episodes
+holding the target after 30k steps. Evaluation is unchanged (held still counts as touching).
 """
 
 from __future__ import annotations
@@ -130,6 +138,15 @@ class FunnelProgressReward(ProgressGoalReward):
     hover: float = 0.05
     #: rise of the funnel per m of horizontal distance from the top (1: a 45 degree cone)
     funnel_slope: float = 1.0
+    #: reach: pay the contact and success bonuses only while the target is not held by
+    #: suction (``"progress_funnel_touch"``; module docstring)
+    touch_only: bool = False
+
+    def __call__(self, info: dict[str, Any], previous_distance: float,
+                 action_change: float = 0.0) -> float:
+        if self.touch_only and info.get("task") == "reach" and info.get("held"):
+            info = {**info, "contact": False, "is_success": False}
+        return super().__call__(info, previous_distance, action_change)
 
     def funnel_distance(self, info: dict[str, Any]) -> float:
         """The distance from the tip to the funnel's axis point at its height: the horizontal
@@ -151,7 +168,8 @@ FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joi
 TRAINING_REWARDS: dict[str, DenseGoalReward | ProgressGoalReward | None] = {
     "env": None, "dense_goal": DenseGoalReward(), "progress_goal": ProgressGoalReward(),
     "progress_smooth": ProgressGoalReward(smooth_penalty=0.1),
-    "progress_funnel": FunnelProgressReward()}
+    "progress_funnel": FunnelProgressReward(),
+    "progress_funnel_touch": FunnelProgressReward(touch_only=True)}
 
 
 def check_training_reward(name: str) -> str:

@@ -128,6 +128,33 @@ def test_progress_funnel_pays_progress_toward_a_funnel_above_the_target():
     env.close()
 
 
+def test_progress_funnel_touch_pays_no_bonus_for_holding_the_reach_target():
+    """Holding the target by suction off its centre froze the error; only touching pays."""
+    touch, funnel = R.TRAINING_REWARDS["progress_funnel_touch"], R.TRAINING_REWARDS["progress_funnel"]
+    step = {"task": "reach", "contact": True, "is_success": True, "distance": 0.01}
+    bonus = funnel.contact_bonus + funnel.success_bonus
+    assert funnel({**step, "held": True}, 0.01) == pytest.approx(bonus)
+    assert touch({**step, "held": True}, 0.01) == pytest.approx(0.0)
+    assert touch({**step, "held": False}, 0.01) == pytest.approx(bonus)
+    assert touch({**step, "task": "pick", "held": True}, 0.01) == pytest.approx(bonus)
+    # in a real env: suction on while touching the target grabs it, and the bonus goes
+    kwargs = {**SMALL_ENV, **LEARNABLE_CARTESIAN_ENV_KWARGS, "obs_noise": False}
+    env = make_env("reach", training_reward="progress_funnel_touch", **kwargs)
+    _, info = env.reset(seed=5)
+    u = env.unwrapped
+    for _ in range(60):
+        gap = u.goal - u.robot.tip_pose()[0]
+        suction = 1.0 if info["contact"] else -1.0
+        _, r, term, trunc, info = env.step(np.append(np.clip(gap / 0.02, -1, 1), suction)
+                                           .astype(np.float32))
+        if info["held"] or term or trunc:
+            break
+    assert info["held"]
+    _, r, *_ = env.step(np.array([0.0, 0.0, 0.0, 1.0], np.float32))
+    assert r <= 0.1  # still held: no contact or success bonus, next to no progress
+    env.close()
+
+
 def test_unknown_training_reward_is_a_clear_error():
     with pytest.raises(ValueError, match="training_reward must be one of"):
         make_env("reach", training_reward="nope", **SMALL_ENV)
