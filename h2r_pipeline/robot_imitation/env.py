@@ -34,13 +34,18 @@ LEARNABLE_ENV_KWARGS: dict[str, object] = {"reward_config": "goal",
 #: from-scratch reach runs and of tier 1 of the DRL comparison
 LEARNABLE_CARTESIAN_ENV_KWARGS: dict[str, object] = {**LEARNABLE_ENV_KWARGS,
                                                      "action_mode": "cartesian"}
+#: it with each tip step starting from the measured tip (docstring "Deviations"), so that the
+#: next joint targets depend only on the observed state and the action
+LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS: dict[str, object] = {
+    **LEARNABLE_CARTESIAN_ENV_KWARGS, "cartesian_reference": "measured"}
 #: named training envs (``--env`` of the benchmarks, ``env_variant`` of the DRL comparison)
 ENV_VARIANTS: dict[str, dict[str, object]] = {
     "paper": {}, "learnable": LEARNABLE_ENV_KWARGS,
-    "learnable_cartesian": LEARNABLE_CARTESIAN_ENV_KWARGS}
+    "learnable_cartesian": LEARNABLE_CARTESIAN_ENV_KWARGS,
+    "learnable_cartesian_measured": LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS}
 #: env options that change the policy's interface (its action), so that evaluation and
 #: execution must rebuild the env with them (``interface_kwargs``)
-INTERFACE_OPTIONS: tuple[str, ...] = ("action_mode",)
+INTERFACE_OPTIONS: tuple[str, ...] = ("action_mode", "cartesian_reference")
 
 
 def interface_kwargs(env_kwargs: dict[str, object] | None) -> dict[str, object]:
@@ -76,6 +81,10 @@ class EnvConfig:
     #: "joint" (Eq. 6, the paper) or "cartesian": tip xyz steps + suction, cup kept pointing
     #: down by inverse kinematics (``cartesian_control``; not the paper's, see "Deviations")
     action_mode: str = "joint"
+    #: where a cartesian step starts: "commanded" (the joint targets' tip; the first version)
+    #: or "measured" (the measured joints' tip: the next targets depend only on the observed
+    #: state and the action; ``cartesian_control.step_reference``, see "Deviations")
+    cartesian_reference: str = "commanded"
     #: tip step (m) per step at action 1 in the cartesian mode (within ``action_scale``)
     cartesian_step: float = 0.02
     #: suction turns on when the 7th action value exceeds this
@@ -233,6 +242,20 @@ class UR5eSuctionEnv(gym.Env):
     but 0/30 held-out scenes were solved at 2 cm; the issue's bar (>= 90% within 200k steps)
     was not reached in this session.
 
+    ``LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS`` (variant ``learnable_cartesian_measured``) adds
+    ``cartesian_reference="measured"``: a tip step starts from the tip of the measured joints
+    instead of that of the joint targets (``cartesian_control.step_reference``), and the
+    joint change is capped from them. Why: from the commanded tip the steps run ahead of the
+    arm, which lags and overshoots by up to 6-9 cm when the action flips, and the joint
+    targets are not in the observation, so one observation could mean the arm still has
+    several cm to travel: the state was not Markov. From the measured joints (observed, up to
+    Table 1's noise) the next targets are a function of the observation and the action. A
+    zero action still holds the tip (no creep under gravity; tested). The option is part of
+    the policy's interface (``INTERFACE_OPTIONS``): evaluation and execution rebuild it.
+    Measured (``benchmarks/cartesian_reach_controller.py``, 20 held-out scenes, held 10 steps
+    at 2 cm): gain 1 straight at the target 0.55 -> 0.75, real tip behind its target 90th
+    percentile 4.1 -> 1.0 cm (max 9.0 -> 4.1); gain 0.3 from 5 cm above 0.90 -> 1.00.
+
     ## Version History
     * v0: first version.
     """
@@ -248,18 +271,24 @@ class UR5eSuctionEnv(gym.Env):
                  scene_config: SceneConfig | None = None,
                  config: EnvConfig | None = None,
                  terminate_on_success: bool | None = None,
-                 action_mode: str | None = None) -> None:
+                 action_mode: str | None = None,
+                 cartesian_reference: str | None = None) -> None:
         super().__init__()
         cfg = config or EnvConfig()
         overrides = {k: v for k, v in (("obs_noise", obs_noise), ("tau_d", tau_d),
                                        ("max_steps", max_steps),
                                        ("terminate_on_success", terminate_on_success),
-                                       ("action_mode", action_mode))
+                                       ("action_mode", action_mode),
+                                       ("cartesian_reference", cartesian_reference))
                      if v is not None}
         self.config = replace(cfg, **overrides)
         if self.config.action_mode not in cc.ACTION_MODES:
             raise ValueError(f"action_mode must be one of {', '.join(cc.ACTION_MODES)}, got "
                              f"{self.config.action_mode!r}")
+        if self.config.cartesian_reference not in cc.CARTESIAN_REFERENCES:
+            raise ValueError("cartesian_reference must be one of "
+                             f"{', '.join(cc.CARTESIAN_REFERENCES)}, got "
+                             f"{self.config.cartesian_reference!r}")
         scfg = scene_config or SceneConfig()
         scene_over = {k: v for k, v in (("n_objects", n_objects), ("object_set", object_set))
                       if v is not None}
@@ -631,6 +660,7 @@ class UR5eSuctionEnv(gym.Env):
             "target": self.target_object.phrase,
             "place": None if place is None else place.phrase,
             "goal": state["p_g"].copy(),
+            "tip": state["p_e"].copy(),
         })
         return info
 

@@ -47,6 +47,26 @@ adds ``smooth_penalty * |a_t - a_{t-1}|^2`` (tip entries) to ``"progress_goal"``
 approach costs nothing, an oscillation up to 1.2 a step. Measured (the ``progress_goal`` run
 continued from its 24.8k-step checkpoint): 8/30 at 32k steps, 5/30 at 40k; at 40k on the 100
 held-out seeds 0.25 [0.18, 0.34] at 2 cm, still short of the issue's 0.90 (README "Status").
+
+``"progress_funnel"`` (reach; transport tasks: ``"progress_goal"``) measures the progress term's
+error to a funnel above the target's top instead of to the top: with g the horizontal gap
+from the tip to the top, the reference height is the top's plus min(hover, slope * g) (5 cm,
+a 45 degree cone) and the error is sqrt(g^2 + (z_tip - reference)^2), which is the task
+error over the top itself. Why: with the Euclidean error, going down first earns as much as
+going across, and SAC's policies did go down early, ending beside the target 3-5 cm below its
+top, where a sideways step pushes it (15 of 100 held-out episodes pushed it off the table)
+and the cup can touch the table; the hand-written controller that reaches 0.93-1.00 comes in
+from 5 cm above. The funnel is a potential like -d, so the shaping does not change which
+policy is best at the top; the bonuses and the failure penalty are ``"progress_goal"``'s. It
+reads the tip from ``info["tip"]`` and the top from ``info["goal"]``.
+
+``"progress_funnel_touch"`` is ``"progress_funnel"`` with reach's contact and success bonuses
+paid only while the target is not held by suction. Why: reach's sub-goal is "touching or
+held", so a policy that switched suction on at its first touch was paid the contact bonus on
+every step after, wherever on the target it had grabbed; the target then moved with the cup,
+the error froze (at 1.6-7.7 cm), and no step could earn progress. SAC with
+``"progress_funnel"`` and the ``paper+goal`` observation ended 26 of 30 held-out episodes
+holding the target after 30k steps. Evaluation is unchanged (held still counts as touching).
 """
 
 from __future__ import annotations
@@ -109,6 +129,37 @@ class ProgressGoalReward:
         return r
 
 
+@dataclass(frozen=True)
+class FunnelProgressReward(ProgressGoalReward):
+    """Constants of ``"progress_funnel"`` (module docstring): ``"progress_goal"`` with the
+    reach error measured to a funnel above the target's top instead of to the top itself."""
+
+    #: height of the funnel's rim above the target's top (m)
+    hover: float = 0.05
+    #: rise of the funnel per m of horizontal distance from the top (1: a 45 degree cone)
+    funnel_slope: float = 1.0
+    #: reach: pay the contact and success bonuses only while the target is not held by
+    #: suction (``"progress_funnel_touch"``; module docstring)
+    touch_only: bool = False
+
+    def __call__(self, info: dict[str, Any], previous_distance: float,
+                 action_change: float = 0.0) -> float:
+        if self.touch_only and info.get("task") == "reach" and info.get("held"):
+            info = {**info, "contact": False, "is_success": False}
+        return super().__call__(info, previous_distance, action_change)
+
+    def funnel_distance(self, info: dict[str, Any]) -> float:
+        """The distance from the tip to the funnel's axis point at its height: the horizontal
+        gap and how far the tip is below the funnel (or above it), in quadrature; equal to the
+        task error at the top itself. Transport tasks, and steps without a tip: ``distance``."""
+        tip, goal = info.get("tip"), info.get("goal")
+        if info.get("task") != "reach" or tip is None or goal is None:
+            return float(info.get("distance", math.inf))
+        gap = float(np.hypot(tip[0] - goal[0], tip[1] - goal[1]))
+        rim = goal[2] + min(self.hover, self.funnel_slope * gap)
+        return float(math.hypot(gap, tip[2] - rim))
+
+
 #: termination reasons that are failures (``env.TERMINATION_REASONS`` less success, timeout)
 FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joint_limit",
                                       "workspace"})
@@ -116,7 +167,9 @@ FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joi
 #: the training reward options: name -> reward of a step's info (None: the env's own)
 TRAINING_REWARDS: dict[str, DenseGoalReward | ProgressGoalReward | None] = {
     "env": None, "dense_goal": DenseGoalReward(), "progress_goal": ProgressGoalReward(),
-    "progress_smooth": ProgressGoalReward(smooth_penalty=0.1)}
+    "progress_smooth": ProgressGoalReward(smooth_penalty=0.1),
+    "progress_funnel": FunnelProgressReward(),
+    "progress_funnel_touch": FunnelProgressReward(touch_only=True)}
 
 
 def check_training_reward(name: str) -> str:
@@ -139,9 +192,15 @@ class TrainingReward(gym.Wrapper):
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
-        self.previous_distance = float(info.get("distance", math.inf))
+        self.previous_distance = self._distance(info)
         self.previous_action = None
         return obs, info
+
+    def _distance(self, info: dict[str, Any]) -> float:
+        """The error the progress term measures: the task error, or the funnel's."""
+        if isinstance(self.reward_fn, FunnelProgressReward):
+            return self.reward_fn.funnel_distance(info)
+        return float(info.get("distance", math.inf))
 
     def step(self, action: Any):
         obs, reward, terminated, truncated, info = self.env.step(action)
@@ -150,11 +209,15 @@ class TrainingReward(gym.Wrapper):
         change = 0.0 if self.previous_action is None else float(
             np.sum((tip - self.previous_action) ** 2))
         self.previous_action = tip
-        if isinstance(self.reward_fn, ProgressGoalReward):
+        distance = self._distance(info)
+        if isinstance(self.reward_fn, FunnelProgressReward):
+            shaped = self.reward_fn({**info, "distance": distance}, self.previous_distance,
+                                    change)
+        elif isinstance(self.reward_fn, ProgressGoalReward):
             shaped = self.reward_fn(info, self.previous_distance, change)
         else:
             shaped = self.reward_fn(info)
-        self.previous_distance = float(info.get("distance", math.inf))
+        self.previous_distance = distance
         return obs, float(shaped), terminated, truncated, info
 
 
