@@ -1,6 +1,7 @@
 """Commit a finished DRL comparison: its cell results, the baselines' policies, evaluations.
 
     python benchmarks/commit_comparison.py --run-root RUNS [--profile quick] [--workers 2]
+    python benchmarks/commit_comparison.py --evaluate-only [--workers 2]
 
 1. Every complete cell of ``--profile`` in the run store (``drl_comparison run``) is copied
    into ``data/drl_comparison/<profile>/`` (tables, held-out episodes, curve, result; no
@@ -12,6 +13,10 @@
    (``splits.RL_EVALUATION``, 100 episodes, held 10 steps) and the episodes are kept in its
    ``evaluation/`` folder under ``evaluation.evaluation_key``, so the demo's Table 7 reads them
    instead of rolling out 20 policies again; any change of weights, scenes or env code misses.
+
+``--evaluate-only`` does step 3 alone, for an edit of the env or evaluation code that leaves
+the policies as they are: each manifest keeps its command, and the evaluations under other
+keys (stale code) are removed from the ``evaluation/`` folders.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ POLICIES = REPO / "data" / "policies"
 EPISODES = 100
 
 
-def _evaluate(job: tuple[str, str, str]) -> str:
+def _evaluate(job: tuple[str, str, str | None]) -> str:
     """Evaluate one committed policy into its ``evaluation/`` folder; write its manifest when
     it is a baseline from the comparison."""
     import torch
@@ -45,6 +50,12 @@ def _evaluate(job: tuple[str, str, str]) -> str:
     policy = load_policy(d)
     episodes, hit = E.cached_rollouts(policy, action, EPISODES, splits.RL_EVALUATION.start,
                                       N_OBJECTS, [d / E.POLICY_EVALUATION_DIR])
+    if command is None:  # --evaluate-only: the policy stays, its manifest keeps its command
+        key = E.evaluation_key(policy.sha256, EPISODES, splits.RL_EVALUATION.start, N_OBJECTS)
+        for stale in (d / E.POLICY_EVALUATION_DIR).glob("*.parquet"):
+            if stale.stem != key:
+                stale.unlink()
+        command = json.loads((d / "manifest.json").read_text())["command"]
     table = E.threshold_table(episodes, algorithm=algorithm, action=action,
                               checkpoint_sha256=policy.sha256)
     if algorithm != "td3":
@@ -87,20 +98,26 @@ def copy_baseline_policies(run_root: Path, profile: str) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--run-root", type=Path, required=True)
+    ap.add_argument("--run-root", type=Path, default=None)
+    ap.add_argument("--evaluate-only", action="store_true",
+                    help="only evaluate the committed policies again (after an env code edit)")
     ap.add_argument("--profile", default="quick")
     ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
     from h2r_pipeline.robot_imitation import drl_comparison as dc
     from h2r_pipeline.vocabulary import PRIMITIVES
 
-    n = dc.commit_results(args.run_root, REPO / "data" / "drl_comparison", args.profile)
-    print(f"{n} cells committed to data/drl_comparison/{args.profile}")
-    copied = copy_baseline_policies(args.run_root, args.profile)
-    print(f"baseline policies: {', '.join(copied)}")
-    command = (f"python -m h2r_pipeline.robot_imitation.drl_comparison run --profile "
-               f"{args.profile} (cell <algorithm>-demos-s0), then "
-               f"python benchmarks/commit_comparison.py --profile {args.profile}")
+    command: str | None = None
+    if not args.evaluate_only:
+        if args.run_root is None:
+            ap.error("--run-root is required unless --evaluate-only")
+        n = dc.commit_results(args.run_root, REPO / "data" / "drl_comparison", args.profile)
+        print(f"{n} cells committed to data/drl_comparison/{args.profile}")
+        copied = copy_baseline_policies(args.run_root, args.profile)
+        print(f"baseline policies: {', '.join(copied)}")
+        command = (f"python -m h2r_pipeline.robot_imitation.drl_comparison run --profile "
+                   f"{args.profile} (cell <algorithm>-demos-s0), then "
+                   f"python benchmarks/commit_comparison.py --profile {args.profile}")
     jobs = [(a, alg, command) for alg in dc.ALGORITHMS for a in PRIMITIVES]
     with multiprocessing.get_context("spawn").Pool(args.workers) as pool:
         for line in pool.imap_unordered(_evaluate, jobs):
