@@ -9,7 +9,8 @@ reports its own stage times and peak RSS:
 * ``decode``: reading every frame of the video and nothing else (the floor);
 * ``F~``: decoding, downsampling to F~ and keyframe scoring (``clip_with_keyframes``);
 * ``hands``: hand tracking over F~ (``exhaustive``: palms and tiles in every frame, as before;
-  ``scheduled``: :class:`~h2r_pipeline.video_understanding.hoi.hands.TrackingSchedule`);
+  ``scheduled``: :class:`~h2r_pipeline.video_understanding.hoi.hands.TrackingSchedule`;
+  ``handtrack``: scheduled, with the handtrack boxes where the palm model finds no hand);
 * ``facts+names``: the physical facts, the decision and the open-vocabulary naming.
 
 Model loading is timed apart (once per process, not per clip). Printed per schedule: the sum of
@@ -37,6 +38,9 @@ from pathlib import Path
 import cv2
 
 SCHEDULES = ("exhaustive", "scheduled")
+#: ``handtrack``: scheduled tracking with the second hand source on
+#: (``HandLandmarkerConfig.handtrack``); not run unless named
+CHOICES = (*SCHEDULES, "handtrack")
 
 
 def rewrite_640(src: Path, dst: Path) -> tuple[float, int]:
@@ -75,7 +79,8 @@ def child(video: Path, schedule: str) -> dict:
 
     torch.set_num_threads(1)
     t = time.perf_counter()
-    landmarker = HandLandmarker(HandLandmarkerConfig(tiles=True))
+    landmarker = HandLandmarker(HandLandmarkerConfig(tiles=True,
+                                                     handtrack=schedule == "handtrack"))
     namer = PretrainedNamer.load_default(open_weight=1.0)
     load_s = time.perf_counter() - t
 
@@ -93,7 +98,7 @@ def child(video: Path, schedule: str) -> dict:
     f_s = time.perf_counter() - t
 
     t = time.perf_counter()
-    sched = TrackingSchedule() if schedule == "scheduled" else None
+    sched = TrackingSchedule() if schedule in ("scheduled", "handtrack") else None
     hands = landmarker.track(frames, sched)
     hands_s = time.perf_counter() - t
     runs = dict(landmarker.model_runs)
@@ -115,7 +120,7 @@ def child(video: Path, schedule: str) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("videos", nargs="*", type=Path)
-    ap.add_argument("--schedules", nargs="+", default=list(SCHEDULES), choices=SCHEDULES)
+    ap.add_argument("--schedules", nargs="+", default=list(SCHEDULES), choices=CHOICES)
     ap.add_argument("--child", nargs=2, metavar=("VIDEO", "SCHEDULE"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -147,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     print()
     print(f"{'schedule':<11} {'video s':>8} {'decode':>7} {'F~':>6} {'hands':>6} "
           f"{'facts+names':>11} {'x real time':>11} {'x decode':>8} {'palm runs':>9} "
-          f"{'lm runs':>7} {'peak MiB':>8}")
+          f"{'lm runs':>7} {'ht runs':>7} {'peak MiB':>8}")
     for s, rs in rows.items():
         video = sum(r["video_s"] for r in rs)
         dec = sum(r["decode_s"] for r in rs)
@@ -157,8 +162,9 @@ def main(argv: list[str] | None = None) -> int:
         chain = f_s + h_s + rest
         palm = sum(r["runs"]["palm"] for r in rs)
         lm = sum(r["runs"]["landmark"] for r in rs)
+        ht = sum(r["runs"].get("handtrack", 0) for r in rs)
         print(f"{s:<11} {video:>8.1f} {dec:>7.2f} {f_s:>6.2f} {h_s:>6.2f} {rest:>11.2f} "
-              f"{video / chain:>11.2f} {chain / dec:>8.2f} {palm!s:>9} {lm!s:>7} "
+              f"{video / chain:>11.2f} {chain / dec:>8.2f} {palm!s:>9} {lm!s:>7} {ht!s:>7} "
               f"{max(r['peak_mib'] for r in rs):>8.0f}")
     print(f"(model loading, once a process: {rs[0]['load_s']:.1f} s, not counted; "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")

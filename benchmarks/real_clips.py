@@ -324,6 +324,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--half-tiles", action="store_true",
                     help="scheduled tracking also searches squares of half the short side when "
                          "the whole frame and its tiles gave no hand (HandLandmarkerConfig.half_tiles)")
+    ap.add_argument("--handtrack", action="store_true",
+                    help="scheduled tracking also takes the handtrack detector's boxes where the "
+                         "palm model finds no hand (HandLandmarkerConfig.handtrack)")
+    ap.add_argument("--handtrack-min-score", type=float,
+                    default=None, help="lowest handtrack score kept (default: the config's)")
     ap.add_argument("--tracking", default="scheduled", choices=("scheduled", "exhaustive"),
                     help="hand tracking of the physical path: scheduled (default: "
                          "TrackingSchedule, far fewer model runs) or exhaustive (palms and "
@@ -408,8 +413,10 @@ def main_physical(args) -> int:
     boxes = load_boxes(args.boxes)
     from h2r_pipeline.video_understanding.actions.physical_interaction import PhysicalConfig
 
-    landmarker = CachedTracker(HandLandmarker(HandLandmarkerConfig(tiles=True,
-                                                                   half_tiles=args.half_tiles)),
+    hand_options = {"tiles": True, "half_tiles": args.half_tiles, "handtrack": args.handtrack}
+    if args.handtrack_min_score is not None:
+        hand_options["handtrack_min_score"] = args.handtrack_min_score
+    landmarker = CachedTracker(HandLandmarker(HandLandmarkerConfig(**hand_options)),
                                args.hands_cache)
     overrides = {}
     for item in args.physical_config:

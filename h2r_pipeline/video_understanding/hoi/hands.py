@@ -107,6 +107,9 @@ class Hand:
     palm: PalmDetection
     #: True for a hand filled in between two model frames (not seen by the landmark model)
     interpolated: bool = False
+    #: True for a hand known only as a box of the second detector (``handtrack``): its
+    #: landmarks are a hand template laid into the box (:func:`box_hand_landmarks`)
+    box_only: bool = False
 
     @property
     def fingertips(self) -> np.ndarray:
@@ -210,6 +213,14 @@ class HandLandmarkerConfig:
     #: hands of a standing person that nothing else finds, and false hands on close-ups);
     #: scheduled tracking only
     half_tiles: bool = False
+    #: a second hand source where the palm model (whole frame, tiles, half tiles) gives no
+    #: hand the landmark model verifies: boxes of the ``handtrack`` detector
+    #: (:mod:`.handtrack`, installed by ``make handtrack``) at or above
+    #: ``handtrack_min_score``; each box is shown to the landmark model once (the hand
+    #: assumed to come in from the frame's nearest border), else kept as a box-only hand
+    #: (``Hand.box_only``, landmarks from :func:`box_hand_landmarks`); scheduled tracking only
+    handtrack: bool = False
+    handtrack_min_score: float = 0.4
     #: interpreter threads (the machine is shared; one is fastest under load)
     num_threads: int = 1
 
@@ -243,8 +254,16 @@ class HandLandmarker:
         # outputs by name order: landmarks (63), presence (1), handedness (1), world landmarks
         lm_outs = sorted(self._landmark.get_output_details(), key=lambda d: d["name"])
         self._lm_points, self._lm_presence, self._lm_handed = (d["index"] for d in lm_outs[:3])
-        #: palm / landmark model runs since the last :meth:`track` call began (speed reports)
-        self.model_runs = {"palm": 0, "landmark": 0}
+        self._handtrack = None
+        if cfg.handtrack:
+            from h2r_pipeline.video_understanding.hoi.handtrack import HandTrackDetector
+
+            self._handtrack = HandTrackDetector(min_score=cfg.handtrack_min_score,
+                                                max_hands=cfg.max_hands,
+                                                num_threads=cfg.num_threads)
+        #: palm / landmark / handtrack model runs since the last :meth:`track` call began
+        #: (speed reports)
+        self.model_runs = {"palm": 0, "landmark": 0, "handtrack": 0}
 
     # ----------------------------------------------------------------------------------------
     def palms(self, frame_bgr: np.ndarray) -> list[PalmDetection]:
@@ -379,7 +398,7 @@ class HandLandmarker:
         :meth:`track_scheduled`."""
         if schedule is not None:
             return self.track_scheduled(frames, schedule)
-        self.model_runs = {"palm": 0, "landmark": 0}
+        self.model_runs = {"palm": 0, "landmark": 0, "handtrack": 0}
         out: list[list[Hand]] = []
         previous: list[Hand] = []
         for frame in frames:
@@ -421,7 +440,7 @@ class HandLandmarker:
         if n == 0:
             return []
         stride = max(1, int(schedule.stride))
-        self.model_runs = {"palm": 0, "landmark": 0}
+        self.model_runs = {"palm": 0, "landmark": 0, "handtrack": 0}
         out: list[list[Hand]] = [[] for _ in range(n)]
         # followed hands: (hand, its step in landmark-region centres since the last model frame)
         followed: list[tuple[Hand, np.ndarray]] = []
@@ -429,6 +448,7 @@ class HandLandmarker:
         since_tiles = schedule.tile_every
         prev_step = None
         links: list[tuple[int, Hand]] = []  # (index in the previous model frame's hands, hand)
+        prev_box_hands: list[Hand] = []
         t = 0
         while t < n:
             frame = frames[t]
@@ -494,12 +514,14 @@ class HandLandmarker:
                         if found is not None and not any(
                                 _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
                             hands.append(found)
+                if not hands and cfg.handtrack:
+                    hands = self.handtrack_hands(frame)
             out[t] = hands
             # a hand found anew: followed backwards over the frames before it where no hand
             # was known (its approach), one landmark run a frame, until it is lost
             linked = {id(f) for _, f in links}
             for h in hands:
-                if id(h) in linked:
+                if id(h) in linked or h.box_only:
                     continue
                 cur = h
                 for u in range(t - 1, max(-1, t - 1 - schedule.backfill), -1):
@@ -520,9 +542,22 @@ class HandLandmarker:
                         lm = (1 - a) * old.landmarks + a * new.landmarks
                         out[u].append(Hand(lm, min(old.score, new.score), new.handedness,
                                            new.palm, interpolated=True))
+                # box-only hands: each joined to the nearest box-only hand of the previous
+                # model frame within one box diagonal (they are not followed by the landmark
+                # model), and interpolated the same way
+                for new in (h for h in hands if h.box_only):
+                    near = _nearest_box_hand(new, prev_box_hands)
+                    if near is None:
+                        continue
+                    for u in range(prev_step + 1, t):
+                        a = (u - prev_step) / (t - prev_step)
+                        lm = (1 - a) * near.landmarks + a * new.landmarks
+                        out[u].append(Hand(lm, min(near.score, new.score), 0.5, new.palm,
+                                           interpolated=True, box_only=True))
+            prev_box_hands = [h for h in hands if h.box_only]
             # each hand's next step: how far its region moved since the last model frame
             nxt = []
-            for h in hands:
+            for h in (h for h in hands if not h.box_only):
                 link = next((k for k, f in links if f is h), None)
                 if link is None:
                     nxt.append((h, np.zeros(2)))
@@ -535,10 +570,41 @@ class HandLandmarker:
             # the next model frame: ``stride`` on while every hand held (or none is seen),
             # the very next frame after a hand was lost or found anew (it moves fast, or the
             # detector just caught it); always the last frame
-            steady = not lost and len(links) == len(hands)
-            step = (max(1, int(schedule.search_stride)) if not hands and not lost
-                    else stride if steady else 1)
+            # (box-only hands are not followed: while only they are seen, every ``stride``-th
+            # frame is a model frame)
+            seen = [h for h in hands if not h.box_only]
+            steady = not lost and len(links) == len(seen)
+            if not seen and not lost:
+                step = stride if hands else max(1, int(schedule.search_stride))
+            else:
+                step = stride if steady else 1
             t = n - 1 if t < n - 1 and t + step >= n else t + step
+        return out
+
+    def handtrack_hands(self, frame_bgr: np.ndarray) -> list[Hand]:
+        """Hands from the second detector's boxes (``HandLandmarkerConfig.handtrack``): each box
+        shown once to the landmark model, turned as a hand that comes in from the frame's
+        nearest border would be; a box the landmark model does not verify becomes a box-only
+        hand (template landmarks in the box, its score the detector's)."""
+        if self._handtrack is None:
+            raise RuntimeError("HandLandmarkerConfig.handtrack is off")
+        self.model_runs["handtrack"] += 1
+        out: list[Hand] = []
+        for det in self._handtrack(frame_bgr):
+            lm = box_hand_landmarks(det.box, frame_bgr.shape[:2])
+            kps = np.zeros((7, 2))
+            kps[0], kps[2] = lm[0, :2], lm[9, :2]  # wrist, middle-finger base (hand_region's)
+            palm = PalmDetection(np.asarray(det.box, float), kps, det.score)
+            x1, y1, x2, y2 = det.box
+            wrist, middle = lm[0, :2], lm[9, :2]
+            angle = np.pi / 2 - np.arctan2(-(middle[1] - wrist[1]), middle[0] - wrist[0])
+            angle = float((angle + np.pi) % (2 * np.pi) - np.pi)
+            centre = np.array([(x1 + x2) / 2, (y1 + y2) / 2])
+            found = self._landmarks_counted(frame_bgr, centre, 1.6 * max(x2 - x1, y2 - y1),
+                                            angle, palm)
+            hand = found or Hand(lm, det.score, 0.5, palm, box_only=True)
+            if not any(_box_iou(hand.box(0.0), h.box(0.0)) > 0.2 for h in out):
+                out.append(hand)
         return out
 
     def _landmarks_counted(self, frame, centre, side, angle, palm) -> Hand | None:
@@ -617,6 +683,53 @@ def landmark_region(hand: Hand) -> tuple[np.ndarray, float, float]:
     centre_up = centre_up + np.array([0.0, _REGION_SHIFT * h])
     centre = centre_up @ rot  # back to the frame (rot is orthonormal)
     return centre, float(max(w, h) * _REGION_SCALE), angle
+
+
+#: an upright open hand in a unit box (x right, y down): wrist at the bottom middle, the thumb
+#: to the left, fingertips along the top (MediaPipe's landmark order)
+_HAND_TEMPLATE = np.array(
+    [[0.50, 1.00],
+     [0.36, 0.88], [0.22, 0.74], [0.12, 0.60], [0.04, 0.46],
+     [0.32, 0.52], [0.30, 0.34], [0.29, 0.18], [0.28, 0.03],
+     [0.47, 0.50], [0.47, 0.31], [0.47, 0.15], [0.47, 0.00],
+     [0.62, 0.52], [0.63, 0.34], [0.64, 0.19], [0.65, 0.05],
+     [0.76, 0.56], [0.79, 0.43], [0.81, 0.31], [0.83, 0.20]])
+
+
+def box_hand_landmarks(box: Sequence[float], shape: tuple[int, int]) -> np.ndarray:
+    """(21, 3) landmarks of a hand known only by its box: :data:`_HAND_TEMPLATE` laid into the
+    box with the wrist on the box side nearest the frame's border (a hand comes into view from
+    there; ties go to the bottom), the fingertips on the opposite side; z is 0."""
+    x1, y1, x2, y2 = (float(v) for v in box)
+    h, w = shape
+    gaps = {"bottom": h - y2, "top": y1, "left": x1, "right": w - x2}
+    side = min(("bottom", "top", "left", "right"), key=lambda k: gaps[k])
+    u, v = _HAND_TEMPLATE[:, 0], _HAND_TEMPLATE[:, 1]
+    bw, bh = x2 - x1, y2 - y1
+    if side == "bottom":
+        xy = np.stack([x1 + u * bw, y1 + v * bh], axis=1)
+    elif side == "top":
+        xy = np.stack([x1 + (1 - u) * bw, y2 - v * bh], axis=1)
+    elif side == "left":
+        xy = np.stack([x2 - v * bw, y1 + u * bh], axis=1)
+    else:
+        xy = np.stack([x1 + v * bw, y1 + (1 - u) * bh], axis=1)
+    return np.concatenate([xy, np.zeros((21, 1))], axis=1)
+
+
+def _nearest_box_hand(hand: Hand, others: Sequence[Hand]) -> Hand | None:
+    """The box-only hand of ``others`` nearest ``hand`` (box centres) within one box diagonal
+    of ``hand``, or None."""
+    x1, y1, x2, y2 = hand.box(0.0)
+    c = np.array([(x1 + x2) / 2, (y1 + y2) / 2])
+    diag = float(np.hypot(x2 - x1, y2 - y1))
+    best, dist = None, diag
+    for o in others:
+        a1, b1, a2, b2 = o.box(0.0)
+        d = float(np.linalg.norm(np.array([(a1 + a2) / 2, (b1 + b2) / 2]) - c))
+        if d <= dist:
+            best, dist = o, d
+    return best
 
 
 def half_squares(h: int, w: int, side: int) -> list[tuple[int, int]]:
