@@ -10,7 +10,8 @@ reports its own stage times and peak RSS:
 * ``F~``: decoding, downsampling to F~ and keyframe scoring (``clip_with_keyframes``);
 * ``hands``: hand tracking over F~ (``exhaustive``: palms and tiles in every frame, as before;
   ``scheduled``: :class:`~h2r_pipeline.video_understanding.hoi.hands.TrackingSchedule`;
-  ``handtrack``: scheduled, with the handtrack boxes where the palm model finds no hand);
+  ``handtrack-frames`` / ``-clips``: scheduled, with the handtrack boxes where the palm model
+  finds no hand, on each search frame / only in a clip without any palm hand);
 * ``facts+names``: the physical facts, the decision and the open-vocabulary naming.
 
 Model loading is timed apart (once per process, not per clip). Printed per schedule: the sum of
@@ -38,9 +39,9 @@ from pathlib import Path
 import cv2
 
 SCHEDULES = ("exhaustive", "scheduled")
-#: ``handtrack``: scheduled tracking with the second hand source on
-#: (``HandLandmarkerConfig.handtrack``); not run unless named
-CHOICES = (*SCHEDULES, "handtrack")
+#: ``handtrack-frames`` / ``handtrack-clips``: scheduled tracking with the second hand source
+#: (``HandLandmarkerConfig.handtrack`` ``frames`` / ``clips``); not run unless named
+CHOICES = (*SCHEDULES, "handtrack-frames", "handtrack-clips")
 
 
 def rewrite_640(src: Path, dst: Path) -> tuple[float, int]:
@@ -80,7 +81,7 @@ def child(video: Path, schedule: str) -> dict:
     torch.set_num_threads(1)
     t = time.perf_counter()
     landmarker = HandLandmarker(HandLandmarkerConfig(tiles=True,
-                                                     handtrack=schedule == "handtrack"))
+                                                     handtrack=schedule.partition("-")[2] or "off"))
     namer = PretrainedNamer.load_default(open_weight=1.0)
     load_s = time.perf_counter() - t
 
@@ -98,7 +99,7 @@ def child(video: Path, schedule: str) -> dict:
     f_s = time.perf_counter() - t
 
     t = time.perf_counter()
-    sched = TrackingSchedule() if schedule in ("scheduled", "handtrack") else None
+    sched = None if schedule == "exhaustive" else TrackingSchedule()
     hands = landmarker.track(frames, sched)
     hands_s = time.perf_counter() - t
     runs = dict(landmarker.model_runs)

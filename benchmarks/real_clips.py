@@ -324,9 +324,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--half-tiles", action="store_true",
                     help="scheduled tracking also searches squares of half the short side when "
                          "the whole frame and its tiles gave no hand (HandLandmarkerConfig.half_tiles)")
-    ap.add_argument("--handtrack", action="store_true",
+    ap.add_argument("--handtrack", default="off", choices=("off", "frames", "clips"),
                     help="scheduled tracking also takes the handtrack detector's boxes where the "
-                         "palm model finds no hand (HandLandmarkerConfig.handtrack)")
+                         "palm model finds no hand: on every such search frame (frames) or only "
+                         "in clips without any palm hand (clips) (HandLandmarkerConfig.handtrack)")
     ap.add_argument("--handtrack-min-score", type=float,
                     default=None, help="lowest handtrack score kept (default: the config's)")
     ap.add_argument("--tracking", default="scheduled", choices=("scheduled", "exhaustive"),

@@ -43,6 +43,8 @@ BONES = ((0, 1), (1, 2), (2, 3), (3, 4), (0, 5), (5, 6), (6, 7), (7, 8), (5, 9),
          (10, 11), (11, 12), (9, 13), (13, 14), (14, 15), (15, 16), (13, 17), (0, 17),
          (17, 18), (18, 19), (19, 20))
 
+#: when the handtrack boxes are a hand source (``HandLandmarkerConfig.handtrack``)
+HANDTRACK_MODES = ("off", "frames", "clips")
 PALM_INPUT = 192
 LANDMARK_INPUT = 224
 
@@ -218,8 +220,10 @@ class HandLandmarkerConfig:
     #: (:mod:`.handtrack`, installed by ``make handtrack``) at or above
     #: ``handtrack_min_score``; each box is shown to the landmark model once (the hand
     #: assumed to come in from the frame's nearest border), else kept as a box-only hand
-    #: (``Hand.box_only``, landmarks from :func:`box_hand_landmarks`); scheduled tracking only
-    handtrack: bool = False
+    #: (``Hand.box_only``, landmarks from :func:`box_hand_landmarks`); scheduled tracking only.
+    #: ``off``; ``frames``: on every search frame without a palm hand; ``clips``: only in a
+    #: clip where the palm model gave no hand in any frame (tracked again with the boxes)
+    handtrack: str = "off"
     handtrack_min_score: float = 0.4
     #: interpreter threads (the machine is shared; one is fastest under load)
     num_threads: int = 1
@@ -255,7 +259,9 @@ class HandLandmarker:
         lm_outs = sorted(self._landmark.get_output_details(), key=lambda d: d["name"])
         self._lm_points, self._lm_presence, self._lm_handed = (d["index"] for d in lm_outs[:3])
         self._handtrack = None
-        if cfg.handtrack:
+        if cfg.handtrack not in HANDTRACK_MODES:
+            raise ValueError(f"handtrack must be one of {HANDTRACK_MODES}, got {cfg.handtrack!r}")
+        if cfg.handtrack != "off":
             from h2r_pipeline.video_understanding.hoi.handtrack import HandTrackDetector
 
             self._handtrack = HandTrackDetector(min_score=cfg.handtrack_min_score,
@@ -434,13 +440,30 @@ class HandLandmarker:
         followed, at most every ``tile_every`` model frames. A hand found anew is followed
         backwards (landmark model only) over the frames before it that have no hand, up to
         ``backfill`` frames, so its approach is not lost to the stride. Between two model
-        frames a hand followed from one to the other is interpolated landmark by landmark."""
+        frames a hand followed from one to the other is interpolated landmark by landmark.
+
+        With ``HandLandmarkerConfig.handtrack`` ``frames``, the handtrack boxes are taken on
+        every search frame where the palm model gave no hand; with ``clips``, the clip is
+        tracked without them first and again with them only when no frame had a hand."""
+        mode = self.config.handtrack
+        if mode not in HANDTRACK_MODES:
+            raise ValueError(f"HandLandmarkerConfig.handtrack must be one of {HANDTRACK_MODES}, "
+                             f"got {mode!r}")
+        self.model_runs = {"palm": 0, "landmark": 0, "handtrack": 0}
+        out = self._track_scheduled(frames, schedule, boxes=mode == "frames")
+        if mode == "clips" and not any(out):
+            out = self._track_scheduled(frames, schedule, boxes=True)
+        return out
+
+    def _track_scheduled(self, frames: Sequence[np.ndarray], schedule: TrackingSchedule,
+                         boxes: bool) -> list[list[Hand]]:
+        """:meth:`track_scheduled`'s one pass; ``boxes``: the handtrack boxes are taken where
+        a search frame's palms gave no hand. Adds to ``model_runs``."""
         cfg = self.config
         n = len(frames)
         if n == 0:
             return []
         stride = max(1, int(schedule.stride))
-        self.model_runs = {"palm": 0, "landmark": 0, "handtrack": 0}
         out: list[list[Hand]] = [[] for _ in range(n)]
         # followed hands: (hand, its step in landmark-region centres since the last model frame)
         followed: list[tuple[Hand, np.ndarray]] = []
@@ -514,7 +537,7 @@ class HandLandmarker:
                         if found is not None and not any(
                                 _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
                             hands.append(found)
-                if not hands and cfg.handtrack:
+                if not hands and boxes:
                     hands = self.handtrack_hands(frame)
             out[t] = hands
             # a hand found anew: followed backwards over the frames before it where no hand
@@ -587,7 +610,7 @@ class HandLandmarker:
         nearest border would be; a box the landmark model does not verify becomes a box-only
         hand (template landmarks in the box, its score the detector's)."""
         if self._handtrack is None:
-            raise RuntimeError("HandLandmarkerConfig.handtrack is off")
+            raise RuntimeError("HandLandmarkerConfig.handtrack is 'off'")
         self.model_runs["handtrack"] += 1
         out: list[Hand] = []
         for det in self._handtrack(frame_bgr):
