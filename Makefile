@@ -50,7 +50,7 @@ $(DAGSTER_HOME)/dagster.yaml:
 venv: $(STAMP) $(HANDTRACK)
 
 ## demo: set up, generate the embedded sample batch if missing, materialise every asset, print a summary
-demo: $(STAMP) $(HANDTRACK) $(DAGSTER_HOME)/dagster.yaml
+demo: $(STAMP) $(DAGSTER_HOME)/dagster.yaml
 	$(BIN)/h2r demo
 
 ## sysdeps: Debian packages the tests drive for real (browser UI tests, Celery's broker)
