@@ -195,6 +195,40 @@ class PhysicalConfig:
     #: read as a change too: only the hands and arms are left out)
     vacated_is_taken: bool = True
     hand_lift: float = 0.5
+    #: ``pick`` rather than a put when the co-motion rules read the object as brought but the
+    #: touched place looks as before around the visit while the object's own start place is
+    #: empty at the end (``vacated``): a hand that brings an object and leaves it changes the
+    #: place it leaves it at; an unchanged place and an emptied start say the object was taken
+    #: from there and the co-motion read as "brought" was its carry after the touch (the way
+    #: in runs to the hold, ``split_at_hold``). On by default: on real-dev it took action type
+    #: on the positives from 0.500 to 0.556 (whirl_lid) and left the look-alikes at 0.700
+    #: (tuning figures)
+    put_needs_change: bool = True
+    #: ``move`` rather than ``none`` when the hand came and went with the object (in and out
+    #: alike) but held it from the clip's first frame (no frame before the touch shows the
+    #: touched place clear of the hand: the object is never seen resting) and took it out of
+    #: view (no hand in the last ``end_frames`` frames): an object held all along and carried
+    #: away was moved; "came and went with it" (pretending to put, showing) is a hand that
+    #: enters and leaves with it, or keeps it in view. On by default: on real-dev it took
+    #: action type on the positives from 0.556 to 0.611 (ssv2_22983, "moving something up")
+    #: and left the look-alikes at 0.700 (tuning figures)
+    held_away_is_move: bool = True
+    #: ``none`` rather than a put when the co-motion rules read the object as brought but the
+    #: touched place looks as before, the object's start place is not empty at the end, and
+    #: the hand is still on the touched place in the last ``end_frames`` frames: the object
+    #: moved with the hand and ends where it stood, under the hand - handled in place (SSv2's
+    #: "lifting up and putting back", tilting), which has no robot primitive, as
+    #: ``_decide_from_track`` says of a lift put back. On by default: on real-dev it took
+    #: action type on the positives from 0.611 to 0.667 (ssv2_44862) and left the look-alikes
+    #: at 0.700 (tuning figures)
+    handled_in_place_is_none: bool = True
+    #: no contact (``none``) when the hand never stops: a hand stops where it touches, so a
+    #: hand seen only moving (no still stretch of ``contact_run`` frames) passed over or
+    #: gestured at things without touching them (SSv2's "pretending to sprinkle"); without
+    #: it the middle of the hand's frames is taken for the contact. On by default: on
+    #: real-dev it took action type on the look-alikes from 0.700 to 0.800
+    #: (ssv2_13201) and left the positives as they were (tuning figures)
+    contact_needs_stop: bool = True
 
 
 @dataclass
@@ -270,6 +304,14 @@ class InteractionFacts:
     #: diagonals (frame-0 pixels), and whether that is a lift (``hand_lift``)
     hand_rise: float = 0.0
     hand_lifted: bool = False
+    #: the hand has a still stretch of ``contact_run`` frames (a hand stops where it touches)
+    stopped: bool = False
+    #: the hand is on the touched place from the clip's first frame (no frame before the
+    #: touch shows the place clear of it): the object is never seen without the hand
+    held_from_start: bool = False
+    #: the hand is on the object's start place (its track's start box, else the touched
+    #: place; not clear of it) in one of the last ``end_frames`` frames
+    hand_on_place_at_end: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -483,6 +525,7 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
     after = [k for k in range(tc + 1, len(frames))
              if main[k] is None or _far(main[k], box0, to_first[k])]
     facts.before_frame = before[-1] if before else None
+    facts.held_from_start = not before and main[0] is not None
     facts.after_frame = after[0] if after else None
     # the scene's change is read between the clip's farthest frames from the visit that the
     # hand is clear of the place (a carried object is still near it just after the hand left)
@@ -523,11 +566,13 @@ def analyse_interaction(frames: Sequence[np.ndarray], hands: Sequence[Sequence[H
         _follow_object(frames, hands, main, to_first, facts, cfg)
     facts.hand_rise = _hand_rise(main, states, to_first, tc)
     facts.hand_lifted = facts.hand_rise >= cfg.hand_lift
-    facts.hand_at_end = any(main[t] is not None
-                            for t in range(max(0, len(frames) - cfg.end_frames), len(frames)))
+    last = range(max(0, len(frames) - cfg.end_frames), len(frames))
+    facts.hand_at_end = any(main[t] is not None for t in last)
+    # where the object stood (its track's start, else what the fingertips reached)
+    place = facts.start_box if facts.start_box is not None else box0
+    facts.hand_on_place_at_end = any(main[t] is not None and not _far(main[t], place, to_first[t])
+                                     for t in last)
     if facts.first_clear is not None:
-        # where the object stood (its track's start, else what the fingertips reached)
-        place = facts.start_box if facts.start_box is not None else box0
         facts.vacated_visible, facts.vacated_share = _visible_change(
             frames, hands, to_first, place, facts.first_clear, len(frames) - 1,
             cfg.place_change)
@@ -713,16 +758,7 @@ def _still_frame(main: Sequence[Hand | None], states: Sequence[str], rule: str,
     if rule not in ("first", "longest"):
         raise ValueError(f"PhysicalConfig.contact {rule!r}: expected first or longest")
     seen = [t for t, h in enumerate(main) if h is not None]
-    runs, run = [], []
-    for t in seen:
-        if states[t] == STILL and (not run or run[-1] == t - 1):
-            run.append(t)
-        else:
-            if run:
-                runs.append(run)
-            run = [t] if states[t] == STILL else []
-    if run:
-        runs.append(run)
+    runs = _still_runs(main, states)
     long_enough = [r for r in runs if len(r) >= run_length]
     if rule == "first" and long_enough:
         span = long_enough[0]
@@ -735,6 +771,22 @@ def _still_frame(main: Sequence[Hand | None], states: Sequence[str], rule: str,
     return t
 
 
+def _still_runs(main: Sequence[Hand | None], states: Sequence[str]) -> list[list[int]]:
+    """The hand's still stretches: runs of consecutive frames where it is seen and still."""
+    runs: list[list[int]] = []
+    run: list[int] = []
+    for t in (t for t, h in enumerate(main) if h is not None):
+        if states[t] == STILL and (not run or run[-1] == t - 1):
+            run.append(t)
+        else:
+            if run:
+                runs.append(run)
+            run = [t] if states[t] == STILL else []
+    if run:
+        runs.append(run)
+    return runs
+
+
 def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
              main: Sequence[Hand | None], states: Sequence[str], to_first: Sequence[np.ndarray],
              facts: InteractionFacts, cfg: PhysicalConfig | None = None) -> None:
@@ -744,6 +796,9 @@ def _touched(frames: Sequence[np.ndarray], hands: Sequence[Sequence[Hand]],
     of its frames when it never stops), and the object proposal most covered by discs around
     the fingertips, else a square at the fingertips one hand-diagonal wide."""
     cfg = cfg or PhysicalConfig()
+    facts.stopped = any(len(r) >= cfg.contact_run for r in _still_runs(main, states))
+    if cfg.contact_needs_stop and not facts.stopped:
+        return  # never still: nothing was touched
     t = _still_frame(main, states, cfg.contact, cfg.contact_run)
     hand = main[t]
     frame = frames[t]
@@ -940,11 +995,19 @@ def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
         return PhysicalDecision(None, f"a hand in {facts.hand_frames} of {facts.frames} "
                                       f"frames (fewer than {cfg.min_hand_frames})", facts)
     if facts.contact_box is None:
+        if cfg.contact_needs_stop and not facts.stopped:
+            return PhysicalDecision(None, "a hand, but it never stopped: nothing was touched",
+                                    facts)
         return PhysicalDecision(None, "a hand, but nothing it reached", facts)
     if cfg.pick_when_vacated and facts.vacated and facts.hand_at_end:
         return PhysicalDecision("pick", f"the object's place is empty at the end "
                                         f"({facts.vacated_share:.0%} of it changed) and the "
                                         "hand is still in view: lifted and held", facts)
+    if cfg.held_away_is_move and facts.brought and facts.took and facts.held_from_start \
+            and not facts.hand_at_end:
+        return PhysicalDecision("move", "the hand held the object from the first frame (never "
+                                        "seen resting) and carried it out of view: moved",
+                                facts)
     if facts.brought and facts.took:
         return PhysicalDecision(None, "the hand came and went with the object: nothing was "
                                       "taken or left", facts)
@@ -954,6 +1017,17 @@ def decide_action(facts: InteractionFacts, config: PhysicalConfig | None = None
         return _decide_from_track(facts)
     if facts.took:
         return PhysicalDecision("pick", "the hand left with what it reached", facts)
+    if cfg.put_needs_change and facts.brought and not facts.changed and facts.vacated:
+        return PhysicalDecision("pick", "read as brought, but the touched place looks as "
+                                        f"before ({facts.place_change:.0f}) and the object's "
+                                        f"place is empty at the end ({facts.vacated_share:.0%} "
+                                        "of it changed): taken from there", facts)
+    if cfg.handled_in_place_is_none and facts.brought and not facts.changed \
+            and not facts.vacated and facts.hand_on_place_at_end:
+        return PhysicalDecision(None, "the object moved with the hand but its place looks as "
+                                      f"before ({facts.place_change:.0f}) and the hand is still "
+                                      "on it at the end: handled where it stood (lifted or "
+                                      "tilted and put back), no robot primitive", facts)
     if facts.brought:
         verb = "put_into" if facts.relation == "in" else "put_onto"
         return PhysicalDecision(verb, f"the hand brought the object and left it "

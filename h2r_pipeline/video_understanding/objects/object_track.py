@@ -181,6 +181,10 @@ def segment_object(frame: np.ndarray, seeds: np.ndarray, hand_diag: float,
     if not (gc == cv2.GC_PR_FGD).any():
         return None
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    # GrabCut starts its colour models by k-means on OpenCV's global random generator: seeded
+    # here, a clip's segment does not depend on what ran before it (the clips before it in a
+    # batch moved real-dev's segments and so its decisions)
+    cv2.setRNGSeed(0)
     try:
         cv2.grabCut(win, gc, None, bgd, fgd, cfg.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
     except cv2.error:

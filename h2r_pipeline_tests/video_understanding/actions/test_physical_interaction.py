@@ -380,8 +380,13 @@ def test_a_block_lifted_clear_of_its_place_and_held_to_the_end_is_a_pick():
     assert facts.vacated and facts.vacated_share > 0.8
     d = pi.decide_action(facts)
     assert d.action == "pick" and "empty at the end" in d.reason
-    # without the rule the co-motion of the way in decides (the lift reads as brought)
+    # without the rule the lift reads as brought; the emptied start with no change seen at
+    # the touched place still says taken (``put_needs_change``), ...
     off = pi.PhysicalConfig(pick_when_vacated=False)
+    d_off = pi.decide_action(pi.analyse_interaction(frames, hands, off), off)
+    assert d_off.action == "pick" and "taken from there" in d_off.reason
+    # ... and without that too the co-motion of the way in decides
+    off = pi.PhysicalConfig(pick_when_vacated=False, put_needs_change=False)
     d_off = pi.decide_action(pi.analyse_interaction(frames, hands, off), off)
     assert d_off.action != "pick" and "empty at the end" not in d_off.reason
 
@@ -486,3 +491,125 @@ def test_a_reach_filmed_by_a_drifting_camera_leaves_its_place_as_it_was():
     # the camera's motion is taken off before the place is compared: nothing emptied
     assert facts.vacated_visible > 0.9 and facts.vacated_share < 0.2, facts.to_dict()
     assert pi.decide_action(facts).action == "reach"
+
+
+def path_clip(tips, blocks, seed: int = 0):
+    """(frames, hands): the textured table, the block centred at ``blocks[t]`` (``None``:
+    out of view) and the drawn hand with its fingertips at ``tips[t]`` (``None``: no hand),
+    its forearm running to the bottom edge."""
+    rng = np.random.default_rng(seed)
+    table = textured((H, W), (150, 150, 150), 25, rng)
+    block = textured((22, 22), (40, 60, 200), 60, rng)
+    frames, hands = [], []
+    for tip, c in zip(tips, blocks, strict=True):
+        img = table.copy()
+        if c is not None:
+            x0, y0 = int(c[0]) - 11, int(c[1]) - 11
+            if 0 <= y0 and y0 + 22 <= H and 0 <= x0 and x0 + 22 <= W:
+                img[y0:y0 + 22, x0:x0 + 22] = block
+        found = []
+        if tip is not None:
+            hand = upright_hand(tip[0], tip[1])
+            img[hand.mask((H, W), thickness=0.3)] = SKIN
+            wrist = hand.landmarks[0, :2].astype(int)
+            cv2.rectangle(img, (int(wrist[0]) - 9, int(wrist[1])), (int(wrist[0]) + 9, H - 1),
+                          SKIN, -1)
+            found = [hand]
+        frames.append(img)
+        hands.append(found)
+    return frames, hands
+
+
+def test_a_hand_that_never_stops_touched_nothing():
+    # the hand sweeps across the table past the block at 12 pixels a frame, never still
+    tips = [None] * 2 + [(20 + 12 * k, 72) for k in range(17)] + [None] * 2
+    frames, hands = path_clip(tips, [(120, 60)] * len(tips))
+    facts = pi.analyse_interaction(frames, hands)
+    assert not facts.stopped and facts.contact_frame is None, facts.to_dict()
+    d = pi.decide_action(facts)
+    assert d.action is None and "never stopped" in d.reason
+    # without the rule the middle of the hand's frames is taken for the contact
+    off = pi.PhysicalConfig(contact_needs_stop=False)
+    loose = pi.analyse_interaction(frames, hands, off)
+    assert loose.contact_frame is not None and pi.decide_action(loose, off).action is not None
+    # a hand that stops on the block still touches it
+    facts = pi.analyse_interaction(*clip("reach"))
+    assert facts.stopped and pi.decide_action(facts).action == "reach"
+
+
+def held_clip(leaves: bool, seed: int = 0):
+    """(frames, hands): the block is in the hand from the first frame; the hand moves it a
+    little, stops, then lifts it up; ``leaves``: out of the top of the view, and neither is
+    seen after; else it stops part way up and shows it there to the end."""
+    tips = [(150 - 6 * k, 110) for k in range(5)] + [(126, 110)] * 4
+    if leaves:
+        tips += [(126, 110 - 7 * k) for k in range(1, 14)] + [None] * 4
+    else:
+        tips += [(126, 110 - 7 * k) for k in range(1, 6)] + [(126, 75)] * 8
+    blocks = [(t[0], t[1] - 12) if t is not None else None for t in tips]
+    return path_clip(tips, blocks, seed)
+
+
+def test_an_object_held_from_the_first_frame_and_carried_out_of_view_is_moved():
+    frames, hands = held_clip(leaves=True)
+    facts = pi.analyse_interaction(frames, hands)
+    # held in and out alike, never seen resting, gone with the hand at the end
+    assert facts.brought and facts.took and facts.held_from_start, facts.to_dict()
+    assert not facts.hand_at_end
+    d = pi.decide_action(facts)
+    assert d.action == "move" and "out of view" in d.reason
+    off = pi.PhysicalConfig(held_away_is_move=False)
+    assert pi.decide_action(facts, off).action is None
+    # held and shown, still in view at the end: nothing was done to it
+    frames, hands = held_clip(leaves=False)
+    facts = pi.analyse_interaction(frames, hands)
+    assert facts.held_from_start and facts.hand_at_end, facts.to_dict()
+    assert pi.decide_action(facts).action != "move"
+
+
+def test_an_object_brought_from_the_edge_and_taken_back_is_still_none():
+    # held throughout, but the hand comes into view with it: not held from the first frame
+    facts = pi.InteractionFacts(frames=20, hand_frames=12, contact_frame=8,
+                                contact_box=(10.0, 10.0, 30.0, 30.0), brought=True, took=True,
+                                held_from_start=False, hand_at_end=False, stopped=True)
+    assert pi.decide_action(facts).action is None
+    facts.held_from_start = True
+    assert pi.decide_action(facts).action == "move"
+
+
+def test_an_object_moved_with_the_hand_and_back_under_it_is_handled_in_place():
+    # the hand stops on the block, lifts it 21 pixels, sets it back where it stood and rests
+    # on it to the end
+    tips = [None] * 3 + [(120, 170 - 14 * k) for k in range(7)] + [(120, 72)] * 3
+    tips += [(120, 72 - 7 * k) for k in range(1, 4)] + [(120, 51 + 7 * k) for k in range(1, 4)]
+    tips += [(120, 72)] * 8
+    blocks = [(120, tip[1] - 12) if tip is not None and t >= 13 else (120, 60)
+              for t, tip in enumerate(tips)]
+    frames, hands = path_clip(tips, blocks)
+    facts = pi.analyse_interaction(frames, hands)
+    assert facts.brought and not facts.took and not facts.changed, facts.to_dict()
+    assert not facts.vacated and facts.hand_on_place_at_end
+    d = pi.decide_action(facts)
+    assert d.action is None and "handled where it stood" in d.reason
+    # without the rule the lift reads as a put
+    off = pi.PhysicalConfig(handled_in_place_is_none=False)
+    assert pi.decide_action(facts, off).action in ("put_onto", "put_into")
+    # a hand that brings the block onto a tray and stays in view off it is no such case
+    frames, hands = lingering_put_clip()
+    facts = pi.analyse_interaction(frames, hands)
+    assert not facts.hand_on_place_at_end, facts.to_dict()
+
+
+def test_a_brought_read_with_the_touched_place_unchanged_and_the_start_emptied_is_a_take():
+    facts = pi.InteractionFacts(frames=20, hand_frames=12, contact_frame=8,
+                                contact_box=(10.0, 10.0, 30.0, 30.0), brought=True,
+                                changed=False, place_change=8.0, vacated=True,
+                                vacated_visible=1.0, vacated_share=0.6, hand_at_end=False,
+                                relation="on", stopped=True)
+    d = pi.decide_action(facts)
+    assert d.action == "pick" and "taken from there" in d.reason
+    assert pi.decide_action(facts, pi.PhysicalConfig(put_needs_change=False)).action == \
+        "put_onto"
+    # the place where it was left changed: a put
+    facts.changed = True
+    assert pi.decide_action(facts).action == "put_onto"

@@ -62,3 +62,24 @@ def test_an_object_not_seen_at_rest_after_the_hand_touched_it_went_with_the_hand
     track.scores = [1.0, 0.9, 0.8, 0.0, 0.9, 0.9]
     facts = ot.track_facts(track, [eye] * 6, hands)
     assert not facts.vanished and not facts.ends_in_hand
+
+
+def test_the_segment_does_not_depend_on_what_drew_random_numbers_before_it():
+    """GrabCut starts its colour models from OpenCV's global random generator; a clip's
+    segment is the same whatever ran before it in the batch (on this low-contrast block the
+    unseeded GrabCut gave five different boxes for six generator states)."""
+    import cv2
+
+    from h2r_pipeline_tests.video_understanding.actions.test_physical_interaction import textured
+
+    rng = np.random.default_rng(0)
+    img = textured((180, 240), (150, 150, 150), 60, rng)
+    img[49:71, 109:131] = textured((22, 22), (120, 140, 170), 80, rng)
+    tips = np.array([[110, 72], [120, 71], [130, 72]])
+    found = set()
+    for k in range(6):
+        cv2.setRNGSeed(100 + k)  # what ran before: other clips' segments, other code
+        cv2.randu(np.zeros((10, 10)), 0, 1)
+        out = ot.segment_object(img, tips, hand_diag=44.0)
+        found.add(None if out is None else (out[0], out[1].tobytes()))
+    assert len(found) == 1
