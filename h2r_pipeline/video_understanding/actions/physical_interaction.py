@@ -43,13 +43,23 @@ end, put / move by the rest relation, reach when left where it was, ``none`` whe
 put back; off by default, see ``PhysicalConfig``); ``actions.ssv2.PHYSICAL_VERB`` maps every
 SSv2-derived class to these verbs:
 
-* no hand in any frame, or nothing the hand reached: ``none``;
+* no hand in any frame, or nothing the hand reached: ``none``; a hand that never stops (no
+  still stretch of ``contact_run`` frames) touched nothing either (``contact_needs_stop``:
+  a hand stops where it touches);
 * the object's place (where it stood before the hand came) is empty in the last frame and the
   hand is still in view: ``pick`` (lifted and held at the end; ``pick_when_vacated``, read
   from the place's pixels clear of the hands and arms, before the co-motion rules below);
+* the hand held the object from the first frame (never seen resting) and carried it out of
+  view, in and out alike: ``move`` (``held_away_is_move``);
 * the hand came and went with something (in and out alike, the place unchanged): ``none``
   (SSv2's "pretending to put", holding, showing);
 * it left with something it did not bring: ``pick`` (SSv2's "taking out" reads as ``pick``);
+* it brought something, but the touched place looks as before and the object's own start
+  place is empty at the end: ``pick`` (``put_needs_change``: nothing was left there, the
+  object was taken from there);
+* it brought something, the place looks as before and is not emptied, and the hand is still
+  on the object's place at the end: ``none`` (``handled_in_place_is_none``: moved with the
+  hand and set back where it stood, SSv2's "lifting up and putting back");
 * it brought something and left without it: ``put_into`` / ``put_onto`` by the relation;
 * it brought and took nothing, but the place changed: ``move`` (the object was displaced
   along the surface: SSv2's "pushing" and "moving" map here), or ``put_into`` /
@@ -58,8 +68,9 @@ SSv2-derived class to these verbs:
 * it brought and took nothing, the place is as before around the visit, but the object's
   place is empty at the end: ``pick`` (``vacated_is_taken``: displaced, and not seen released);
 * it brought and took nothing, and the place is as before: ``reach`` (contact cannot be told
-  from hovering in 2D, so SSv2's "pretending to pick" and hovering read as reach; "lifting up
-  and putting back" reads as reach too: the scene ends as it began).
+  from a hover that stops in 2D, so SSv2's "pretending to pick" reads as reach; "lifting up
+  and putting back" with nothing seen moving with the hand reads as reach too: the scene ends
+  as it began).
 
 Coordinates are frame pixels, x right, y down ("up" is a decreasing y).
 """
@@ -200,34 +211,36 @@ class PhysicalConfig:
     #: empty at the end (``vacated``): a hand that brings an object and leaves it changes the
     #: place it leaves it at; an unchanged place and an emptied start say the object was taken
     #: from there and the co-motion read as "brought" was its carry after the touch (the way
-    #: in runs to the hold, ``split_at_hold``). On by default: on real-dev it took action type
-    #: on the positives from 0.500 to 0.556 (whirl_lid) and left the look-alikes at 0.700
-    #: (tuning figures)
+    #: in runs to the hold, ``split_at_hold``). On by default: on real-dev, with the other
+    #: three rules of #27 item 4 on, action type on the positives 0.667 with it, 0.611
+    #: without (whirl_lid, where the touched proposal is a large box that hides the lid's
+    #: going; the lid was in fact set down beside the pot, out of the touched place), the
+    #: look-alikes 0.800 either way (tuning figures)
     put_needs_change: bool = True
     #: ``move`` rather than ``none`` when the hand came and went with the object (in and out
     #: alike) but held it from the clip's first frame (no frame before the touch shows the
     #: touched place clear of the hand: the object is never seen resting) and took it out of
     #: view (no hand in the last ``end_frames`` frames): an object held all along and carried
     #: away was moved; "came and went with it" (pretending to put, showing) is a hand that
-    #: enters and leaves with it, or keeps it in view. On by default: on real-dev it took
-    #: action type on the positives from 0.556 to 0.611 (ssv2_22983, "moving something up")
-    #: and left the look-alikes at 0.700 (tuning figures)
+    #: enters and leaves with it, or keeps it in view. On by default: on real-dev action type
+    #: on the positives 0.667 with it, 0.611 without (ssv2_22983, "moving something up"), the
+    #: look-alikes 0.800 either way (tuning figures)
     held_away_is_move: bool = True
     #: ``none`` rather than a put when the co-motion rules read the object as brought but the
     #: touched place looks as before, the object's start place is not empty at the end, and
     #: the hand is still on the touched place in the last ``end_frames`` frames: the object
     #: moved with the hand and ends where it stood, under the hand - handled in place (SSv2's
     #: "lifting up and putting back", tilting), which has no robot primitive, as
-    #: ``_decide_from_track`` says of a lift put back. On by default: on real-dev it took
-    #: action type on the positives from 0.611 to 0.667 (ssv2_44862) and left the look-alikes
-    #: at 0.700 (tuning figures)
+    #: ``_decide_from_track`` says of a lift put back. On by default: on real-dev action type
+    #: on the positives 0.667 with it, 0.611 without (ssv2_44862, a glass tilted and set
+    #: back), the look-alikes 0.800 either way (tuning figures)
     handled_in_place_is_none: bool = True
     #: no contact (``none``) when the hand never stops: a hand stops where it touches, so a
     #: hand seen only moving (no still stretch of ``contact_run`` frames) passed over or
     #: gestured at things without touching them (SSv2's "pretending to sprinkle"); without
     #: it the middle of the hand's frames is taken for the contact. On by default: on
-    #: real-dev it took action type on the look-alikes from 0.700 to 0.800
-    #: (ssv2_13201) and left the positives as they were (tuning figures)
+    #: real-dev action type on the look-alikes 0.800 with it, 0.700 without (ssv2_13201, a
+    #: hand waved over a seat), the positives 0.667 either way (tuning figures)
     contact_needs_stop: bool = True
 
 
