@@ -43,9 +43,9 @@ end, put / move by the rest relation, reach when left where it was, ``none`` whe
 put back; off by default, see ``PhysicalConfig``); ``actions.ssv2.PHYSICAL_VERB`` maps every
 SSv2-derived class to these verbs:
 
-* no hand in any frame, or nothing the hand reached: ``none``; a hand that never stops (no
-  still stretch of ``contact_run`` frames) touched nothing either (``contact_needs_stop``:
-  a hand stops where it touches);
+* no hand in any frame, or nothing the hand reached: ``none``; with ``contact_needs_stop``
+  (off by default) a hand that never stops (no still stretch of ``contact_run`` frames)
+  touched nothing either;
 * the object's place (where it stood before the hand came) is empty in the last frame and the
   hand is still in view: ``pick`` (lifted and held at the end; ``pick_when_vacated``, read
   from the place's pixels clear of the hands and arms, before the co-motion rules below);
@@ -212,10 +212,10 @@ class PhysicalConfig:
     #: place it leaves it at; an unchanged place and an emptied start say the object was taken
     #: from there and the co-motion read as "brought" was its carry after the touch (the way
     #: in runs to the hold, ``split_at_hold``). On by default: on real-dev, with the other
-    #: three rules of #27 item 4 on, action type on the positives 0.667 with it, 0.611
+    #: two rules of #27 item 4 on, action type on the positives 0.667 with it, 0.611
     #: without (whirl_lid, where the touched proposal is a large box that hides the lid's
     #: going; the lid was in fact set down beside the pot, out of the touched place), the
-    #: look-alikes 0.800 either way (tuning figures)
+    #: look-alikes 0.700 either way (tuning figures)
     put_needs_change: bool = True
     #: ``move`` rather than ``none`` when the hand came and went with the object (in and out
     #: alike) but held it from the clip's first frame (no frame before the touch shows the
@@ -224,24 +224,29 @@ class PhysicalConfig:
     #: away was moved; "came and went with it" (pretending to put, showing) is a hand that
     #: enters and leaves with it, or keeps it in view. On by default: on real-dev action type
     #: on the positives 0.667 with it, 0.611 without (ssv2_22983, "moving something up"), the
-    #: look-alikes 0.800 either way (tuning figures)
+    #: look-alikes 0.700 either way (tuning figures)
     held_away_is_move: bool = True
     #: ``none`` rather than a put when the co-motion rules read the object as brought but the
     #: touched place looks as before, the object's start place is not empty at the end, and
-    #: the hand is still on the touched place in the last ``end_frames`` frames: the object
+    #: the hand is still on the object's start place (``hand_on_place_at_end``) in the last
+    #: ``end_frames`` frames: the object
     #: moved with the hand and ends where it stood, under the hand - handled in place (SSv2's
     #: "lifting up and putting back", tilting), which has no robot primitive, as
     #: ``_decide_from_track`` says of a lift put back. On by default: on real-dev action type
     #: on the positives 0.667 with it, 0.611 without (ssv2_44862, a glass tilted and set
-    #: back), the look-alikes 0.800 either way (tuning figures)
+    #: back), the look-alikes 0.700 either way (tuning figures)
     handled_in_place_is_none: bool = True
     #: no contact (``none``) when the hand never stops: a hand stops where it touches, so a
     #: hand seen only moving (no still stretch of ``contact_run`` frames) passed over or
     #: gestured at things without touching them (SSv2's "pretending to sprinkle"); without
-    #: it the middle of the hand's frames is taken for the contact. On by default: on
-    #: real-dev action type on the look-alikes 0.800 with it, 0.700 without (ssv2_13201, a
-    #: hand waved over a seat), the positives 0.667 either way (tuning figures)
-    contact_needs_stop: bool = True
+    #: it the middle of the hand's frames is taken for the contact. Off by default: on
+    #: real-dev with the scheduled tracking it took action type on the look-alikes from 0.700
+    #: to 0.800 (ssv2_13201, a hand waved over a seat) and left the positives at 0.667, but
+    #: with the exhaustive tracking (landmarks from every frame: more jitter, more gaps) it
+    #: took the positives from 0.333 to 0.278 (a pen pushed along without a stop, a box
+    #: lifted by a hand lost between frames: a push touches without stopping) for the
+    #: look-alikes' 0.700 to 0.800 (tuning figures)
+    contact_needs_stop: bool = False
 
 
 @dataclass

@@ -524,17 +524,17 @@ def test_a_hand_that_never_stops_touched_nothing():
     # the hand sweeps across the table past the block at 12 pixels a frame, never still
     tips = [None] * 2 + [(20 + 12 * k, 72) for k in range(17)] + [None] * 2
     frames, hands = path_clip(tips, [(120, 60)] * len(tips))
-    facts = pi.analyse_interaction(frames, hands)
+    on = pi.PhysicalConfig(contact_needs_stop=True)
+    facts = pi.analyse_interaction(frames, hands, on)
     assert not facts.stopped and facts.contact_frame is None, facts.to_dict()
-    d = pi.decide_action(facts)
+    d = pi.decide_action(facts, on)
     assert d.action is None and "never stopped" in d.reason
-    # without the rule the middle of the hand's frames is taken for the contact
-    off = pi.PhysicalConfig(contact_needs_stop=False)
-    loose = pi.analyse_interaction(frames, hands, off)
-    assert loose.contact_frame is not None and pi.decide_action(loose, off).action is not None
+    # without the rule (the default) the middle of the hand's frames is taken for the contact
+    loose = pi.analyse_interaction(frames, hands)
+    assert loose.contact_frame is not None and pi.decide_action(loose).action is not None
     # a hand that stops on the block still touches it
-    facts = pi.analyse_interaction(*clip("reach"))
-    assert facts.stopped and pi.decide_action(facts).action == "reach"
+    facts = pi.analyse_interaction(*clip("reach"), on)
+    assert facts.stopped and pi.decide_action(facts, on).action == "reach"
 
 
 def held_clip(leaves: bool, seed: int = 0):
