@@ -140,16 +140,34 @@ def contact_sheet(frames, dets, hands, selected, title: str) -> np.ndarray:
 
 
 
+def _wrap(line: str, width: int, scale: float) -> list[str]:
+    """``line`` broken at spaces into pieces that fit ``width`` pixels in OpenCV's simplex font."""
+    out, cur = [], ""
+    for word in line.split(" "):
+        trial = f"{cur} {word}" if cur else word
+        if cur and cv2.getTextSize(trial, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0] > width:
+            out.append(cur)
+            cur = word
+        else:
+            cur = trial
+    return out + [cur]
+
+
 def _sheet(tiles: list[np.ndarray], title: str, max_chars: int | None = None) -> np.ndarray:
-    """Tiles in rows of 4 (the last row padded black) under a two-line title band."""
+    """Tiles in rows of 4 (the last row padded black) under a title band; the title's lines
+    are wrapped to the sheet's width, so no caption runs off the picture."""
     while len(tiles) % 4:
         tiles.append(np.zeros_like(tiles[0]))
     grid = np.vstack([np.hstack(tiles[k:k + 4]) for k in range(0, len(tiles), 4)])
-    band = np.zeros((40, grid.shape[1], 3), np.uint8)
-    for k, line in enumerate(title.split("\n")[:2]):
-        cv2.putText(band, line[:max_chars], (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+    scale = 0.45
+    lines = [piece for line in title.split("\n")
+             for piece in _wrap(line[:max_chars], grid.shape[1] - 8, scale)]
+    band = np.zeros((8 + 18 * len(lines), grid.shape[1], 3), np.uint8)
+    for k, line in enumerate(lines):
+        cv2.putText(band, line, (4, 15 + 18 * k), cv2.FONT_HERSHEY_SIMPLEX, scale,
                     (255, 255, 255), 1, cv2.LINE_AA)
     return np.vstack([band, grid])
+
 
 def _pt(xy) -> tuple[int, int]:
     return int(round(float(xy[0]))), int(round(float(xy[1])))
@@ -250,7 +268,7 @@ def physical_sheet(r: dict, title: str) -> np.ndarray:
         cv2.putText(im, f"{i} {state}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (255, 255, 255), 1, cv2.LINE_AA)
         tiles.append(im)
-    return _sheet(tiles, title, max_chars=110)
+    return _sheet(tiles, title)
 
 
 def load_boxes(path: Path | None) -> dict[str, tuple[float, float, float, float]]:
