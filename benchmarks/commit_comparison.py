@@ -56,8 +56,10 @@ def _evaluate(job: tuple[str, str, str | None]) -> str:
             if stale.stem != key:
                 stale.unlink()
         command = json.loads((d / "manifest.json").read_text())["command"]
-    table = E.threshold_table(episodes, algorithm=algorithm, action=action,
-                              checkpoint_sha256=policy.sha256)
+    # rows named by what ran (``model_store.method_name``: ``asym_ppo (from bc)``), as the
+    # manifest and policy.json name it, not by the folder's algorithm
+    table = E.threshold_table(episodes, algorithm=model_store.method_name(policy.meta),
+                              action=action, checkpoint_sha256=policy.sha256)
     if algorithm != "td3":
         first = splits.RL_EVALUATION.start
         model_store.write_manifest(d, command=command, evaluation=table, extra={
