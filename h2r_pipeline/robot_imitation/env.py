@@ -38,14 +38,19 @@ LEARNABLE_CARTESIAN_ENV_KWARGS: dict[str, object] = {**LEARNABLE_ENV_KWARGS,
 #: next joint targets depend only on the observed state and the action
 LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS: dict[str, object] = {
     **LEARNABLE_CARTESIAN_ENV_KWARGS, "cartesian_reference": "measured"}
+#: it with reach's suction signal ignored (docstring "Deviations"): reach is done by touching,
+#: and a grab at the first touch froze the task error wherever the cup had landed
+LEARNABLE_CARTESIAN_MEASURED_NOSUCTION_ENV_KWARGS: dict[str, object] = {
+    **LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS, "reach_suction": False}
 #: named training envs (``--env`` of the benchmarks, ``env_variant`` of the DRL comparison)
 ENV_VARIANTS: dict[str, dict[str, object]] = {
     "paper": {}, "learnable": LEARNABLE_ENV_KWARGS,
     "learnable_cartesian": LEARNABLE_CARTESIAN_ENV_KWARGS,
-    "learnable_cartesian_measured": LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS}
+    "learnable_cartesian_measured": LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS,
+    "learnable_cartesian_measured_nosuction": LEARNABLE_CARTESIAN_MEASURED_NOSUCTION_ENV_KWARGS}
 #: env options that change the policy's interface (its action), so that evaluation and
 #: execution must rebuild the env with them (``interface_kwargs``)
-INTERFACE_OPTIONS: tuple[str, ...] = ("action_mode", "cartesian_reference")
+INTERFACE_OPTIONS: tuple[str, ...] = ("action_mode", "cartesian_reference", "reach_suction")
 
 
 def interface_kwargs(env_kwargs: dict[str, object] | None) -> dict[str, object]:
@@ -89,6 +94,9 @@ class EnvConfig:
     cartesian_step: float = 0.02
     #: suction turns on when the 7th action value exceeds this
     suction_threshold: float = 0.04
+    #: False: in reach the suction signal is ignored and suction stays off (reach is done by
+    #: touching; not the paper's, see "Deviations"); other tasks always use it
+    reach_suction: bool = True
     #: PD gains of PyBullet's position controller
     position_gain: float = 1.0
     velocity_gain: float = 1.0
@@ -256,6 +264,17 @@ class UR5eSuctionEnv(gym.Env):
     at 2 cm): gain 1 straight at the target 0.55 -> 0.75, real tip behind its target 90th
     percentile 4.1 -> 1.0 cm (max 9.0 -> 4.1); gain 0.3 from 5 cm above 0.90 -> 1.00.
 
+    ``LEARNABLE_CARTESIAN_MEASURED_NOSUCTION_ENV_KWARGS`` (variant
+    ``learnable_cartesian_measured_nosuction``) adds ``reach_suction=False``: in reach the
+    suction signal is ignored, so the cup can touch the target but never grab it (the action
+    keeps its size; a_{t-1} keeps the value sent). Why: reach is done by touching the target's
+    top, and the success rule counts a held target as touched, so a policy whose suction
+    output hovers near the 0.04 threshold grabbed the target at its first touch wherever the
+    cup had landed; the target then moved with the cup and the task error froze (SAC at 20k
+    steps, ``progress_funnel_touch``: 7 of 12 held-out episodes grabbed it, 3 of them frozen
+    2-7 cm off; with ``progress_funnel``, 26 of 30 ended holding it). Part of the policy's
+    interface (``INTERFACE_OPTIONS``), so evaluation and execution rebuild it.
+
     ## Version History
     * v0: first version.
     """
@@ -272,14 +291,16 @@ class UR5eSuctionEnv(gym.Env):
                  config: EnvConfig | None = None,
                  terminate_on_success: bool | None = None,
                  action_mode: str | None = None,
-                 cartesian_reference: str | None = None) -> None:
+                 cartesian_reference: str | None = None,
+                 reach_suction: bool | None = None) -> None:
         super().__init__()
         cfg = config or EnvConfig()
         overrides = {k: v for k, v in (("obs_noise", obs_noise), ("tau_d", tau_d),
                                        ("max_steps", max_steps),
                                        ("terminate_on_success", terminate_on_success),
                                        ("action_mode", action_mode),
-                                       ("cartesian_reference", cartesian_reference))
+                                       ("cartesian_reference", cartesian_reference),
+                                       ("reach_suction", reach_suction))
                      if v is not None}
         self.config = replace(cfg, **overrides)
         if self.config.action_mode not in cc.ACTION_MODES:
@@ -460,7 +481,8 @@ class UR5eSuctionEnv(gym.Env):
         half = c.substeps // 2
         for _ in range(half):
             p.stepSimulation(physicsClientId=self.client)
-        suction_on = bool(a[6] > c.suction_threshold)
+        suction_on = bool(a[6] > c.suction_threshold) and (c.reach_suction
+                                                            or self.task != "reach")
         touching = self.robot.cup_contacts(tolerance=c.contact_tolerance) if (
             suction_on and self.robot.suction.held_body is None) else set()
         self.robot.set_suction(suction_on, touching, self.scene.movable_bodies())

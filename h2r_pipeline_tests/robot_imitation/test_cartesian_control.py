@@ -167,3 +167,55 @@ def test_the_reference_is_part_of_the_policys_interface():
     env.close()
     with pytest.raises(ValueError, match="cartesian_reference must be one of"):
         make_env("reach", n_objects=3, action_mode="cartesian", cartesian_reference="goal")
+
+
+def _drive_onto_the_target_with_suction_on(env, seed: int) -> dict:
+    """Move the tip straight at the target's top with the suction signal at +1 for 60 steps:
+    how often the cup touched the target, held it, and had suction on."""
+    u = env.unwrapped
+    env.reset(seed=seed)
+    seen = {"contact": 0, "held": 0, "suction": 0}
+    for _ in range(60):
+        gap = u.goal - u.robot.tip_pose()[0]
+        a = np.append(np.clip(gap / u.config.cartesian_step, -1, 1), 1.0)
+        *_, term, trunc, info = env.step(a.astype(np.float32))
+        for key in seen:
+            seen[key] += bool(info[key])
+        if term or trunc:
+            break
+    return seen
+
+
+def test_without_reach_suction_the_cup_touches_the_target_but_never_grabs_it():
+    """``reach_suction=False``: the same drive that grabs the target with suction only
+    touches it without; the option is part of the policy's interface."""
+    from h2r_pipeline.robot_imitation.env import LEARNABLE_CARTESIAN_MEASURED_NOSUCTION_ENV_KWARGS
+    kw = interface_kwargs(LEARNABLE_CARTESIAN_MEASURED_NOSUCTION_ENV_KWARGS)
+    assert kw == {"action_mode": "cartesian", "cartesian_reference": "measured",
+                  "reach_suction": False}
+    assert ENV_VARIANTS["learnable_cartesian_measured_nosuction"] is \
+        LEARNABLE_CARTESIAN_MEASURED_NOSUCTION_ENV_KWARGS
+    evaluated = evaluation_env_factory("reach", n_objects=3, **kw)()
+    assert not evaluated.unwrapped.config.reach_suction
+    evaluated.close()
+    # success does not end these episodes, so the cup stays on the target after the touch
+    plain = make_env("reach", n_objects=5, obs_noise=False, terminate_on_success=False,
+                     action_mode="cartesian", cartesian_reference="measured")
+    off = make_env("reach", n_objects=5, obs_noise=False, terminate_on_success=False, **kw)
+    try:
+        with_suction = _drive_onto_the_target_with_suction_on(plain, seed=2)
+        without = _drive_onto_the_target_with_suction_on(off, seed=2)
+    finally:
+        plain.close()
+        off.close()
+    assert with_suction["held"] > 0
+    assert without["contact"] > 0
+    assert without["held"] == 0 and without["suction"] == 0
+
+
+def test_reach_suction_off_leaves_the_other_tasks_suction_alone():
+    env = make_env("pick", n_objects=3, action_mode="cartesian", reach_suction=False)
+    env.reset(seed=0)
+    *_, info = env.step(np.array([0.0, 0.0, 0.0, 1.0], np.float32))
+    assert info["suction"]
+    env.close()
