@@ -36,7 +36,7 @@ def test_committed_policies_are_evaluated_on_held_out_seeds_under_their_real_nam
     names = dict(zip(table["action"], table["trained_with"], strict=False))
     assert names == {"pick": "bc (20k updates) + dagger (1 rounds, 4k updates) + td3 (7k "
                              "updates, 2k actor, residual 0.1)",
-                     "move": "bc (20k updates) + td3 (5k updates, 1k actor, residual 0.1, "
+                     "move": "bc (20k updates) + td3 (19k updates, 8k actor, residual 0.1, "
                              "observation paper+hold)"}
     # Table 7's algorithm says what ran; the slot's RL algorithm is ``learner``
     algorithms = dict(zip(table["action"], table["algorithm"], strict=False))
