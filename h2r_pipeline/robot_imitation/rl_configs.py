@@ -156,7 +156,12 @@ class TD3Config(CommonConfig):
         3 cm 0.94 -> 0.96, 4 cm 0.96 -> 0.98); with it and ``residual_q_filter``, noise 0.1,
         0.83. None beats the start at 2 cm, so reach stays ``bc+dagger``. With the
         hold observation the touched-but-not-held timeouts fell from 6 to 3, but the residual
-        drove more episodes out of the workspace or into the table (3 -> 6)."""
+        drove more episodes out of the workspace or into the table (3 -> 6). Move and put
+        for 20000 steps with ``paper+hold`` (2026-12-22, same 100 scenes, starts 0.84 and
+        0.83 under the env code of then): unchanged, 0.86 and 0.86; with ``residual_l2`` 0.3
+        and exploration noise 0.1 -> 0.03 (``exploration_noise_final``, ``noise_decay_steps``
+        20000), 0.87 and 0.88; with ``residual_l2`` 0.1 and that noise, move 0.90 (README
+        "Status"): a weaker hold on the residual is what helped, not length alone."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
