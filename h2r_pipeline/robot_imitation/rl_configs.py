@@ -161,7 +161,8 @@ class TD3Config(CommonConfig):
         0.83 under the env code of then): unchanged, 0.86 and 0.86; with ``residual_l2`` 0.3
         and exploration noise 0.1 -> 0.03 (``exploration_noise_final``, ``noise_decay_steps``
         20000), 0.87 and 0.88; with ``residual_l2`` 0.1 and that noise, move 0.90 (README
-        "Status"): a weaker hold on the residual is what helped, not length alone."""
+        "Status"). On 100 fresh scenes (100100..) these score move 0.88, put 0.88, level with
+        the 6k-step policies (0.90, 0.88): the gains are within the noise."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
