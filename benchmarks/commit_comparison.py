@@ -42,6 +42,7 @@ def _evaluate(job: tuple[str, str, str | None]) -> str:
     from h2r_pipeline.robot_imitation import evaluation as E
     from h2r_pipeline.robot_imitation.policy import load_policy
     from h2r_pipeline.settings import N_OBJECTS
+    from h2r_pipeline.storage.atomic import atomic_write_text
 
     torch.set_num_threads(1)
     action, algorithm, command = job
@@ -50,7 +51,8 @@ def _evaluate(job: tuple[str, str, str | None]) -> str:
     policy = load_policy(d)
     episodes, hit = E.cached_rollouts(policy, action, EPISODES, splits.RL_EVALUATION.start,
                                       N_OBJECTS, [d / E.POLICY_EVALUATION_DIR])
-    if command is None:  # --evaluate-only: the policy stays, its manifest keeps its command
+    evaluate_only = command is None
+    if evaluate_only:  # the policy stays, its manifest keeps its command
         key = E.evaluation_key(policy.sha256, EPISODES, splits.RL_EVALUATION.start, N_OBJECTS)
         for stale in (d / E.POLICY_EVALUATION_DIR).glob("*.parquet"):
             if stale.stem != key:
@@ -68,6 +70,13 @@ def _evaluate(job: tuple[str, str, str | None]) -> str:
             "eval_seeds": f"{first}-{first + EPISODES - 1} (splits.RL_EVALUATION)",
             "eval_episodes": EPISODES,
             "comparison_cell": policy.meta.get("comparison_cell")})
+    elif evaluate_only:  # a TD3 manifest holds more (stages, replaces): only its table changes
+        doc = json.loads((d / "manifest.json").read_text())
+        doc["evaluation"] = table.to_dict("records")
+        doc["evaluation_by"] = ("benchmarks/commit_comparison.py --evaluate-only (the policy's "
+                                "episodes under the current env code, on this machine)")
+        atomic_write_text(d / "manifest.json",
+                                      json.dumps(doc, indent=2, default=model_store.json_default))
     at2 = float(table.loc[table["threshold_cm"] == 2.0, "success_rate"].iloc[0])
     return f"{algorithm}/{action}: {'cached' if hit else 'evaluated'}, held at 2 cm {at2:.2f}"
 
