@@ -369,25 +369,15 @@ class HandBox:
 
 
 def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> list[int]:
-    """Indices kept by greedy non-maximum suppression (best first)."""
-    order = list(np.argsort(-scores))
-    keep: list[int] = []
-    area = np.clip(boxes[:, 2] - boxes[:, 0], 0, None) * np.clip(boxes[:, 3] - boxes[:, 1], 0, None)
-    while order:
-        i = order.pop(0)
-        keep.append(int(i))
-        if not order:
-            break
-        rest = np.array(order)
-        ix = np.clip(np.minimum(boxes[rest, 2], boxes[i, 2])
-                     - np.maximum(boxes[rest, 0], boxes[i, 0]), 0, None)
-        iy = np.clip(np.minimum(boxes[rest, 3], boxes[i, 3])
-                     - np.maximum(boxes[rest, 1], boxes[i, 1]), 0, None)
-        inter = ix * iy
-        union = area[rest] + area[i] - inter
-        overlap = np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
-        order = [r for r, o in zip(order, overlap, strict=True) if o <= iou]
-    return keep
+    """Indices kept by greedy non-maximum suppression (best first; a box overlapping a kept
+    one by more than ``iou`` goes), as ``torchvision.ops.nms`` computes it."""
+    from torchvision.ops import nms as tv_nms
+
+    if len(boxes) == 0:
+        return []
+    kept = tv_nms(torch.as_tensor(np.asarray(boxes, np.float32)),
+                  torch.as_tensor(np.asarray(scores, np.float32)), float(iou))
+    return [int(i) for i in kept]
 
 
 @lru_cache(maxsize=2)

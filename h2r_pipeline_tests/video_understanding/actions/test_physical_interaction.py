@@ -272,6 +272,16 @@ def test_contact_is_taken_where_the_landmark_model_saw_the_hand():
     assert facts.contact_frame == seen_at, (tc, facts.contact_frame)
 
 
+def draw_hand_and_arm(img: np.ndarray, tip: tuple[int, int]) -> Hand:
+    """Paint an upright skin hand with its fingertip at ``tip`` and its forearm down to the
+    frame's bottom edge into ``img``; returns the hand the detector would report."""
+    hand = upright_hand(tip[0], tip[1])
+    img[hand.mask((H, W), thickness=0.3)] = SKIN
+    wrist = hand.landmarks[0, :2].astype(int)
+    cv2.rectangle(img, (int(wrist[0]) - 9, int(wrist[1])), (int(wrist[0]) + 9, H - 1), SKIN, -1)
+    return hand
+
+
 def handled_clip(kind: str, seed: int = 0):
     """(frames, hands): the hand comes up to the block at (120, 60) and stops on it; then
     ``lift``: it lifts the block 40 pixels and holds it there to the end (``lift_aside``: 40
@@ -303,14 +313,7 @@ def handled_clip(kind: str, seed: int = 0):
         x0, y0 = centre[0] - 11, centre[1] - 11
         if not (kind == "away" and tip is None and t > 10):  # gone with the hand
             img[y0:y0 + 22, x0:x0 + 22] = block
-        found = []
-        if tip is not None:
-            hand = upright_hand(tip[0], tip[1])
-            img[hand.mask((H, W), thickness=0.3)] = SKIN
-            wrist = hand.landmarks[0, :2].astype(int)
-            cv2.rectangle(img, (int(wrist[0]) - 9, int(wrist[1])), (int(wrist[0]) + 9, H - 1),
-                          SKIN, -1)
-            found = [hand]
+        found = [] if tip is None else [draw_hand_and_arm(img, tip)]
         frames.append(img)
         hands.append(found)
     return frames, hands
@@ -507,14 +510,7 @@ def path_clip(tips, blocks, seed: int = 0):
             x0, y0 = int(c[0]) - 11, int(c[1]) - 11
             if 0 <= y0 and y0 + 22 <= H and 0 <= x0 and x0 + 22 <= W:
                 img[y0:y0 + 22, x0:x0 + 22] = block
-        found = []
-        if tip is not None:
-            hand = upright_hand(tip[0], tip[1])
-            img[hand.mask((H, W), thickness=0.3)] = SKIN
-            wrist = hand.landmarks[0, :2].astype(int)
-            cv2.rectangle(img, (int(wrist[0]) - 9, int(wrist[1])), (int(wrist[0]) + 9, H - 1),
-                          SKIN, -1)
-            found = [hand]
+        found = [] if tip is None else [draw_hand_and_arm(img, tip)]
         frames.append(img)
         hands.append(found)
     return frames, hands
