@@ -501,9 +501,8 @@ class HandLandmarker:
                     for palm in self._palms_near(frame, centre + step, side, schedule):
                         if any(_box_iou(palm.box, h.box(0.0)) > 0.1 for h in hands):
                             continue
-                        found = self._landmark_of_palm(frame, palm)
-                        if found is not None and not any(
-                                _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+                        found = self._new_hand(frame, palm, hands)
+                        if found is not None:
                             hands.append(found)
                             break
             if len(hands) < cfg.max_hands and (not hands or since_detect >= schedule.redetect):
@@ -514,18 +513,16 @@ class HandLandmarker:
                         break
                     if any(_box_iou(palm.box, h.box(0.0)) > 0.1 for h in hands):
                         continue
-                    found = self._landmark_of_palm(frame, palm)
-                    if found is not None and not any(_box_iou(found.box(0.0), h.box(0.0)) > 0.2
-                                                     for h in hands):
+                    found = self._new_hand(frame, palm, hands)
+                    if found is not None:
                         hands.append(found)
                 if not hands and use_tiles and cfg.tiles:
                     since_tiles = 0
                     for palm in self._palms_counted(frame, tiles=True, whole=False):
                         if len(hands) >= cfg.max_hands:
                             break
-                        found = self._landmark_of_palm(frame, palm)
-                        if found is not None and not any(
-                                _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+                        found = self._new_hand(frame, palm, hands)
+                        if found is not None:
                             hands.append(found)
                 if not hands and use_tiles and cfg.half_tiles:
                     views = self._half_views(frame)
@@ -533,9 +530,8 @@ class HandLandmarker:
                     for palm in self._palms_of_views(views):
                         if len(hands) >= cfg.max_hands:
                             break
-                        found = self._landmark_of_palm(frame, palm)
-                        if found is not None and not any(
-                                _box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+                        found = self._new_hand(frame, palm, hands)
+                        if found is not None:
                             hands.append(found)
                 if not hands and boxes:
                     hands = self.handtrack_hands(frame)
@@ -637,6 +633,14 @@ class HandLandmarker:
     def _landmark_of_palm(self, frame, palm: PalmDetection) -> Hand | None:
         centre, side, angle = self.hand_region(palm)
         return self._landmarks_counted(frame, centre, side, angle, palm)
+
+    def _new_hand(self, frame, palm: PalmDetection, hands: Sequence[Hand]) -> Hand | None:
+        """The hand the landmark model verifies on ``palm``, unless one of ``hands`` (found
+        already in this frame) overlaps it by more than IoU 0.2: the same hand seen twice."""
+        found = self._landmark_of_palm(frame, palm)
+        if found is None or any(_box_iou(found.box(0.0), h.box(0.0)) > 0.2 for h in hands):
+            return None
+        return found
 
     def _palms_near(self, frame_bgr: np.ndarray, centre: np.ndarray, side: float,
                     schedule: TrackingSchedule) -> list[PalmDetection]:
