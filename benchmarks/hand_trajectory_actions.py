@@ -31,11 +31,11 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 
 def _frames(path: Path) -> list[np.ndarray]:
-    from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample
-    from h2r_pipeline.video_understanding.video.video_io import iter_frames, probe_video
+    from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample_video
+    from h2r_pipeline.video_understanding.video.video_io import probe_video
 
     info = probe_video(path)
-    return [f for _, _, f in downsample(iter_frames(path), info.fps, DownsampleConfig())]
+    return [f for _, _, f in downsample_video(path, info.fps, DownsampleConfig())]
 
 
 def _render(folder: Path, n: int, seed: int, test_fraction: float) -> Path:

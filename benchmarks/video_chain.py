@@ -51,7 +51,7 @@ from h2r_pipeline.video_understanding.objects.object_selection import (
     SelectionConfig,
     select_objects,
 )
-from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample
+from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample_video
 from h2r_pipeline.video_understanding.video.keyframes import KeyframeConfig, extract_keyframes
 from h2r_pipeline.video_understanding.video.video_io import (
     VIDEO_EXTENSIONS,
@@ -168,7 +168,7 @@ def run_chain(path: Path, info: VideoInfo, down: DownsampleConfig, keys: Keyfram
     indices: list[int] = []
 
     def kept():
-        for index, ts, frame in downsample(iter_frames(path), info.fps, down):
+        for index, ts, frame in downsample_video(path, info.fps, down):
             jpegs.append(_encode(frame))
             indices.append(int(index))
             yield index, ts, frame
@@ -201,10 +201,10 @@ def build_stages(down: DownsampleConfig, keys: KeyframeConfig,
         return sum(1 for _ in iter_frames(path))
 
     def decode_downsample(path: Path, info: VideoInfo) -> int:
-        return sum(1 for _ in downsample(iter_frames(path), info.fps, down))
+        return sum(1 for _ in downsample_video(path, info.fps, down))
 
     def decode_downsample_keyframes(path: Path, info: VideoInfo) -> int:
-        return len(extract_keyframes(downsample(iter_frames(path), info.fps, down), keys))
+        return len(extract_keyframes(downsample_video(path, info.fps, down), keys))
 
     stages = [
         Stage("decode", decode),

@@ -116,8 +116,7 @@ def extract_clip_frames(
     clips made here for training match the ``downsampled_clips`` asset. Returns the frame paths in
     temporal order; each file is written atomically.
     """
-    from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample
-    from h2r_pipeline.video_understanding.video.video_io import iter_frames
+    from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample_video
 
     video_path = Path(video_path)
     cap = cv2.VideoCapture(str(video_path))
@@ -129,7 +128,7 @@ def extract_clip_frames(
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     config = DownsampleConfig(target_fps=target_fps, max_side=max_side)
-    for index, _ts, frame in downsample(iter_frames(video_path), fps, config):
+    for index, _ts, frame in downsample_video(video_path, fps, config):
         ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])
         if not ok:
             raise RuntimeError(f"{video_path}: frame {index} could not be encoded as JPEG")

@@ -16,8 +16,7 @@ import cv2
 import numpy as np
 
 from h2r_pipeline.storage.artifacts import atomic_dir, is_cached
-from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample
-from h2r_pipeline.video_understanding.video.video_io import iter_frames
+from h2r_pipeline.video_understanding.video.frames import DownsampleConfig, downsample_video
 
 JPEG_QUALITY = 90
 FRAMES_INDEX = "frames.json"
@@ -57,7 +56,7 @@ def write_clip(
         return load_cached_frames(out_dir), True
     frames: list[ClipFrame] = []
     with atomic_dir(out_dir, key) as tmp:
-        for index, ts, frame in downsample(iter_frames(video_path), src_fps, config):
+        for index, ts, frame in downsample_video(video_path, src_fps, config):
             name = frame_filename(index)
             ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
             if not ok:

@@ -21,7 +21,7 @@ from scipy.signal import find_peaks
 
 from h2r_pipeline.video_understanding.video.frames import (
     DownsampleConfig,
-    downsample,
+    downsample_video,
     resize_max_side,
 )
 
@@ -219,14 +219,14 @@ def clip_with_keyframes(video_path: str | Path, down: DownsampleConfig | None = 
     """F~ of one video held in memory and its keyframes, as the chain makes them: the reduced
     frames, their source frame indices, and the keyframes' positions among the frames (the
     middle frame when there are none). For one-clip runs (benchmarks, a clip at a time)."""
-    from h2r_pipeline.video_understanding.video.video_io import iter_frames, probe_video
+    from h2r_pipeline.video_understanding.video.video_io import probe_video
 
     fps = probe_video(video_path).fps
     frames: list[np.ndarray] = []
     indices: list[int] = []
 
     def kept() -> Iterator[tuple[int, float, np.ndarray]]:
-        for index, ts, frame in downsample(iter_frames(video_path), fps, down or DownsampleConfig()):
+        for index, ts, frame in downsample_video(video_path, fps, down or DownsampleConfig()):
             frames.append(frame)
             indices.append(int(index))
             yield index, ts, frame

@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import os
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -394,8 +394,14 @@ def _decodable_length(path: str, cap: cv2.VideoCapture, fps: float, frame_count:
 # streaming decode and atomic encode
 
 
-def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[int, float, np.ndarray]]:
+def iter_frames(path: str | os.PathLike[str],
+                keep: Callable[[int, float], bool] | None = None
+                ) -> Iterator[tuple[int, float, np.ndarray]]:
     """Stream ``(index, timestamp_s, BGR frame)``; holds one frame at a time.
+
+    ``keep(index, timestamp_s)``, when given, chooses the frames to yield: the others are
+    grabbed but not converted to BGR (``frames.SlotFilter`` for F~), and indices and times
+    stay those of the full stream.
 
     Timestamps come from the stream (each frame's presentation time, from the first frame's),
     so a variable-frame-rate phone video is timed as recorded. A time stamp within
@@ -411,16 +417,17 @@ def iter_frames(path: str | os.PathLike[str]) -> Iterator[tuple[int, float, np.n
         if not math.isfinite(fps) or fps <= 0:
             raise VideoError(path, "bad_fps", f"frame rate {fps:g} cannot time the frames")
         index, first = 0, None
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                return
+        while cap.grab():
             stamp = float(cap.get(cv2.CAP_PROP_POS_MSEC)) / 1000.0
             first = stamp if first is None else first
             ts = stamp - first
             if not math.isfinite(ts) or abs(ts - index / fps) <= GRID_SNAP_S:
                 ts = index / fps
-            yield index, ts, frame
+            if keep is None or keep(index, ts):
+                ok, frame = cap.retrieve()
+                if not ok:
+                    return
+                yield index, ts, frame
             index += 1
     finally:
         cap.release()

@@ -10,7 +10,9 @@ import pytest
 
 from h2r_pipeline.video_understanding.video.frames import (
     DownsampleConfig,
+    SlotFilter,
     downsample,
+    downsample_video,
     expected_resampled_count,
     frame_difference,
     grey_thumbnail,
@@ -115,6 +117,44 @@ def test_real_video_30_to_8_fps(tmp_path):
     kept = list(downsample(iter_frames(path), 30.0, DownsampleConfig(8.0)))
     assert len(kept) == expected_resampled_count(45, 30.0, 8.0) == 12
     assert [i for i, _, _ in kept][:4] == [0, 4, 8, 12]  # first frame of each 0.125 s slot
+
+
+@pytest.mark.parametrize(("src", "dst", "dedup"), [(30.0, 8.0, 1.0), (25.0, 10.0, 0.0),
+                                               (30.0, 30.0, 1.0), (12.0, 8.0, 1.0)])
+def test_downsample_video_gives_what_downsample_of_every_frame_gives(tmp_path, src, dst, dedup):
+    """Skipping the conversion of the frames resampling drops changes nothing in F~: the same
+    indices, times and pixels, duplicates (two repeated frames) dropped alike."""
+    path = tmp_path / "v.mp4"
+    frames = [f for _, _, f in distinct_frames(50, src, h=64, w=96)]
+    frames[20] = frames[19].copy()
+    frames[21] = frames[19].copy()
+    write_video(path, frames, fps=src)
+    config = DownsampleConfig(dst, dedup_threshold=dedup)
+    full = list(downsample(iter_frames(path), src, config))
+    fast = list(downsample_video(path, src, config))
+    assert [(i, ts) for i, ts, _ in fast] == [(i, ts) for i, ts, _ in full]
+    assert all(np.array_equal(a, b) for (_, _, a), (_, _, b) in zip(fast, full, strict=True))
+    assert 0 < len(full) <= expected_resampled_count(50, src, dst)
+
+
+def test_iter_frames_keep_yields_the_chosen_frames_with_their_stream_indices(tmp_path):
+    path = tmp_path / "v.mp4"
+    write_video(path, (f for _, _, f in distinct_frames(30, 30.0, h=64, w=96)), fps=30)
+    every = {i: f for i, _, f in iter_frames(path)}
+    chosen = list(iter_frames(path, keep=lambda i, ts: i % 7 == 3))
+    assert [i for i, _, _ in chosen] == [3, 10, 17, 24]
+    assert [ts for _, ts, _ in chosen] == pytest.approx([i / 30 for i in (3, 10, 17, 24)])
+    assert all(np.array_equal(f, every[i]) for i, _, f in chosen)
+
+
+def test_slot_filter_passes_a_stream_it_already_filtered():
+    first = SlotFilter(30.0, 8.0)
+    kept = [(i, i / 30) for i in range(90) if first(i, i / 30)]
+    again = SlotFilter(30.0, 8.0)
+    assert [k for k in kept if again(*k)] == kept
+    assert len(kept) == expected_resampled_count(90, 30.0, 8.0)
+    with pytest.raises(ValueError, match="src_fps"):
+        SlotFilter(0.0, 8.0)
 
 
 def test_ten_thousand_frames_stream_without_being_held():
