@@ -296,10 +296,20 @@ def object_right(pred, truth) -> bool | None:
     return bool(inside or box_iou(pred, truth) >= 0.3)
 
 
+def noun_right(phrase: str | None, truth_object) -> bool | None:
+    """The named pickable's noun (a phrase's last word) is a word of the annotated object
+    (``charger`` for ``mobile charger``); None for a clip without an annotated object."""
+    if not isinstance(truth_object, str) or not truth_object.strip():
+        return None
+    if not phrase:
+        return False
+    return phrase.split()[-1].lower() in truth_object.lower().split()
+
+
 def stage_table(df: pd.DataFrame) -> pd.DataFrame:
     """Per-stage figures of the positives (clips with a real command), the look-alikes and
     negatives, and all clips: hand found, object right (when boxes were drawn), action type,
-    BLEU-1..4."""
+    noun right (clips whose object is annotated), BLEU-1..4."""
     groups = {"positives": df[df["reference"] != NONE_COMMAND],
               "look-alikes/negatives": df[df["reference"] == NONE_COMMAND], "all": df}
     rows = []
@@ -310,6 +320,8 @@ def stage_table(df: pd.DataFrame) -> pd.DataFrame:
         if "object_ok" in g and g["object_ok"].notna().any():
             row["object right"] = g["object_ok"].dropna().astype(float).mean()
         row["action type"] = g["type_ok"].mean()
+        if "noun_ok" in g and g["noun_ok"].notna().any():
+            row["noun right"] = g["noun_ok"].dropna().astype(float).mean()
         row.update({f"BLEU-{n}": g[f"bleu{n}"].mean() for n in range(1, 5)})
         rows.append(row)
     return pd.DataFrame(rows)
@@ -387,7 +399,11 @@ def main(argv: list[str] | None = None) -> int:
         sheet = contact_sheet(r["frames"], r["dets"], r["hands"], r["selected"], title)
         cv2.imwrite(str(args.out / f"{Path(c.file).stem}.png"), sheet)
         pickable = next((s.box for s in r["selected"] if s.role == "pickable"), None)
+        pick_names = r["names"].get("pickable") or []
         rows.append({"object_ok": object_right(pickable, boxes.get(c.file)),
+                     "noun_ok": noun_right(pick_names[0][0] if pick_names else None,
+                                           getattr(c, "object", None))
+                     if c.command else None,
                      "clip": Path(c.file).stem[:34], "truth_action": c.action or "none",
                      "pred_action": pred or "none", "tsm_top1": tsm_top1, "type_ok": action_type(c.action) == action_type(pred),
                      "hands": f"{with_hand}/{r['keyframes']}", "with_hand": with_hand > 0, "selected": sel or "-",
@@ -474,6 +490,9 @@ def main_physical(args) -> int:
                      "hands": f"{r['hand_frames']}/{r['n_frames']}",
                      "with_hand": r["hand_frames"] > 0,
                      "object_ok": object_right(crop[1] if crop else None, boxes.get(c.file)),
+                     "noun_ok": noun_right(next(iter(r["names"].get("pickable") or []),
+                                                ("",))[0], getattr(c, "object", None))
+                     if c.command else None,
                      "facts": (f"in{facts.share_in:.2f}/{facts.moving_in} "
                                f"out{facts.share_out:.2f}/{facts.moving_out} "
                                f"chg{facts.place_change:.0f} {facts.relation}"),
