@@ -2,7 +2,8 @@
 mode, and how far the real tip strays from the commanded one: the ceiling and the obstacle a
 learner from scratch faces in ``learnable_cartesian``.
 
-The controller reads only the policy's observation: the tip-to-goal vector is
+The controller (``experts.tip_controller``, also the expert a reach clone learns from) reads
+only the policy's observation: the tip-to-goal vector is
 p_eo + p_og (entries 14-16 and 21-23, in table sizes), so a = clip(gain * (p_g - p_e) / 2 cm),
 aiming ``--hover`` above the target's top until the tip is within 1.5 cm of it in x-y or
 touching it, and never pushing down while touching. Success is Table 7's (held 10 steps at
@@ -21,24 +22,8 @@ import numpy as np
 
 from h2r_pipeline.robot_imitation import cartesian_control as cc
 from h2r_pipeline.robot_imitation import evaluation as E
+from h2r_pipeline.robot_imitation.experts import tip_controller
 from h2r_pipeline.splits import RL_EVALUATION
-
-#: the observation's positions are divided by the table size (``UR5eSuctionEnv.obs_scale``)
-TABLE_SIZE = 0.6
-
-
-def controller(gain: float, hover: float):
-    """The proportional tip controller of the module docstring."""
-    def act(obs: np.ndarray) -> np.ndarray:
-        to_goal = (obs[14:17] + obs[21:24]) * TABLE_SIZE
-        touching = obs[13] > 0.5
-        if hover > 0 and np.linalg.norm(to_goal[:2]) > 0.015 and not touching:
-            to_goal = to_goal + np.array([0.0, 0.0, hover])
-        a = np.clip(gain * to_goal / 0.02, -1.0, 1.0)
-        if touching:
-            a[2] = min(a[2], 0.0)
-        return np.array([*a, -1.0], dtype=np.float32)
-    return act
 
 
 def main() -> None:
@@ -50,7 +35,7 @@ def main() -> None:
     ap.add_argument("--reference", default="commanded", choices=list(cc.CARTESIAN_REFERENCES),
                     help="where a tip step starts (EnvConfig.cartesian_reference)")
     args = ap.parse_args()
-    act = controller(args.gain, args.hover)
+    act = tip_controller(args.gain, args.hover)
     env = E.evaluation_env_factory("reach", action_mode="cartesian",
                                    cartesian_reference=args.reference)()
     errors: list[float] = []

@@ -38,7 +38,7 @@ def evaluate(path: str, action: str, episodes: int, seed: int) -> list[dict]:
     if cache.is_dir():  # a committed policy: its episodes under this code, if rolled out
         eps, _ = E.cached_rollouts(policy, action, episodes, seed, N_OBJECTS, [cache])
     else:
-        eps = E.rollout_episodes(policy, E.evaluation_env_factory(action), episodes, seed)
+        eps = E.rollout_episodes(policy, E.policy_env_factory(policy, action), episodes, seed)
     table = E.threshold_table(eps, algorithm=policy.algorithm, action=action,
                               checkpoint_sha256=policy.sha256)
     EPISODES[str(path)] = (policy.sha256, eps)

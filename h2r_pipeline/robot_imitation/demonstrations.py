@@ -1,11 +1,11 @@
-"""Learning from demonstration before TD3: the scripted planner's episodes, DART, behaviour
-cloning and DAgger.
+"""Learning from demonstration before TD3: the expert's episodes (the scripted planner, or
+the tip controller of ``experts``), DART, behaviour cloning and DAgger.
 
 * ``collect_planner_demonstrations``: clean episodes of the scripted planner
   (``planner.collect_demonstrations``), raw observations;
-* ``planner_rollouts``: episodes labelled with the planner's action at every visited state,
-  driven by the planner with Gaussian noise on its joint entries (DART, Laskey et al. 2017) or
-  by the actor with the planner as expert (DAgger, Ross et al. 2011);
+* ``planner_rollouts``: episodes labelled with the expert's action at every visited state
+  (``experts``; the planner by default), driven by the expert with Gaussian noise on its
+  motion entries (DART, Laskey et al. 2017) or by the actor (DAgger, Ross et al. 2011);
 * ``add_transitions``: those episodes into an off-policy replay buffer;
 * ``behaviour_clone``: the actor fitted to the planner's labels by MSE (the BC warm start);
 * ``dagger_round``: one DAgger round, its transitions stored and the actor re-fitted.
@@ -64,16 +64,20 @@ def planner_rollouts(model: BaseAlgorithm | None, normalizer: dict[str, Any] | N
                      env_kwargs: dict[str, Any] | None = None,
                      env_factory: EnvFactory | None = None, noise: float = 0.0,
                      noise_seed: int = 0, beta: float = 0.0,
-                     rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
-    """Episodes in which every visited state is labelled with the scripted planner's action.
+                     rng: np.random.Generator | None = None,
+                     expert: str = "planner") -> dict[str, np.ndarray]:
+    """Episodes in which every visited state is labelled with the expert's action
+    (``experts.EXPERTS``: the scripted planner by default, or the tip controller).
 
     With ``model`` (DAgger, Ross et al. 2011) its deterministic actor drives, except that the
-    planner's action is executed with probability ``beta`` at each step; without it the
-    planner drives, its joint entries perturbed by Gaussian ``noise`` (DART). Returns raw
-    obs/next_obs, the executed actions, rewards, terminated/truncated flags, the planner
-    labels, and per-episode returns and successes.
+    expert's action is executed with probability ``beta`` at each step; without it the
+    expert drives, its motion entries (all but the last, suction) perturbed by Gaussian
+    ``noise`` (DART). Returns raw obs/next_obs, the executed actions, rewards,
+    terminated/truncated flags, the expert's labels, and per-episode returns and successes.
     """
-    from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
+    from h2r_pipeline.robot_imitation.experts import check_expert, expert_for_episode
+
+    check_expert(expert)
 
     env = env_factory() if env_factory is not None else make_env(action, **(env_kwargs or {}))
     actor = model.policy.actor if model is not None else None  # type: ignore[attr-defined]
@@ -85,18 +89,19 @@ def planner_rollouts(model: BaseAlgorithm | None, normalizer: dict[str, Any] | N
     try:
         for i in range(n_episodes):
             obs, _ = env.reset(seed=seed + i)
-            planner = ScriptedPlanner(env)
+            teacher = expert_for_episode(expert, env)
             total = 0.0
             while True:
-                label = planner.act()
+                label = teacher(obs)
                 if actor is not None and not (beta > 0 and rng.random() < beta):
                     x = th.as_tensor(normalize_with(normalizer, obs[None]), device=model.device)
                     with th.no_grad():
                         a = actor(x).cpu().numpy()[0]
                 else:
                     a = np.asarray(label, dtype=np.float32).copy()
-                    if noise > 0:
-                        a[:6] = np.clip(a[:6] + rng.normal(0.0, noise, 6), -1.0, 1.0)
+                    if noise > 0:  # the joint (or tip) entries, not the suction signal
+                        k = len(a) - 1
+                        a[:k] = np.clip(a[:k] + rng.normal(0.0, noise, k), -1.0, 1.0)
                 nxt, r, term, trunc, info = env.step(a)
                 for k, v in zip(keys, (obs, nxt, a, r, term, trunc, label), strict=True):
                     out[k].append(v)
@@ -198,15 +203,17 @@ def stack_demonstrations(demos: list[dict[str, np.ndarray]], normalizer: dict[st
 def dagger_round(model: OffPolicyAlgorithm, normalizer: dict[str, Any] | None, action: str,
                  obs: np.ndarray, labels: np.ndarray, *, round_index: int, episodes: int,
                  seed: int, first_scene: int, beta: float, refit_updates: int, lr: float,
-                 env_kwargs: dict[str, Any], env_factory: EnvFactory | None
+                 env_kwargs: dict[str, Any], env_factory: EnvFactory | None,
+                 expert: str = "planner"
                  ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
     """DAgger round ``round_index``: the actor drives ``episodes`` episodes from scene
-    ``first_scene`` (the planner's action executed with probability ``beta``), the planner
+    ``first_scene`` (the expert's action executed with probability ``beta``), the expert
     labels the visited states, the transitions enter the buffer and the actor is re-fitted on
     all labels so far. Returns the round's batch and the grown (obs, labels)."""
     k = round_index
     batch = planner_rollouts(model, normalizer, action, episodes, first_scene,
-                             env_kwargs, env_factory, noise_seed=seed + 1 + k, beta=beta)
+                             env_kwargs, env_factory, noise_seed=seed + 1 + k, beta=beta,
+                             expert=expert)
     b_obs = normalize_with(normalizer, batch["obs"])
     add_transitions(model, b_obs, normalize_with(normalizer, batch["next_obs"]),
                     batch["action"], batch["reward"], batch["terminated"], batch["truncated"])

@@ -223,7 +223,7 @@ def _start_key(cell: Cell, profile: DRLComparisonProfile) -> dict[str, Any]:
 #: cell has (no fine-tuning from a policy): left out of the key, so stored cells stay valid
 _UNUSED_BY_CELLS: dict[str, Any] = {"init_policy": None, "residual_scale": 0.0,
                                     "critic_layer_norm": False, "residual_l2": 0.0,
-                                    "residual_q_filter": False}
+                                    "residual_q_filter": False, "expert": "planner"}
 
 
 def cell_key(cell: Cell, profile: DRLComparisonProfile, n_objects: int = N_OBJECTS) -> str:

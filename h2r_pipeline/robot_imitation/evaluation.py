@@ -242,6 +242,19 @@ def evaluation_env_factory(action: str, n_objects: int = N_OBJECTS, tau_d: float
     return _make
 
 
+def policy_env_factory(policy: Any, action: str, n_objects: int = N_OBJECTS,
+                       **kwargs: Any) -> Callable[[], gym.Env]:
+    """``evaluation_env_factory`` for one policy: the paper's env and rule, rebuilt with the
+    options of the policy's interface (``env.interface_kwargs`` of its training env, e.g. the
+    Cartesian action mode), so that each policy acts in the action space it was trained in
+    (a policy without ``meta``, e.g. a controller, gets the paper's env)."""
+    from h2r_pipeline.robot_imitation.env import interface_kwargs
+
+    meta = getattr(policy, "meta", None) or {}
+    return evaluation_env_factory(action, n_objects=n_objects, **kwargs,
+                                  **interface_kwargs(meta.get("env_kwargs")))
+
+
 @dataclass
 class PolicyEvaluation:
     """Table 7 over several policies: the rows, per-policy episode returns, refused policies."""
@@ -291,7 +304,7 @@ def cached_rollouts(policy: Any, action: str, n_episodes: int, seed: int, n_obje
         if path.is_file():
             log(f"{policy.algorithm}/{action}: evaluation {key} from {d}")
             return pd.read_parquet(path), True
-    episodes = rollout_episodes(policy, evaluation_env_factory(action, n_objects=n_objects),
+    episodes = rollout_episodes(policy, policy_env_factory(policy, action, n_objects),
                                 n_episodes, seed)
     if cache_dirs:
         from h2r_pipeline.storage.atomic import atomic_write_with

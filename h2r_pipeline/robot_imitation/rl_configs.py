@@ -67,6 +67,9 @@ class CommonConfig:
     #: (None: the training env's). A strict one lets the planner's episodes go on into the
     #: goal, so the actor learns to stop and hold there, not only to arrive within 2 cm
     demo_tau_d: float | None = None
+    #: who demonstrates and labels (``experts.EXPERTS``): the scripted planner, or the tip
+    #: controller on the observation (reach in the Cartesian action mode)
+    expert: str = "planner"
     #: behaviour-cloning gradient updates of the actor (PPO: the Gaussian policy's mean) on
     #: the demonstrations before RL (0: none)
     bc_updates: int = 0

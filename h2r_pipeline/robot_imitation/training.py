@@ -405,7 +405,8 @@ class _Runner:
                 episodes=cfg.dagger_episodes, seed=self.seed,
                 first_scene=RL_DAGGER.start + self.seed + k * cfg.dagger_episodes,
                 beta=cfg.dagger_beta * 0.5 ** k, refit_updates=cfg.bc_refit_updates,
-                lr=cfg.bc_learning_rate, env_kwargs=demo_kwargs, env_factory=self.env_factory)
+                lr=cfg.bc_learning_rate, env_kwargs=demo_kwargs, env_factory=self.env_factory,
+                expert=cfg.expert)
             self.state.demo_transitions += len(batch["obs"])
             self.report_stage(f"dagger round {k + 1}", batch)
         if cfg.bc_weight and isinstance(self.model, PaperTD3):
@@ -422,10 +423,13 @@ class _Runner:
         demo_seed = self.seed if self.config.demo_seed is None else self.config.demo_seed
         first_scene = RL_DEMONSTRATIONS.start + demo_seed
 
+        expert = self.config.expert
+
         def collect(first: int, n: int, rng: np.random.Generator) -> list[dict[str, np.ndarray]]:
-            if noise > 0:
+            if noise > 0 or expert != "planner":
                 return [planner_rollouts(None, None, self.action, n, first_scene + first,
-                                         demo_kwargs, self.env_factory, noise=noise, rng=rng)]
+                                         demo_kwargs, self.env_factory, noise=noise, rng=rng,
+                                         expert=expert)]
             return collect_planner_demonstrations(self.action, n, first_scene + first,
                                                   demo_kwargs, self.env_factory)
 
@@ -435,8 +439,9 @@ class _Runner:
         from h2r_pipeline.storage.artifacts import cache_key, source_digest
         from h2r_pipeline.storage.atomic import atomic_write_bytes
 
+        by = {} if expert == "planner" else {"expert": expert}  # the planner's keys as before
         key = cache_key(action=self.action, episodes=n_demo, seed=demo_seed, noise=noise,
-                        env=demo_kwargs, code=source_digest(
+                        env=demo_kwargs, **by, code=source_digest(
                             "h2r_pipeline.robot_imitation.planner",
                             "h2r_pipeline.robot_imitation.demonstrations",
                             "h2r_pipeline.robot_imitation.env",
