@@ -190,3 +190,27 @@ def test_an_evaluation_is_read_back_only_for_the_same_weights_scenes_and_code(tm
         actor[0].weight.add_(0.1)
     assert not E.cached_rollouts(policy, "reach", 2, 100_000, 4, [cache])[1]
     assert E.evaluation_key("a", 2, 0, 4) != E.evaluation_key("b", 2, 0, 4)
+
+
+def test_table7_rollouts_run_a_cartesian_policy_in_its_own_action_mode(tmp_path):
+    """``cached_rollouts`` (Table 7, commit_comparison) builds each policy's env with its
+    interface (``policy_env_factory``): the committed Cartesian reach policy gets the 4-d tip
+    action and the measured reference, a joint policy the paper's 7-d action."""
+    from h2r_pipeline.robot_imitation.policy import load_policy
+    from h2r_pipeline.settings import REPO_ROOT
+
+    policy = load_policy(REPO_ROOT / "data" / "policies" / "reach" / "sac_scratch")
+    env = E.policy_env_factory(policy, "reach", n_objects=4)()
+    try:
+        assert env.action_space.shape == (4,)
+        assert env.unwrapped.config.cartesian_reference == "measured"
+        assert env.unwrapped.config.success_hold_steps == E.SUCCESS_HOLD_STEPS
+    finally:
+        env.close()
+    episodes, hit = E.cached_rollouts(policy, "reach", 1, 100_000, 4, [tmp_path])
+    assert not hit and len(episodes) == 1 and episodes["steps"].iloc[0] > 0
+    joint = E.policy_env_factory(object(), "reach", n_objects=4)()
+    try:
+        assert joint.action_space.shape == (7,)
+    finally:
+        joint.close()
