@@ -125,6 +125,19 @@ def committed_success_at_2cm(dest: Path, episodes: int, seed: int) -> float | No
                  if float(r.get("threshold_cm", 0)) == 2.0), None)
 
 
+def training_env(meta: dict) -> str:
+    """The fine-tuning env of a policy in words: its ``env_kwargs`` (the learnable variant's
+    goal reward without ending on success, an action mode, a training reward), and where it
+    is evaluated."""
+    from h2r_pipeline.robot_imitation.env import interface_kwargs
+
+    kw = meta.get("env_kwargs") or {}
+    where = interface_kwargs(kw)
+    return (f"env_kwargs {json.dumps(kw, sort_keys=True)}; evaluated in the paper's env and "
+            f"reward" + (f" with its interface {json.dumps(where, sort_keys=True)}"
+                         if where else ""))
+
+
 def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
     """Put the fine-tuned policy in ``data/policies/<action>`` when it beats its start at
     2 cm on the same scenes; the start moves to ``bc_start/`` beside it."""
@@ -178,8 +191,7 @@ def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
         "start": {"path": str(keep.relative_to(REPO_ROOT)), "evaluation": [
             {k: v for k, v in r.items() if k not in ("role", "policy")}
             for r in rows if r["action"] == action and r["role"] == "start"]},
-        "training_env": "env.LEARNABLE_ENV_KWARGS (goal reward, success does not end the "
-                        "episode); evaluated in the paper's env"})
+        "training_env": training_env(meta)})
     print(f"{action}: committed the fine-tuned policy to {dest} (start kept in {keep})")
 
 
