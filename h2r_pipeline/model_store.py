@@ -189,7 +189,9 @@ def trained_with(meta: dict[str, Any]) -> str:
         base = str(meta["init_policy"].get("trained_with") or meta["prior"])
         parts.append(re.sub(r" \+ [a-z_0-9]+ \(0 updates\)$", "", base))
     elif int(cfg.get("bc_updates", 0) or 0) and int(cfg.get("demo_episodes", 0) or 0):
-        parts.append(f"bc ({_k(int(cfg['bc_updates']))} updates)")
+        expert = cfg.get("expert") or "planner"  # the planner's policies read as before
+        by = "" if expert == "planner" else f", expert {expert}"
+        parts.append(f"bc ({_k(int(cfg['bc_updates']))} updates{by})")
     rounds = int(cfg.get("dagger_rounds", 0) or 0)
     if parts and rounds:
         parts.append(f"dagger ({rounds} rounds, {_k(rounds * int(cfg['bc_refit_updates']))} "

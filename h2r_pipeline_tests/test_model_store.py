@@ -50,6 +50,14 @@ def test_trained_with_names_the_phases_that_ran():
                        "critic_warmup_updates": 1_000, "policy_delay": 2, "bc_weight": 100.0}}
     assert model_store.trained_with(meta) == ("bc (20k updates) + td3 (2k updates, 500 actor, "
                                               "+bc weight 100)")
+    # a clone of the tip controller (``experts``) names its expert; the planner's read as before
+    clone = {"algorithm": "td3", "steps": 1_000, "rl_updates": 0,
+             "config": {"bc_updates": 20_000, "demo_episodes": 200, "dagger_rounds": 3,
+                        "bc_refit_updates": 4_000, "expert": "tip_controller"}}
+    assert model_store.trained_with(clone) == ("bc (20k updates, expert tip_controller) + "
+                                               "dagger (3 rounds, 12k updates) + td3 (0 updates)")
+    planner = {**clone, "config": {**clone["config"], "expert": "planner"}}
+    assert model_store.trained_with(planner).startswith("bc (20k updates) + dagger")
     # older policies without rl_updates: SB3's rule from learning_starts and train_freq
     old = {"algorithm": "sac", "steps": 3_000,
            "config": {"learning_starts": 1_000, "train_freq": 2, "gradient_steps": 1}}
