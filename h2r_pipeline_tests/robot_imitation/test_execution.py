@@ -106,3 +106,32 @@ def test_a_rollout_frame_shows_the_whole_arm_and_rings_the_target(tmp_path):
     assert ring.sum() > 20  # the ring is drawn (mp4 colours drift a little)
     cross = np.all(np.abs(first.astype(int) - GOAL_MARK) < 40, axis=-1)
     assert cross.sum() > 10
+
+
+def test_the_committed_cartesian_reach_and_joint_pick_each_run_in_their_own_action_mode():
+    """Each command runs its primitive in an env of its own, rebuilt with that policy's
+    interface (``env.interface_kwargs``): the committed reach acts with 4-d tip steps (it was
+    trained in ``learnable_cartesian_measured``), the committed pick with the paper's 7 joint
+    velocities, one after the other in the same chain."""
+    from h2r_pipeline.robot_imitation.env import interface_kwargs
+    from h2r_pipeline.robot_imitation.policy import load_policy
+    from h2r_pipeline.settings import REPO_ROOT
+
+    policies = {p: load_policy(REPO_ROOT / "data" / "policies" / p) for p in ("reach", "pick")}
+    assert interface_kwargs(policies["reach"].meta["env_kwargs"])["action_mode"] == "cartesian"
+    seen: dict[str, list[int]] = {"reach": [], "pick": []}
+
+    class Recording:
+        def __init__(self, primitive):
+            self.primitive, self.inner = primitive, policies[primitive]
+            self.meta, self.actor = self.inner.meta, self.inner.actor
+
+        def act(self, obs):
+            a = self.inner.act(obs)
+            seen[self.primitive].append(len(a))
+            return a
+
+    for command in ("reach red block", "pick red block up"):
+        result = execute_command(command, Recording, seed=3, max_steps=12)
+        assert result["used"] == "policy" and result["steps"] > 0
+    assert set(seen["reach"]) == {4} and set(seen["pick"]) == {7}
