@@ -27,6 +27,7 @@ def test_committed_policy_is_found_with_its_manifest(tmp_path):
 
 
 def test_committed_policies_load_match_their_manifest_and_act():
+    from h2r_pipeline.robot_imitation.cartesian_control import ACTION_SIZES
     from h2r_pipeline.settings import REPO_ROOT
 
     root = REPO_ROOT / "data" / "policies"
@@ -41,7 +42,9 @@ def test_committed_policies_load_match_their_manifest_and_act():
         # the paper's 37 state entries, or the 38 of a policy trained with the hold progress
         size = observations.actor_input_size(policy.actor)
         assert size == 37 + observations.OBSERVATIONS[observations.policy_observation(policy.meta)]
-        assert policy.act(np.zeros(size, dtype=np.float32)).shape == (7,)
+        # the paper's 7 joint velocities, or 4 tip entries for a Cartesian policy (its env)
+        mode = (policy.meta.get("env_kwargs") or {}).get("action_mode", "joint")
+        assert policy.act(np.zeros(size, dtype=np.float32)).shape == (ACTION_SIZES[mode],)
 
 
 def test_trained_with_names_the_phases_that_ran():
