@@ -42,8 +42,10 @@ def main() -> None:
             table["trained_with"] = "scripted planner (no training)"
         else:
             policy = load_policy(model_store.committed_policy_dir(action, root=args.policies))
+            # in the policy's own action mode (the committed reach takes Cartesian tip steps)
             table = evaluation.evaluate_policy_thresholds(
-                policy, make_env, n_episodes=args.episodes, seed=args.seed, action=action)
+                policy, evaluation.policy_env_factory(policy, action), n_episodes=args.episodes,
+                seed=args.seed, action=action)
             table["trained_with"] = model_store.trained_with(policy.meta)
         tables.append(table)
         print(table[["action", "threshold_cm", "success_rate", "wilson_low",
