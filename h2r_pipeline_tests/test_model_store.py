@@ -27,6 +27,7 @@ def test_committed_policy_is_found_with_its_manifest(tmp_path):
 
 
 def test_committed_policies_load_match_their_manifest_and_act():
+    from h2r_pipeline.robot_imitation.cartesian_control import ACTION_SIZES
     from h2r_pipeline.settings import REPO_ROOT
 
     root = REPO_ROOT / "data" / "policies"
@@ -41,7 +42,9 @@ def test_committed_policies_load_match_their_manifest_and_act():
         # the paper's 37 state entries, or the 38 of a policy trained with the hold progress
         size = observations.actor_input_size(policy.actor)
         assert size == 37 + observations.OBSERVATIONS[observations.policy_observation(policy.meta)]
-        assert policy.act(np.zeros(size, dtype=np.float32)).shape == (7,)
+        # the paper's 7 joint velocities, or 4 tip entries for a Cartesian policy (its env)
+        mode = (policy.meta.get("env_kwargs") or {}).get("action_mode", "joint")
+        assert policy.act(np.zeros(size, dtype=np.float32)).shape == (ACTION_SIZES[mode],)
 
 
 def test_trained_with_names_the_phases_that_ran():
@@ -50,6 +53,14 @@ def test_trained_with_names_the_phases_that_ran():
                        "critic_warmup_updates": 1_000, "policy_delay": 2, "bc_weight": 100.0}}
     assert model_store.trained_with(meta) == ("bc (20k updates) + td3 (2k updates, 500 actor, "
                                               "+bc weight 100)")
+    # a clone of the tip controller (``experts``) names its expert; the planner's read as before
+    clone = {"algorithm": "td3", "steps": 1_000, "rl_updates": 0,
+             "config": {"bc_updates": 20_000, "demo_episodes": 200, "dagger_rounds": 3,
+                        "bc_refit_updates": 4_000, "expert": "tip_controller"}}
+    assert model_store.trained_with(clone) == ("bc (20k updates, expert tip_controller) + "
+                                               "dagger (3 rounds, 12k updates) + td3 (0 updates)")
+    planner = {**clone, "config": {**clone["config"], "expert": "planner"}}
+    assert model_store.trained_with(planner).startswith("bc (20k updates) + dagger")
     # older policies without rl_updates: SB3's rule from learning_starts and train_freq
     old = {"algorithm": "sac", "steps": 3_000,
            "config": {"learning_starts": 1_000, "train_freq": 2, "gradient_steps": 1}}
