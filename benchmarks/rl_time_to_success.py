@@ -66,7 +66,9 @@ def parse_args() -> argparse.Namespace:
                          "'dense_goal' (steeper distance terms, contact and success bonuses), "
                          "'progress_goal' (progress toward the goal, bonuses, failure penalty), "
                          "'progress_smooth' (it with a penalty on action changes), "
-                         "'progress_funnel' (progress toward a funnel above the target); "
+                         "'progress_funnel' (progress toward a funnel above the target), "
+                         "'goal_held_bonus' (the env's reward plus a bonus on every step of "
+                         "the held state, 10 steps within 2 cm); "
                          "evaluation is unchanged")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="override a configuration field, e.g. --set dagger_rounds=1 (repeatable)")

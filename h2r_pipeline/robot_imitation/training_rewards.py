@@ -67,6 +67,17 @@ every step after, wherever on the target it had grabbed; the target then moved w
 the error froze (at 1.6-7.7 cm), and no step could earn progress. SAC with
 ``"progress_funnel"`` and the ``paper+goal`` observation ended 26 of 30 held-out episodes
 holding the target after 30k steps. Evaluation is unchanged (held still counts as touching).
+
+``"goal_held_bonus"`` keeps the env's own reward and adds ``held_bonus`` on every step from the
+10th consecutive one with the sub-goals complete and the task error within 2 cm on (Table 7's
+held state; the count is ``observations.HoldObservation``'s, kept by the wrapper itself from
+``info["ready_distance"]``). Why: the committed put fine-tune fails by timeouts, and its
+successes need 77-78 of the 100 steps; the learnable env pays for every step within its tau_d
+(2 cm) but nothing for the hold the evaluation asks for, so a policy that comes within 2 cm
+and drifts out earns nearly what one that settles does. The bonus pays the held state from
+the step it is reached, so reaching it sooner and keeping it pay; it is never negative, so a
+failure that ends the episode still forfeits the rest. Train it with the ``paper+hold``
+observation, where the hold progress is in the state and the bonus is Markov.
 """
 
 from __future__ import annotations
@@ -77,6 +88,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+
+from h2r_pipeline.robot_imitation.observations import HOLD_RADIUS_M, HOLD_STEPS
 
 
 @dataclass(frozen=True)
@@ -160,16 +173,32 @@ class FunnelProgressReward(ProgressGoalReward):
         return float(math.hypot(gap, tip[2] - rim))
 
 
+@dataclass(frozen=True)
+class HeldBonusReward:
+    """Constants of ``"goal_held_bonus"`` (module docstring): the env's reward plus a bonus on
+    every step of the held state."""
+
+    held_bonus: float = 1.0
+    #: the radius the hold counts within and the hold that earns the bonus (Table 7's rule)
+    radius: float = HOLD_RADIUS_M
+    hold_steps: int = HOLD_STEPS
+
+    def __call__(self, env_reward: float, hold_count: int) -> float:
+        return float(env_reward) + self.held_bonus * float(hold_count >= self.hold_steps)
+
+
 #: termination reasons that are failures (``env.TERMINATION_REASONS`` less success, timeout)
 FAILURES: frozenset[str] = frozenset({"collision_ground", "collision_self", "joint_limit",
                                       "workspace"})
 
 #: the training reward options: name -> reward of a step's info (None: the env's own)
-TRAINING_REWARDS: dict[str, DenseGoalReward | ProgressGoalReward | None] = {
+TrainingRewardFn = DenseGoalReward | ProgressGoalReward | HeldBonusReward
+TRAINING_REWARDS: dict[str, TrainingRewardFn | None] = {
     "env": None, "dense_goal": DenseGoalReward(), "progress_goal": ProgressGoalReward(),
     "progress_smooth": ProgressGoalReward(smooth_penalty=0.1),
     "progress_funnel": FunnelProgressReward(),
-    "progress_funnel_touch": FunnelProgressReward(touch_only=True)}
+    "progress_funnel_touch": FunnelProgressReward(touch_only=True),
+    "goal_held_bonus": HeldBonusReward()}
 
 
 def check_training_reward(name: str) -> str:
@@ -184,16 +213,19 @@ class TrainingReward(gym.Wrapper):
     """The env with its reward replaced by a training reward option; the env's own reward is
     kept in ``info["env_reward"]``."""
 
-    def __init__(self, env: gym.Env, reward: DenseGoalReward | ProgressGoalReward) -> None:
+    def __init__(self, env: gym.Env, reward: TrainingRewardFn) -> None:
         super().__init__(env)
         self.reward_fn = reward
         self.previous_distance = math.inf
+        #: consecutive steps with the sub-goals complete within the hold radius (2 cm)
+        self.hold_count = 0
         self.previous_action: np.ndarray | None = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.previous_distance = self._distance(info)
         self.previous_action = None
+        self.hold_count = 0
         return obs, info
 
     def _distance(self, info: dict[str, Any]) -> float:
@@ -210,7 +242,12 @@ class TrainingReward(gym.Wrapper):
             np.sum((tip - self.previous_action) ** 2))
         self.previous_action = tip
         distance = self._distance(info)
-        if isinstance(self.reward_fn, FunnelProgressReward):
+        radius = getattr(self.reward_fn, "radius", HOLD_RADIUS_M)
+        inside = float(info.get("ready_distance", math.inf)) <= radius
+        self.hold_count = self.hold_count + 1 if inside else 0
+        if isinstance(self.reward_fn, HeldBonusReward):
+            shaped = self.reward_fn(reward, self.hold_count)
+        elif isinstance(self.reward_fn, FunnelProgressReward):
             shaped = self.reward_fn({**info, "distance": distance}, self.previous_distance,
                                     change)
         elif isinstance(self.reward_fn, ProgressGoalReward):

@@ -10,8 +10,10 @@ from tiny_rl import SMALL_ENV, tiny_config
 from h2r_pipeline.robot_imitation import evaluation as E
 from h2r_pipeline.robot_imitation import training as T
 from h2r_pipeline.robot_imitation import training_rewards as R
-from h2r_pipeline.robot_imitation.env import LEARNABLE_CARTESIAN_ENV_KWARGS, interface_kwargs
+from h2r_pipeline.robot_imitation.env import (LEARNABLE_CARTESIAN_ENV_KWARGS, LEARNABLE_ENV_KWARGS,
+                                             interface_kwargs)
 from h2r_pipeline.robot_imitation.env_factory import make_env
+from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
 
 
 def test_dense_goal_reward_pays_the_info_terms_and_keeps_the_env_reward():
@@ -171,3 +173,33 @@ def test_a_policy_trained_with_it_records_it_and_is_evaluated_without_it(tmp_pat
     env = E.evaluation_env_factory("reach", **rebuilt)()
     assert not isinstance(env, R.TrainingReward)
     env.close()
+
+
+def test_goal_held_bonus_pays_the_env_reward_plus_a_bonus_on_every_held_step():
+    kwargs = {**SMALL_ENV, **LEARNABLE_ENV_KWARGS, "max_steps": 100}  # success never ends it
+    plain = make_env("put", observation="paper+hold", **kwargs)
+    shaped = make_env("put", observation="paper+hold", training_reward="goal_held_bonus",
+                      **kwargs)
+    fn = R.TRAINING_REWARDS["goal_held_bonus"]
+    plain.reset(seed=11)
+    shaped.reset(seed=11)
+    planner = ScriptedPlanner(shaped)
+    paid = []
+    for _ in range(100):
+        a = planner.act()
+        obs_p, r_p, term_p, trunc_p, info_p = plain.step(a)
+        obs_s, r_s, term_s, trunc_s, info_s = shaped.step(a)
+        assert np.array_equal(obs_p, obs_s) and (term_p, trunc_p) == (term_s, trunc_s)
+        assert info_s["env_reward"] == pytest.approx(r_p)
+        held = info_s["hold_count"] >= 10  # the observation's count: the same rule
+        assert r_s == pytest.approx(r_p + fn.held_bonus * held)
+        paid.append(held)
+        if term_p or trunc_p:
+            break
+    plain.close()
+    shaped.close()
+    # the planner reached the held state and kept it: the bonus starts on its 10th step
+    assert any(paid) and not paid[0]
+    first = paid.index(True)
+    assert all(paid[first:first + 5])
+    assert fn(0.5, 9) == 0.5 and fn(0.5, 10) == pytest.approx(0.5 + fn.held_bonus)
