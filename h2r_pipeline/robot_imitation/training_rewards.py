@@ -78,6 +78,10 @@ and drifts out earns nearly what one that settles does. The bonus pays the held 
 the step it is reached, so reaching it sooner and keeping it pay; it is never negative, so a
 failure that ends the episode still forfeits the rest. Train it with the ``paper+hold``
 observation, where the hold progress is in the state and the bonus is Markov.
+Measured (put, TD3 residual fine-tune from ``data/policies/put/bc_start``, the committed put's
+recipe, 20k steps): 0.86 [0.78, 0.91] at 2 cm on the 100 held-out scenes, the committed put
+0.89 and the start 0.83; the mean episode length stayed 79.7 (committed 79.6): the bonus did
+not make the policy finish sooner (README "Status").
 """
 
 from __future__ import annotations
