@@ -162,7 +162,9 @@ class TD3Config(CommonConfig):
         and exploration noise 0.1 -> 0.03 (``exploration_noise_final``, ``noise_decay_steps``
         20000), 0.87 and 0.88; with ``residual_l2`` 0.1 and that noise, move 0.90 (README
         "Status"). On 100 fresh scenes (100100..) these score move 0.88, put 0.88, level with
-        the 6k-step policies (0.90, 0.88): the gains are within the noise."""
+        the 6k-step policies (0.90, 0.88): the gains are within the noise. Pick with that
+        recipe from its ``bc+dagger`` start, stages chosen on the 30 selection scenes: 20k
+        0.95 and 30k 0.94 on the 100 held-out scenes, the start 0.95 (README "Status")."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
