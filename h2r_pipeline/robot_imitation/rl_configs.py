@@ -168,7 +168,10 @@ class TD3Config(CommonConfig):
         the 6k-step policies (0.90, 0.88): the gains are within the noise. Reach in the
         Cartesian mode (``learnable_cartesian_measured``, ``paper+goal``), from a clone of the
         tip controller (``experts``, 0.97) with ``residual_l2`` 0.1 and that noise, 15000
-        steps: 0.99 on the same 100 scenes, the committed reach (README "Status")."""
+        steps: 0.99 on the same 100 scenes, the committed reach. Pick with that recipe from
+        its ``bc+dagger`` start, stages chosen on the 30 selection scenes: 20k 0.95 (the
+        committed pick) and 30k 0.94 on the 100 held-out scenes, the start 0.95 (README
+        "Status")."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
