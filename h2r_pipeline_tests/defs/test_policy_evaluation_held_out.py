@@ -34,8 +34,8 @@ def test_committed_policies_are_evaluated_on_held_out_seeds_under_their_real_nam
     table, check = _run(tmp_path, robot.EvaluationParams().seed)
     assert check.passed and check.check_name == robot.HELD_OUT_CHECK
     names = dict(zip(table["action"], table["trained_with"], strict=False))
-    assert names == {"pick": "bc (20k updates) + dagger (1 rounds, 4k updates) + td3 (7k "
-                             "updates, 2k actor, residual 0.1)",
+    assert names == {"pick": "bc (20k updates) + dagger (1 rounds, 4k updates) + td3 (19k "
+                             "updates, 8k actor, residual 0.1, observation paper+hold)",
                      "move": "bc (20k updates) + td3 (19k updates, 8k actor, residual 0.1, "
                              "observation paper+hold)"}
     # Table 7's algorithm says what ran; the slot's RL algorithm is ``learner``
