@@ -6,7 +6,9 @@
   algorithm (Fig. 13);
 * ``threshold_figure``: average discounted return, or pooled success with its Wilson interval,
   against the success threshold 1-4 cm (Fig. 14, Table 7);
-* ``paper_td3_figure``: the paper-faithful TD3's long run beside the protocol's TD3.
+* ``paper_td3_figure``: the paper-faithful TD3's long run beside the protocol's TD3;
+* ``stage_success_figure``: success on the same seeded scenes after each training stage, one
+  line per run (runs of different algorithms compared stage by stage).
 """
 
 from __future__ import annotations
@@ -241,3 +243,33 @@ def comparison_figures(table: pd.DataFrame, curves: pd.DataFrame, episodes: pd.D
         if paper_env and (paper := paper_td3_figure(cur, out_dir / "paper_td3.png")) is not None:
             figs["paper_td3"] = paper
     return figs
+
+
+def stage_success_figure(stages: pd.DataFrame, path: Path, title: str,
+                         threshold_cm: float = 2.0) -> Path:
+    """Success (Wilson 95% bars) against training steps, one line per run (``label``): each
+    stage's policy of a run scored on the same seeded scenes, so that runs of different
+    algorithms are compared stage by stage on equal terms (``benchmarks/stage_success.py``).
+
+    ``stages`` has label, algorithm (the colour), steps, threshold_cm, success_rate,
+    wilson_low and wilson_high; rows at other thresholds are left out."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(FIG_WIDTH, 3.2))
+    sub = stages[stages["threshold_cm"] == threshold_cm]
+    labels = sorted(map(str, sub["label"].unique()))
+    algorithm = {str(lab): str(g["algorithm"].iloc[0]) for lab, g in sub.groupby("label")}
+    # the algorithm's colour while it has one run here; else a colour per run
+    by_algorithm = len(set(algorithm.values())) == len(algorithm)
+    for label in labels:
+        g = sub[sub["label"] == label].sort_values("steps")
+        y = g["success_rate"].to_numpy(dtype=float)
+        err = np.vstack([y - g["wilson_low"].to_numpy(), g["wilson_high"].to_numpy() - y])
+        colour = (colour_of(algorithm[label], list(algorithm.values())) if by_algorithm
+                  else _SPARE[labels.index(label) % len(_SPARE)])
+        ax.errorbar(g["steps"] / 1000, y * 100, yerr=err * 100, label=label, capsize=3,
+                    marker="o", color=colour)
+    ax.set_xlabel("training steps (thousands)")
+    ax.set_ylabel(f"success at {threshold_cm:g} cm (%)")
+    ax.set_ylim(-5, 105)
+    ax.grid(alpha=0.3)
+    return _finish(plt, fig, {"": ax}, title, path)

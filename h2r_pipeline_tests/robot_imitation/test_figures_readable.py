@@ -150,3 +150,27 @@ def test_an_algorithm_without_a_fixed_colour_gets_one_no_other_has():
     names = ["bc+dagger", "td3 (from bc+dagger)", "td3", "sac"]
     colours = [dp.colour_of(n, names) for n in names]
     assert len(set(colours)) == len(colours)
+
+
+def _stages(runs: dict[str, str], rng) -> pd.DataFrame:
+    rows = []
+    for label, alg in runs.items():
+        for steps in range(20_000, 200_001, 20_000):
+            for t in (1, 2, 3, 4):
+                r = float(rng.uniform(0, 1))
+                rows.append(dict(label=label, algorithm=alg, steps=steps, threshold_cm=float(t),
+                                 success_rate=r, wilson_low=max(0.0, r - 0.15),
+                                 wilson_high=min(1.0, r + 0.15)))
+    return pd.DataFrame(rows)
+
+
+@pytest.mark.parametrize("runs", [
+    {"sac seed 0": "sac", "td3 seed 1": "td3"},
+    # two runs of one algorithm: a colour per run, not per algorithm
+    {"td3 seed 0": "td3", "td3 seed 1": "td3", "sac seed 0": "sac"}])
+def test_the_stage_success_figure_is_readable(figures, tmp_path, runs):
+    stages = _stages(runs, np.random.default_rng(2))
+    dp.stage_success_figure(stages, tmp_path / "stages.png", "reach: success after each stage,\n"
+                            "30 scenes from seed 50000 (Wilson 95%)")
+    (m,) = figures
+    _assert_readable(m, list(runs))
