@@ -73,6 +73,18 @@ def score_stage(action: str, label: str, policy_dir: Path, episodes: int,
         "policy_sha256": policy.sha256, "policy_dir": str(policy_dir)})[list(COLUMNS)]
 
 
+def best_stage(rows: pd.DataFrame, label: str) -> pd.Series:
+    """The 2 cm row of ``label``'s best stage: the highest success at 2 cm, ties broken by
+    success at 3 cm, then 4 cm, then the fewer steps (the stage the held-out seeds score)."""
+    wide = rows[rows["label"] == label].pivot_table(index=["steps", "policy_dir"],
+                                                   columns="threshold_cm",
+                                                   values="success_rate").reset_index()
+    wide = wide.sort_values([2.0, 3.0, 4.0, "steps"], ascending=[False, False, False, True])
+    top = wide.iloc[0]
+    return rows[(rows["label"] == label) & (rows["steps"] == top["steps"])
+                & (rows["threshold_cm"] == 2.0)].iloc[0]
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     rows = (pd.read_csv(args.csv) if args.csv.is_file()
@@ -97,9 +109,13 @@ def main(argv: list[str] | None = None) -> int:
             rows = pd.concat([rows, new], ignore_index=True) if len(rows) else new
             args.csv.parent.mkdir(parents=True, exist_ok=True)
             rows.sort_values(["label", "steps", "threshold_cm"]).to_csv(args.csv, index=False)
+    shown = rows[(rows["eval_seed"] == args.eval_seed) & (rows["episodes"] == args.episodes)]
+    for label in sorted(shown["label"].unique()):
+        b = best_stage(shown, label)
+        print(f"best stage of {label}: {b.steps} steps, {b.success_rate:.2f} at 2 cm "
+              f"({b.policy_dir})")
     if args.figure is not None:
         n = f"{args.episodes} scenes from seed {args.eval_seed}"
-        shown = rows[(rows["eval_seed"] == args.eval_seed) & (rows["episodes"] == args.episodes)]
         stage_success_figure(shown, args.figure, args.title or f"{args.action}: success after "
                              f"each stage,\n{n} (Wilson 95%)")
         print(f"figure: {args.figure}")

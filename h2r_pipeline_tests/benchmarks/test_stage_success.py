@@ -61,3 +61,17 @@ def test_scenes_a_stage_trained_on_are_refused(staged_run, tmp_path):
     first = min(lo for lo, _ in policy_training_seeds(meta).values())
     with pytest.raises(SystemExit, match="were .* seeds of training"):
         stage_success.score_stage("reach", "td3", staged_run / "policy_60", 2, first)
+
+
+def test_the_best_stage_breaks_ties_at_2cm_by_the_wider_thresholds_then_fewer_steps():
+    def stage(steps, at):  # at: success at 1-4 cm
+        return [dict(label="td3", algorithm="td3", steps=steps, threshold_cm=float(t),
+                     success_rate=r, policy_dir=f"p{steps}") for t, r in zip((1, 2, 3, 4), at)]
+
+    rows = pd.DataFrame(stage(20, (0, 0, 0.1, 0.2)) + stage(40, (0, 0, 0.1, 0.3))
+                        + stage(60, (0, 0, 0.0, 0.5)))
+    assert stage_success.best_stage(rows, "td3")["steps"] == 40
+    rows = pd.DataFrame(stage(20, (0, 0.5, 0.6, 0.6)) + stage(40, (0, 0.5, 0.6, 0.6))
+                        + stage(60, (0, 0.4, 0.9, 0.9)))
+    best = stage_success.best_stage(rows, "td3")
+    assert best["steps"] == 20 and best["threshold_cm"] == 2.0 and best["success_rate"] == 0.5
