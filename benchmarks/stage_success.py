@@ -79,6 +79,8 @@ def best_stage(rows: pd.DataFrame, label: str) -> pd.Series:
     wide = rows[rows["label"] == label].pivot_table(index=["steps", "policy_dir"],
                                                    columns="threshold_cm",
                                                    values="success_rate").reset_index()
+    # rates read back from the CSV differ from freshly computed ones in the last digits
+    wide[[1.0, 2.0, 3.0, 4.0]] = wide[[1.0, 2.0, 3.0, 4.0]].round(9)
     wide = wide.sort_values([2.0, 3.0, 4.0, "steps"], ascending=[False, False, False, True])
     top = wide.iloc[0]
     return rows[(rows["label"] == label) & (rows["steps"] == top["steps"])

@@ -75,3 +75,13 @@ def test_the_best_stage_breaks_ties_at_2cm_by_the_wider_thresholds_then_fewer_st
                         + stage(60, (0, 0.4, 0.9, 0.9)))
     best = stage_success.best_stage(rows, "td3")
     assert best["steps"] == 20 and best["threshold_cm"] == 2.0 and best["success_rate"] == 0.5
+
+
+def test_rates_read_back_from_the_csv_tie_with_fresh_ones(tmp_path):
+    rows = pd.DataFrame([dict(label="td3", steps=s, threshold_cm=float(t), policy_dir=f"p{s}",
+                              success_rate=r) for s, at in ((20, (0, 0, 1 / 30, 4 / 30)),
+                                                            (80, (0, 0, 1 / 30, 1 / 30)))
+                         for t, r in zip((1, 2, 3, 4), at)])
+    rows.iloc[:4].to_csv(tmp_path / "r.csv", index=False)
+    mixed = pd.concat([pd.read_csv(tmp_path / "r.csv"), rows.iloc[4:]], ignore_index=True)
+    assert stage_success.best_stage(mixed, "td3")["steps"] == 20
