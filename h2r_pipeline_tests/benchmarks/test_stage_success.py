@@ -66,7 +66,7 @@ def test_scenes_a_stage_trained_on_are_refused(staged_run, tmp_path):
 def test_the_best_stage_breaks_ties_at_2cm_by_the_wider_thresholds_then_fewer_steps():
     def stage(steps, at):  # at: success at 1-4 cm
         return [dict(label="td3", algorithm="td3", steps=steps, threshold_cm=float(t),
-                     success_rate=r, policy_dir=f"p{steps}") for t, r in zip((1, 2, 3, 4), at)]
+                     success_rate=r, policy_dir=f"p{steps}") for t, r in zip((1, 2, 3, 4), at, strict=True)]
 
     rows = pd.DataFrame(stage(20, (0, 0, 0.1, 0.2)) + stage(40, (0, 0, 0.1, 0.3))
                         + stage(60, (0, 0, 0.0, 0.5)))
@@ -81,7 +81,7 @@ def test_rates_read_back_from_the_csv_tie_with_fresh_ones(tmp_path):
     rows = pd.DataFrame([dict(label="td3", steps=s, threshold_cm=float(t), policy_dir=f"p{s}",
                               success_rate=r) for s, at in ((20, (0, 0, 1 / 30, 4 / 30)),
                                                             (80, (0, 0, 1 / 30, 1 / 30)))
-                         for t, r in zip((1, 2, 3, 4), at)])
+                         for t, r in zip((1, 2, 3, 4), at, strict=True)])
     rows.iloc[:4].to_csv(tmp_path / "r.csv", index=False)
     mixed = pd.concat([pd.read_csv(tmp_path / "r.csv"), rows.iloc[4:]], ignore_index=True)
     assert stage_success.best_stage(mixed, "td3")["steps"] == 20
