@@ -10,8 +10,11 @@ from tiny_rl import SMALL_ENV, tiny_config
 from h2r_pipeline.robot_imitation import evaluation as E
 from h2r_pipeline.robot_imitation import training as T
 from h2r_pipeline.robot_imitation import training_rewards as R
-from h2r_pipeline.robot_imitation.env import (LEARNABLE_CARTESIAN_ENV_KWARGS, LEARNABLE_ENV_KWARGS,
-                                             interface_kwargs)
+from h2r_pipeline.robot_imitation.env import (
+    LEARNABLE_CARTESIAN_ENV_KWARGS,
+    LEARNABLE_ENV_KWARGS,
+    interface_kwargs,
+)
 from h2r_pipeline.robot_imitation.env_factory import make_env
 from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
 
