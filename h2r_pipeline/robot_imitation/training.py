@@ -439,13 +439,15 @@ class _Runner:
         from h2r_pipeline.storage.artifacts import cache_key, source_digest
         from h2r_pipeline.storage.atomic import atomic_write_bytes
 
-        by = {} if expert == "planner" else {"expert": expert}  # the planner's keys as before
+        # the planner's keys as before; another expert's episodes also depend on its code
+        by = {} if expert == "planner" else {"expert": expert}
+        modules = ["h2r_pipeline.robot_imitation.planner",
+                   "h2r_pipeline.robot_imitation.demonstrations",
+                   "h2r_pipeline.robot_imitation.env", "h2r_pipeline.robot_imitation.rewards"]
+        if expert != "planner":
+            modules.append("h2r_pipeline.robot_imitation.experts")
         key = cache_key(action=self.action, episodes=n_demo, seed=demo_seed, noise=noise,
-                        env=demo_kwargs, **by, code=source_digest(
-                            "h2r_pipeline.robot_imitation.planner",
-                            "h2r_pipeline.robot_imitation.demonstrations",
-                            "h2r_pipeline.robot_imitation.env",
-                            "h2r_pipeline.robot_imitation.rewards"))
+                        env=demo_kwargs, **by, code=source_digest(*modules))
         path = self.demo_cache / f"{self.action}-{key}.pkl"
         path.parent.mkdir(parents=True, exist_ok=True)
         with FileLock(str(path) + ".lock"):  # a second run waits for the first's episodes
