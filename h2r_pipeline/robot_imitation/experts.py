@@ -1,6 +1,7 @@
 """Experts that label states for behaviour cloning and DAgger (``demonstrations``): the
-scripted planner (the default) or, for reach in the Cartesian action mode, a proportional tip
-controller that reads only the observation.
+scripted planner (the default) or, in the Cartesian action mode, a proportional tip
+controller that reads only the observation (``tip_controller`` for reach,
+``carry_controller`` for pick, move and put).
 
 Why a second expert: the planner acts from the simulator's state and in joint velocities, so
 a reach actor cloned from it in the Cartesian mode (``env.ENV_VARIANTS``,
@@ -22,14 +23,23 @@ import numpy as np
 EXPERTS: tuple[str, ...] = ("planner", "tip_controller")
 #: the observation's positions are in table sizes (``UR5eSuctionEnv.obs_scale``)
 TABLE_SIZE = 0.6
-#: where the contact flag, p_eo and p_og lie in the paper's observation (``env.OBS_LAYOUT``)
-CONTACT, P_EO, P_OG = 13, slice(14, 17), slice(21, 24)
+#: where the suction and contact flags, p_eo, p_og and p_o lie in the paper's observation
+#: (``env.OBS_LAYOUT``)
+SUCTION, CONTACT, P_EO, P_OG, P_O = 12, 13, slice(14, 17), slice(21, 24), slice(24, 27)
 #: the controller's defaults: the measured best of gains 0.3 / 0.7 / 1 (README)
 TIP_GAIN, TIP_HOVER_M = 0.3, 0.05
 #: the tip aims above the target until it is this close in x-y (m), then straight at it
 TIP_ALIGN_M = 0.015
 #: a full action is a tip step of ``cartesian_control``'s 2 cm
 TIP_STEP_M = 0.02
+
+#: the carry controller's defaults: its gain, the height (m) above the object's top and
+#: above the goal at which the tip travels until aligned in x-y, and the x-y error (m) at
+#: which suction turns on while descending onto the object
+CARRY_GAIN, CARRY_HOVER_M, CARRY_SUCTION_XY_M = 0.5, 0.05, 0.01
+#: while the held object is still this far (m) below its travel height, its x-y motion is
+#: scaled by ``CARRY_LIFT_XY``: it rises before it crosses the table (no dragging)
+CARRY_LIFT_M, CARRY_LIFT_XY = 0.02, 0.25
 
 Expert = Callable[[np.ndarray], np.ndarray]
 
@@ -60,10 +70,50 @@ def tip_controller(gain: float = TIP_GAIN, hover: float = TIP_HOVER_M) -> Expert
     return act
 
 
+def carry_controller(gain: float = CARRY_GAIN, hover: float = CARRY_HOVER_M,
+                     suction_xy: float = CARRY_SUCTION_XY_M) -> Expert:
+    """The tip controller for pick, move and put: a function of the paper's 37 entries, so
+    it is Markov in them and every DAgger label is exactly its action in the visited state.
+
+    Not holding (the suction and contact flags not both set): aim at the object's top, read
+    from the observation as its centre p_eo plus its height above the table (the object
+    rests on the table, so its top lies twice its centre's height up: entry 26 is that
+    height in table sizes), ``hover`` m above it until aligned in x-y within
+    ``TIP_ALIGN_M``; suction on once within ``suction_xy`` in x-y, and never pushing down
+    while touching. Holding: the object must go to the goal, so the tip moves by p_og
+    (object to goal), travelling ``hover`` above the goal until aligned in x-y and rising
+    first (x-y scaled by ``CARRY_LIFT_XY`` while more than ``CARRY_LIFT_M`` below the travel
+    height); suction stays on (success is judged while held unless the env asks for a
+    release). a = clip(gain * d / 2 cm), as ``tip_controller``."""
+    def act(obs: np.ndarray) -> np.ndarray:
+        o = np.asarray(obs, dtype=np.float64)
+        held = o[SUCTION] > 0.5 and o[CONTACT] > 0.5
+        if held:
+            d = o[P_OG] * TABLE_SIZE
+            if np.linalg.norm(d[:2]) > TIP_ALIGN_M:
+                d = d + np.array([0.0, 0.0, hover])
+                if d[2] > CARRY_LIFT_M:
+                    d[:2] *= CARRY_LIFT_XY
+            suction = 1.0
+        else:
+            top = o[P_EO] * TABLE_SIZE + np.array([0.0, 0.0, o[P_O][2] * TABLE_SIZE])
+            touching = o[CONTACT] > 0.5
+            d = top
+            if np.linalg.norm(top[:2]) > TIP_ALIGN_M and not touching:
+                d = top + np.array([0.0, 0.0, hover])
+            suction = 1.0 if np.linalg.norm(top[:2]) <= suction_xy or touching else -1.0
+        a = np.clip(gain * d / TIP_STEP_M, -1.0, 1.0)
+        if not held and o[CONTACT] > 0.5:
+            a[2] = min(a[2], 0.0)
+        return np.array([*a, suction], dtype=np.float32)
+    return act
+
+
 def expert_for_episode(name: str, env: Any) -> Expert:
     """The expert ``name`` for one episode of ``env``, called after its reset: the planner
     (which plans from the simulator's state, ignoring the observation) or the tip controller
-    (which needs the Cartesian action mode)."""
+    (which needs the Cartesian action mode): ``tip_controller`` for reach, else
+    ``carry_controller``."""
     check_expert(name)
     if name == "planner":
         from h2r_pipeline.robot_imitation.planner import ScriptedPlanner
@@ -74,4 +124,4 @@ def expert_for_episode(name: str, env: Any) -> Expert:
     if mode != "cartesian":
         raise ValueError(f"the tip controller acts in the Cartesian action mode; the env's is "
                          f"{mode!r}")
-    return tip_controller()
+    return tip_controller() if env.unwrapped.task == "reach" else carry_controller()

@@ -11,7 +11,8 @@ from h2r_pipeline.robot_imitation import training as T
 from h2r_pipeline.robot_imitation.demonstrations import planner_rollouts
 from h2r_pipeline.robot_imitation.env import LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS
 from h2r_pipeline.robot_imitation.env_factory import make_env
-from h2r_pipeline.robot_imitation.experts import expert_for_episode, tip_controller
+from h2r_pipeline.robot_imitation.experts import (carry_controller, expert_for_episode,
+                                                  tip_controller)
 
 CARTESIAN = {**SMALL_ENV, **LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS, "observation": "paper+goal"}
 
@@ -83,3 +84,41 @@ def test_a_clone_of_the_tip_controller_records_its_expert(tmp_path):
     assert meta["rl_updates"] == 0 and meta["algorithm"] == "bc+dagger"
     # two demonstrations and one DAgger episode, each the env's 40 steps
     assert meta["demo_transitions"] == 3 * SMALL_ENV["max_steps"]
+
+
+@pytest.mark.parametrize("task", ["pick", "put"])
+def test_the_carry_controller_grabs_the_object_and_brings_it_to_the_goal(task):
+    # a full episode (100 steps): the object is grabbed, carried and held near the goal
+    env = make_env(task, **{**CARTESIAN, "max_steps": 100})
+    act = carry_controller()
+    try:
+        obs, _ = env.reset(seed=50001)
+        u = env.unwrapped
+        start = float(np.linalg.norm(u._task_state()["p_o"] - u.goal))
+        grabbed, best, success = False, start, False
+        for _ in range(100):
+            a = act(obs)
+            assert a.shape == (4,) and np.all(np.abs(a) <= 1.0)
+            obs, _, term, trunc, info = env.step(a)
+            grabbed = grabbed or u.robot.suction.held_body == u.target
+            best = min(best, info["distance"])
+            success = success or info["is_success"]
+            if term or trunc:
+                break
+        assert grabbed and start > 0.1 and best < 0.02 and success
+        # it reads the paper's entries only
+        np.testing.assert_array_equal(act(obs), act(np.concatenate([obs[:37], -obs[37:]])))
+    finally:
+        env.close()
+
+
+def test_the_tip_controller_expert_is_the_carry_controller_for_the_carrying_tasks():
+    env = make_env("pick", **CARTESIAN)
+    try:
+        obs, _ = env.reset(seed=2)
+        expert = expert_for_episode("tip_controller", env)
+        np.testing.assert_array_equal(expert(obs), carry_controller()(obs))
+        # far from the object: suction off and the tip above the object's top
+        assert expert(obs)[3] == -1.0
+    finally:
+        env.close()
