@@ -273,14 +273,39 @@ def physical_sheet(r: dict, title: str) -> np.ndarray:
 
 def load_boxes(path: Path | None) -> dict[str, tuple[float, float, float, float]]:
     """Hand-drawn object boxes ``file,x1,y1,x2,y2`` (frame pixels), kept outside the repo."""
+    return {f: box for f, (box, _) in load_drawn_boxes(path).items()}
+
+
+def load_drawn_boxes(path: Path | None
+                     ) -> dict[str, tuple[tuple[float, float, float, float], int]]:
+    """The drawn boxes with the frame each was drawn on (column ``frame``, the clip's own
+    frame index; 0 where the column is absent)."""
     if path is None:
         return {}
     df = pd.read_csv(path)
     missing = {"file", "x1", "y1", "x2", "y2"} - set(df.columns)
     if missing:
         raise SystemExit(f"{path}: lacks columns {sorted(missing)}")
-    return {str(r.file): (float(r.x1), float(r.y1), float(r.x2), float(r.y2))
-            for r in df.itertuples()}
+    frames = df["frame"] if "frame" in df else pd.Series(0, index=df.index)
+    return {str(r.file): ((float(r.x1), float(r.y1), float(r.x2), float(r.y2)), int(fi))
+            for r, fi in zip(df.itertuples(), frames, strict=True)}
+
+
+def name_on_drawn_box(video: Path, box: tuple[float, float, float, float], frame_index: int,
+                      namer, pad: float) -> str:
+    """The namer's phrase for the drawn box's crop of the frame it was drawn on: naming
+    alone, with the object found right (the ``noun right on drawn box`` stage)."""
+    from h2r_pipeline.video_understanding.hoi.detection import crop as cut
+
+    cap = cv2.VideoCapture(str(video))
+    try:
+        cap.set(cv2.CAP_PROP_POS_FRAMES, frame_index)
+        ok, frame = cap.read()
+    finally:
+        cap.release()
+    if not ok:
+        raise SystemExit(f"{video}: no frame {frame_index} for its drawn box")
+    return namer.name([cut(frame, box, pad=pad)])[0][0]
 
 
 def object_right(pred, truth) -> bool | None:
@@ -309,7 +334,8 @@ def noun_right(phrase: str | None, truth_object) -> bool | None:
 def stage_table(df: pd.DataFrame) -> pd.DataFrame:
     """Per-stage figures of the positives (clips with a real command), the look-alikes and
     negatives, and all clips: hand found, object right (when boxes were drawn), action type,
-    noun right (clips whose object is annotated), BLEU-1..4."""
+    noun right (clips whose object is annotated), noun right on the drawn box (naming alone,
+    when boxes were drawn), BLEU-1..4."""
     groups = {"positives": df[df["reference"] != NONE_COMMAND],
               "look-alikes/negatives": df[df["reference"] == NONE_COMMAND], "all": df}
     rows = []
@@ -322,6 +348,8 @@ def stage_table(df: pd.DataFrame) -> pd.DataFrame:
         row["action type"] = g["type_ok"].mean()
         if "noun_ok" in g and g["noun_ok"].notna().any():
             row["noun right"] = g["noun_ok"].dropna().astype(float).mean()
+        if "box_noun_ok" in g and g["box_noun_ok"].notna().any():
+            row["noun right on drawn box"] = g["box_noun_ok"].dropna().astype(float).mean()
         row.update({f"BLEU-{n}": g[f"bleu{n}"].mean() for n in range(1, 5)})
         rows.append(row)
     return pd.DataFrame(rows)
@@ -446,6 +474,7 @@ def main_physical(args) -> int:
         raise SystemExit(f"{args.folder}: no videos")
     args.out.mkdir(parents=True, exist_ok=True)
     boxes = load_boxes(args.boxes)
+    drawn = load_drawn_boxes(args.boxes)
     from h2r_pipeline.video_understanding.actions.physical_interaction import PhysicalConfig
 
     hand_options = {"tiles": True, "half_tiles": args.half_tiles, "handtrack": args.handtrack}
@@ -493,6 +522,10 @@ def main_physical(args) -> int:
                      "noun_ok": noun_right(next(iter(r["names"].get("pickable") or []),
                                                 ("",))[0], getattr(c, "object", None))
                      if c.command else None,
+                     "box_noun_ok": noun_right(name_on_drawn_box(
+                         args.folder / c.file, *drawn[c.file], namer, config.name_pad),
+                         getattr(c, "object", None))
+                     if c.command and c.file in drawn else None,
                      "facts": (f"in{facts.share_in:.2f}/{facts.moving_in} "
                                f"out{facts.share_out:.2f}/{facts.moving_out} "
                                f"chg{facts.place_change:.0f} {facts.relation}"),

@@ -4,6 +4,7 @@ import importlib.util
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
 _PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "real_clips.py"
 _spec = importlib.util.spec_from_file_location("real_clips", _PATH)
@@ -34,3 +35,50 @@ def test_stage_table_gives_noun_right_over_the_positives_only():
     assert table.loc["positives", "action type"] == 2 / 3
     assert pd.isna(table.loc["look-alikes/negatives", "noun right"])
     assert table.loc["all", "n"] == 4
+
+
+def test_drawn_boxes_name_the_crop_of_the_frame_they_were_drawn_on(tmp_path):
+    import cv2
+    import numpy as np
+
+    video = tmp_path / "clip.avi"
+    out = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for i in range(5):  # frame i is grey level 40 * i, with a white square at (10-30, 8-28)
+        f = np.full((48, 64, 3), 40 * i, np.uint8)
+        f[8:28, 10:30] = 255
+        out.write(f)
+    out.release()
+    csv = tmp_path / "boxes.csv"
+    csv.write_text("file,x1,y1,x2,y2,frame\nclip.avi,10,8,30,28,3\nother.avi,0,0,5,5,0\n")
+    drawn = real_clips.load_drawn_boxes(csv)
+    assert drawn["clip.avi"] == ((10.0, 8.0, 30.0, 28.0), 3)
+    assert real_clips.load_boxes(csv)["other.avi"] == (0.0, 0.0, 5.0, 5.0)
+
+    class Namer:  # names a crop by its size and its corner's grey level (the frame's index)
+        def name(self, crops):
+            c = crops[0]
+            return [(f"{c.shape[1]}x{c.shape[0]} {round(float(np.median(c[:3, :3])) / 40)}",
+                     1.0)]
+
+    phrase = real_clips.name_on_drawn_box(video, *drawn["clip.avi"], Namer(), pad=0.25)
+    assert phrase == "30x30 3"  # the padded box (20 px + 25 % a side) of frame 3
+    no_column = tmp_path / "old.csv"
+    no_column.write_text("file,x1,y1,x2,y2\nclip.avi,10,8,30,28\n")
+    assert real_clips.load_drawn_boxes(no_column)["clip.avi"][1] == 0
+    with pytest.raises(SystemExit, match="no frame 9"):
+        real_clips.name_on_drawn_box(video, (10, 8, 30, 28), 9, Namer(), pad=0.0)
+
+
+def test_stage_table_gives_the_drawn_box_naming_stage_when_boxes_were_drawn():
+    df = pd.DataFrame([
+        {"reference": "pick box up", "with_hand": True, "type_ok": True, "noun_ok": False,
+         "box_noun_ok": True},
+        {"reference": "reach book", "with_hand": False, "type_ok": False, "noun_ok": False,
+         "box_noun_ok": None},
+        {"reference": "put cup onto cup", "with_hand": True, "type_ok": True, "noun_ok": False,
+         "box_noun_ok": False},
+    ]).assign(**{f"bleu{n}": 0.5 for n in range(1, 5)})
+    table = real_clips.stage_table(df).set_index("clips")
+    assert table.loc["positives", "noun right on drawn box"] == 0.5
+    assert "noun right on drawn box" not in real_clips.stage_table(
+        df.drop(columns="box_noun_ok")).columns
