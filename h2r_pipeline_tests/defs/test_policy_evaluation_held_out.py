@@ -34,8 +34,9 @@ def test_committed_policies_are_evaluated_on_held_out_seeds_under_their_real_nam
     table, check = _run(tmp_path, robot.EvaluationParams().seed)
     assert check.passed and check.check_name == robot.HELD_OUT_CHECK
     names = dict(zip(table["action"], table["trained_with"], strict=False))
-    assert names == {"pick": "bc (20k updates) + dagger (1 rounds, 4k updates) + td3 (19k "
-                             "updates, 8k actor, residual 0.1, observation paper+hold)",
+    assert names == {"pick": "bc (20k updates, expert tip_controller) + dagger (3 rounds, 12k "
+                             "updates) + td3 (4k updates, 500 actor, residual 0.1, observation "
+                             "paper+hold)",
                      "move": "bc (20k updates) + td3 (19k updates, 8k actor, residual 0.1, "
                              "observation paper+hold)"}
     # Table 7's algorithm says what ran; the slot's RL algorithm is ``learner``
@@ -52,6 +53,6 @@ def test_the_old_evaluation_seed_is_refused_and_the_overlap_named(tmp_path):
     assert not check.passed and table.empty
     assert check.metadata["overlaps"].value == {
         "td3 pick": ["evaluation seeds 10000..10001 were demonstrations seeds of training "
-                     "([10000, 10300))"],
+                     "([10000, 10200))"],
         "td3 move": ["evaluation seeds 10000..10001 were demonstrations seeds of training "
                      "([10000, 10500))"]}

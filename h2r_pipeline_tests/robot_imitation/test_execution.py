@@ -108,18 +108,26 @@ def test_a_rollout_frame_shows_the_whole_arm_and_rings_the_target(tmp_path):
     assert cross.sum() > 10
 
 
-def test_the_committed_cartesian_reach_and_joint_pick_each_run_in_their_own_action_mode():
+def test_each_committed_primitive_runs_in_its_own_action_mode_in_one_chain():
     """Each command runs its primitive in an env of its own, rebuilt with that policy's
-    interface (``env.interface_kwargs``): the committed reach acts with 4-d tip steps (it was
-    trained in ``learnable_cartesian_measured``), the committed pick with the paper's 7 joint
-    velocities, one after the other in the same chain."""
+    interface (``env.interface_kwargs``): the committed reach and pick act with 4-d tip steps
+    (trained in ``learnable_cartesian_measured``), and a joint-space policy in the same chain
+    with the paper's 7 joint velocities (move's committed policy while it is a joint one, else
+    its joint SAC baseline)."""
+    from h2r_pipeline.model_store import committed_policy_dir
+    from h2r_pipeline.robot_imitation.cartesian_control import ACTION_SIZES
     from h2r_pipeline.robot_imitation.env import interface_kwargs
     from h2r_pipeline.robot_imitation.policy import load_policy
-    from h2r_pipeline.settings import REPO_ROOT
 
-    policies = {p: load_policy(REPO_ROOT / "data" / "policies" / p) for p in ("reach", "pick")}
-    assert interface_kwargs(policies["reach"].meta["env_kwargs"])["action_mode"] == "cartesian"
-    seen: dict[str, list[int]] = {"reach": [], "pick": []}
+    def mode(policy) -> str:
+        return interface_kwargs(policy.meta.get("env_kwargs")).get("action_mode", "joint")
+
+    policies = {p: load_policy(committed_policy_dir(p)) for p in ("reach", "pick", "move")}
+    if mode(policies["move"]) != "joint":
+        policies["move"] = load_policy(committed_policy_dir("move", "sac"))
+    assert [mode(policies[p]) for p in ("reach", "pick", "move")] == [
+        "cartesian", "cartesian", "joint"]
+    seen: dict[str, list[int]] = {p: [] for p in policies}
 
     class Recording:
         def __init__(self, primitive):
@@ -131,7 +139,9 @@ def test_the_committed_cartesian_reach_and_joint_pick_each_run_in_their_own_acti
             seen[self.primitive].append(len(a))
             return a
 
-    for command in ("reach red block", "pick red block up"):
+    for command in ("reach red block", "pick red block up", _command("move")):
         result = execute_command(command, Recording, seed=3, max_steps=12)
         assert result["used"] == "policy" and result["steps"] > 0
-    assert set(seen["reach"]) == {4} and set(seen["pick"]) == {7}
+    assert {p: set(v) for p, v in seen.items()} == {
+        p: {ACTION_SIZES[mode(policies[p])]} for p in policies}
+    assert set(seen["pick"]) == {4} and set(seen["move"]) == {7}
