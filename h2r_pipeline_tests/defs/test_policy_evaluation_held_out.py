@@ -37,11 +37,12 @@ def test_committed_policies_are_evaluated_on_held_out_seeds_under_their_real_nam
     assert names == {"pick": "bc (20k updates, expert tip_controller) + dagger (3 rounds, 12k "
                              "updates) + td3 (4k updates, 500 actor, residual 0.1, observation "
                              "paper+hold)",
-                     "move": "bc (20k updates) + td3 (19k updates, 8k actor, residual 0.1, "
+                     "move": "bc (20k updates, expert tip_controller) + dagger (3 rounds, 12k "
+                             "updates) + td3 (14k updates, 5500 actor, residual 0.1, "
                              "observation paper+hold)"}
     # Table 7's algorithm says what ran; the slot's RL algorithm is ``learner``
     algorithms = dict(zip(table["action"], table["algorithm"], strict=False))
-    assert algorithms == {"pick": "td3 (from bc+dagger)", "move": "td3 (from bc)"}
+    assert algorithms == {"pick": "td3 (from bc+dagger)", "move": "td3 (from bc+dagger)"}
     assert set(table["learner"]) == {"td3"}
     assert set(table["seeds"]) == {"100000..100001"}
     assert table["single_step_success_rate"].ge(table["success_rate"]).all()
@@ -55,4 +56,4 @@ def test_the_old_evaluation_seed_is_refused_and_the_overlap_named(tmp_path):
         "td3 pick": ["evaluation seeds 10000..10001 were demonstrations seeds of training "
                      "([10000, 10200))"],
         "td3 move": ["evaluation seeds 10000..10001 were demonstrations seeds of training "
-                     "([10000, 10500))"]}
+                     "([10000, 10200))"]}
