@@ -372,7 +372,9 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
                 "checkpoint_seconds": 300.0, "log_every": 500, "anneal_reward": False},
         paper_td3_steps={}),
     # tier 2 of issue #28: the five algorithms fine-tuned from the SAME cloned start per
-    # action (the committed data/policies/<action>/bc_start), each learning a residual of at
+    # action (data/drl_comparison/starts/<action>: the joint-space clones the committed
+    # defaults were once fine-tuned from, kept apart so that a new default's start cannot
+    # change the cells' keys), each learning a residual of at
     # most 0.1 per action on it (residual_start.py), in the learnable env (goal reward, as the
     # committed fine-tuning), the same steps, seeds and held-out scenes. Each keeps its own
     # hyperparameters (the "paper" configs: Table 4 for TD3, the authors' for DDPG/SAC, SB3's
@@ -384,7 +386,7 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
         off_policy={"buffer_size": 5_000, "batch_size": 32, "train_freq": 2},
         on_policy={"n_steps": 100, "batch_size": 50, "n_epochs": 2},
         common={"net_arch": (32, 32), "checkpoint_every": 100, "log_every": 100},
-        paper_td3_steps={}, start_policy="data/policies/{action}/bc_start",
+        paper_td3_steps={}, start_policy="data/drl_comparison/starts/{action}",
         residual_scale=0.1),
     "tier2": DRLComparisonProfile(
         steps=TIER2_STEPS, seeds=(0, 1, 2), demo_episodes=0, bc_updates=0,
@@ -394,7 +396,7 @@ DRL_COMPARISON_PROFILES: Mapping[str, DRLComparisonProfile] = MappingProxyType({
         on_policy={"n_steps": 500, "batch_size": 100},
         common={"net_arch": (128, 128), "checkpoint_every": 2_500,
                 "checkpoint_seconds": 300.0, "log_every": 500, "anneal_reward": False},
-        paper_td3_steps={}, start_policy="data/policies/{action}/bc_start",
+        paper_td3_steps={}, start_policy="data/drl_comparison/starts/{action}",
         residual_scale=0.1),
     # tier 1 for a GPU or cluster machine: 10 seeds of 200k steps (the issue's bound)
     "tier1_paper": DRLComparisonProfile(

@@ -1,5 +1,5 @@
 """Tier 2: every algorithm fine-tuned from the same cloned start as a residual on it (real
-env, real SB3, the committed put start, the tier2_smoke profile)."""
+env, real SB3, the committed tier-2 put start, the tier2_smoke profile)."""
 
 import numpy as np
 import pytest
@@ -19,7 +19,7 @@ from h2r_pipeline.settings import DRL_COMPARISON_PROFILES, REPO_ROOT
 from h2r_pipeline.splits import RL_EVALUATION
 
 TIER2_SMOKE = DRL_COMPARISON_PROFILES["tier2_smoke"]
-START = REPO_ROOT / "data" / "policies" / "put" / "bc_start"
+START = REPO_ROOT / "data" / "drl_comparison" / "starts" / "put"
 
 
 @pytest.fixture(scope="module")
