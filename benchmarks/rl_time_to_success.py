@@ -1,9 +1,10 @@
 """Time to success of a primitive: wall-clock, CPU time and steps until each threshold's bar.
 
 Trains in stages (each stage resumes the previous checkpoint), evaluates the policy after each
-stage on seeded episodes with 19 objects, and prints success at 1-4 cm per stage with the
-training wall-clock, CPU seconds, steps and the machine load. The bar of the issue: reach >= 95 %
-at 2 cm within 20 minutes; pick, move, put >= 90 % within 2 hours.
+stage on seeded episodes with 19 objects (each stage's policy kept as ``OUT/policy_<steps>``),
+and prints success at 1-4 cm per stage with the training wall-clock, CPU seconds, steps and
+the machine load. The bar of the issue: reach >= 95 % at 2 cm within 20 minutes; pick, move,
+put >= 90 % within 2 hours.
 
     python benchmarks/rl_time_to_success.py --action reach --config fast \
         --stages 2000,10000,30000 --episodes 100 --out /tmp/rl_reach
@@ -90,6 +91,7 @@ def main() -> None:
                                     total_steps=steps, env_kwargs=env_kwargs(args),
                                     progress=lambda d: print("  progress", json.dumps(d),
                                                              flush=True))
+        keep_stage_policy(res, out)
         row, table = evaluate_stage(args, res)
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -98,6 +100,17 @@ def main() -> None:
     (out / "time_to_success.json").write_text(json.dumps(rows, indent=2))
     if args.commit_to and table is not None:
         commit_policy(args, res, table, rows)
+
+
+def keep_stage_policy(res: training.TrainResult, out: Path) -> Path:
+    """Copy a stage's policy to ``out/policy_<steps>``: the next stage overwrites ``policy/``,
+    and the stage a selection rule picks must still be there to evaluate and commit
+    (``benchmarks/stage_success.py`` reads these folders)."""
+    dest = out / f"policy_{res.steps}"
+    if dest.exists():
+        shutil.rmtree(dest)
+    shutil.copytree(res.policy_path, dest)
+    return dest
 
 
 def env_kwargs(args: argparse.Namespace) -> dict:
