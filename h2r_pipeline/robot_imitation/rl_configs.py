@@ -171,7 +171,10 @@ class TD3Config(CommonConfig):
         steps: 0.99 on the same 100 scenes, the committed reach. Pick with that recipe from
         its ``bc+dagger`` start, stages chosen on the 30 selection scenes: 20k 0.95 (the
         committed pick) and 30k 0.94 on the 100 held-out scenes, the start 0.95 (README
-        "Status")."""
+        "Status"). Put in the Cartesian mode from a clone of the carry controller (0.93 on
+        the same scenes): this recipe at 10k steps 0.89; ``residual_scale`` 0.05,
+        ``residual_l2`` 0.3 and noise 0.05 -> 0.02, 10k steps, 0.91; neither beats the
+        clone."""
         return replace(cls(name="finetune", net_arch=(256, 256), learning_rate_actor=1e-4,
                            learning_rate_critic=1e-3, buffer_size=100_000,
                            learning_starts=1_000, random_steps=0, exploration_noise=0.1,
