@@ -82,6 +82,10 @@ def main() -> None:
                          "committed now, measured on the same scenes): move the start to "
                          "data/policies/<action>/bc_start and commit the fine-tuned one in its "
                          "place with a manifest (needs --made-by)")
+    ap.add_argument("--below-start", action="store_true",
+                    help="commit even when the fine-tuned policy does not beat its start (it "
+                         "must still beat the committed policy); the manifest's "
+                         "'versus_start' then says by how much it trails or ties the start")
     ap.add_argument("--made-by", default=None, help="the command that trained the policies")
     args = ap.parse_args()
     tuned = dict(item.split("=", 1) for item in args.policy)
@@ -149,10 +153,15 @@ def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
     from h2r_pipeline.settings import REPO_ROOT
 
     at2 = {r["role"]: r for r in rows if r["action"] == action and r["threshold_cm"] == 2.0}
-    if at2["fine-tuned"]["success_rate"] <= at2["start"]["success_rate"]:
-        print(f"{action}: fine-tuned {at2['fine-tuned']['success_rate']:.2f} does not beat its "
-              f"start {at2['start']['success_rate']:.2f}: not committed")
+    tuned_rate, start_rate = at2["fine-tuned"]["success_rate"], at2["start"]["success_rate"]
+    if tuned_rate <= start_rate and not getattr(args, "below_start", False):
+        print(f"{action}: fine-tuned {tuned_rate:.2f} does not beat its "
+              f"start {start_rate:.2f}: not committed")
         return
+    versus = (f"beats its start: {tuned_rate:.2f} against {start_rate:.2f} at 2 cm"
+              if tuned_rate > start_rate else
+              f"{'ties' if tuned_rate == start_rate else 'trails'} its start: {tuned_rate:.2f} "
+              f"against {start_rate:.2f} at 2 cm (committed with --below-start)")
     dest = REPO_ROOT / "data" / "policies" / action
     keep = dest / "bc_start"
     committed = committed_success_at_2cm(dest, args.episodes, args.eval_seed)
@@ -191,7 +200,7 @@ def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
         "start": {"path": str(keep.relative_to(REPO_ROOT)), "evaluation": [
             {k: v for k, v in r.items() if k not in ("role", "policy")}
             for r in rows if r["action"] == action and r["role"] == "start"]},
-        "training_env": training_env(meta)})
+        "training_env": training_env(meta), "versus_start": versus})
     print(f"{action}: committed the fine-tuned policy to {dest} (start kept in {keep})")
 
 
