@@ -51,6 +51,13 @@ def parse_args() -> argparse.Namespace:
                     help="skip training: evaluate this policy folder (and commit it with "
                          "--commit-to; --made-by names the command that trained it)")
     ap.add_argument("--made-by", default=None)
+    ap.add_argument("--selection", default=None,
+                    help="with --evaluate-policy: how this policy (stage) was chosen, recorded "
+                         "in the manifest (text, or @FILE to read it from a file)")
+    ap.add_argument("--also-eval-seed", type=int, action="append", default=[],
+                    help="with --evaluate-policy: also evaluate on --episodes scenes from this "
+                         "seed (a second held-out set) and record it in the manifest; "
+                         "repeatable")
     ap.add_argument("--env", default="paper", choices=list(ENV_VARIANTS),
                     help="training env: the paper's; 'learnable': env.LEARNABLE_ENV_KWARGS "
                          "(goal reward, success does not end the episode); "
@@ -209,6 +216,7 @@ def evaluate_and_commit(args: argparse.Namespace) -> None:
     print(table.to_string(index=False))
     print(json.dumps(failure_summary(episodes)))
     print(f"evaluation: {time.perf_counter() - t0:.1f} s, load {os.getloadavg()[0]:.2f}")
+    others = [other_evaluation(args, policy, src, seed) for seed in args.also_eval_seed]
     if not args.commit_to:
         return
     dest = Path(args.commit_to)
@@ -222,11 +230,40 @@ def evaluate_and_commit(args: argparse.Namespace) -> None:
         dest, command=args.made_by or "unknown", evaluation=table,
         extra={"evaluation_command": "python " + " ".join(shlex.quote(a) for a in sys.argv),
                "eval_seed": args.eval_seed, "eval_episodes": args.episodes,
+               "eval_seeds": seed_range(args.eval_seed, args.episodes),
+               **failure_summary(episodes), "other_evaluations": others,
+               **({"selection": selection_text(args.selection)} if args.selection else {}),
                "n_objects": N_OBJECTS, "success_definition": (
                    "all sub-goals done (reach: cup touches the target; others: "
                    "target held by suction) and task error <= threshold"),
                "machine": f"{os.cpu_count()} CPUs shared with other jobs"})
     print(f"committed policy to {dest}")
+
+
+def seed_range(seed: int, episodes: int) -> str:
+    """The scenes of an evaluation, as ``first..last``."""
+    return f"{seed}..{seed + episodes - 1}"
+
+
+def selection_text(selection: str) -> str:
+    """``--selection``: the text itself, or the contents of the file after ``@``."""
+    return Path(selection[1:]).read_text().strip() if selection.startswith("@") else selection
+
+
+def other_evaluation(args: argparse.Namespace, policy, src: Path, seed: int) -> dict:
+    """One more evaluation of the policy on ``--episodes`` scenes from ``seed`` (a second
+    held-out set): its table rows and how its episodes ended, for the manifest."""
+    t0 = time.perf_counter()
+    table, episodes = E.evaluate_policy_thresholds(
+        policy, evaluation_factory(args.action, src), n_episodes=args.episodes, seed=seed,
+        return_episodes=True)
+    print(f"also on seeds {seed_range(seed, args.episodes)}:")
+    print(table.to_string(index=False))
+    summary = failure_summary(episodes)
+    print(json.dumps(summary))
+    print(f"evaluation: {time.perf_counter() - t0:.1f} s, load {os.getloadavg()[0]:.2f}")
+    return {"eval_seed": seed, "eval_seeds": seed_range(seed, args.episodes),
+            "eval_episodes": args.episodes, "evaluation": table.to_dict("records"), **summary}
 
 
 if __name__ == "__main__":
