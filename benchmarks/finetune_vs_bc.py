@@ -188,8 +188,12 @@ def commit(action: str, tuned: str, start: str, rows: list[dict], args) -> None:
     if curve is not None:
         from h2r_pipeline.robot_imitation.training_curve import read_curve
 
-        E.plot_training_curves({meta["algorithm"]: read_curve(curve)},
-                               dest / "training_curve.png", title=f"{action} fine-tuning")
+        # a stage of a longer run: its curve up to the committed policy's own steps
+        steps = int(meta.get("steps") or 0)
+        points = [r for r in read_curve(curve) if not steps or r["steps"] <= steps]
+        E.plot_training_curves({meta["algorithm"]: points}, dest / "training_curve.png",
+                               title=f"{action} fine-tuning (first {steps} steps)" if steps
+                               else f"{action} fine-tuning")
     mine = [r for r in rows if r["action"] == action and r["role"] == "fine-tuned"]
     model_store.write_manifest(dest, command=args.made_by or "unknown", evaluation=[
         {k: v for k, v in r.items() if k not in ("role", "policy")} for r in mine], extra={

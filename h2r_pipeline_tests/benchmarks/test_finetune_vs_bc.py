@@ -49,8 +49,21 @@ def test_a_fine_tune_that_ties_its_start_is_refused_without_below_start(tmp_path
 
 def test_below_start_commits_and_the_manifest_says_it_trails(tmp_path, monkeypatch):
     root, tuned, start = _setup(tmp_path, monkeypatch)
+    steps = json.loads((Path(tuned) / "policy.json").read_text())["steps"]
+    # the run's curve goes on past the committed stage: the picture stops at its steps
+    curve = ["episode,steps,seconds,return,discounted_return,length,is_success,"
+             "final_distance,termination_reason"]
+    curve += [f"{i},{i * 100},1.0,1.0,1.0,100,True,0.01,timeout"
+              for i in range(1, steps // 100 + 21)]
+    (Path(tuned) / "curve.csv").write_text("\n".join(curve) + "\n")
+    drawn = {}
+    monkeypatch.setattr(finetune_vs_bc.E, "plot_training_curves",
+                        lambda curves, path, title: drawn.update(curves=curves, title=title))
     args = argparse.Namespace(episodes=100, eval_seed=100000, made_by="cmd", below_start=True)
     finetune_vs_bc.commit("move", tuned, start, _rows(0.91, 0.93), args)
+    [rows] = drawn["curves"].values()
+    assert max(r["steps"] for r in rows) == steps and len(rows) == steps // 100
+    assert drawn["title"] == f"move fine-tuning (first {steps} steps)"
     dest = root / "data" / "policies" / "move"
     manifest = json.loads((dest / "manifest.json").read_text())
     assert manifest["versus_start"].startswith("trails its start: 0.91 against 0.93")
