@@ -28,7 +28,12 @@ import numpy as np
 
 from h2r_pipeline.robot_imitation import cartesian_control as cc
 from h2r_pipeline.robot_imitation import evaluation as E
-from h2r_pipeline.robot_imitation.experts import CARRY_GAIN, TIP_GAIN, carry_controller, tip_controller
+from h2r_pipeline.robot_imitation.experts import (
+    CARRY_GAIN,
+    TIP_GAIN,
+    carry_controller,
+    tip_controller,
+)
 from h2r_pipeline.splits import RL_EVALUATION
 
 
