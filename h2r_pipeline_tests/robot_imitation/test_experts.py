@@ -1,4 +1,4 @@
-"""The experts of behaviour cloning: the tip controller on a real Cartesian env."""
+"""The experts of behaviour cloning: the tip and carry controllers on a real Cartesian env."""
 
 from __future__ import annotations
 
@@ -11,8 +11,11 @@ from h2r_pipeline.robot_imitation import training as T
 from h2r_pipeline.robot_imitation.demonstrations import planner_rollouts
 from h2r_pipeline.robot_imitation.env import LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS
 from h2r_pipeline.robot_imitation.env_factory import make_env
-from h2r_pipeline.robot_imitation.experts import (carry_controller, expert_for_episode,
-                                                  tip_controller)
+from h2r_pipeline.robot_imitation.experts import (
+    carry_controller,
+    expert_for_episode,
+    tip_controller,
+)
 
 CARTESIAN = {**SMALL_ENV, **LEARNABLE_CARTESIAN_MEASURED_ENV_KWARGS, "observation": "paper+goal"}
 
