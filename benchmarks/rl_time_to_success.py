@@ -75,6 +75,9 @@ def parse_args() -> argparse.Namespace:
                          "'progress_goal' (progress toward the goal, bonuses, failure penalty), "
                          "'progress_smooth' (it with a penalty on action changes), "
                          "'progress_funnel' (progress toward a funnel above the target), "
+                         "'progress_funnel_touch' (it, bonuses only while not held), "
+                         "'progress_funnel_touch_settle' (it plus a bonus growing with the "
+                         "steps held within 2 cm), "
                          "'goal_held_bonus' (the env's reward plus a bonus on every step of "
                          "the held state, 10 steps within 2 cm); "
                          "evaluation is unchanged")

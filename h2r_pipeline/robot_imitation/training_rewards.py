@@ -68,6 +68,15 @@ the error froze (at 1.6-7.7 cm), and no step could earn progress. SAC with
 ``"progress_funnel"`` and the ``paper+goal`` observation ended 26 of 30 held-out episodes
 holding the target after 30k steps. Evaluation is unchanged (held still counts as touching).
 
+``"progress_funnel_touch_settle"`` adds ``settle_bonus * min(n, 10) / 10`` (0.5 at most) on
+every step, with n the consecutive steps with the sub-goal done and the task error within
+2 cm (``"goal_held_bonus"``'s count, from ``info["ready_distance"]``; 0 while held by suction),
+so staying there pays from its first step and more with each step up to the 10 the
+evaluation asks for. Why: every held-out failure of the SAC run from scratch on
+``learnable_cartesian_measured_nosuction`` touched the target and came within 0.5-3 cm but did
+not stay within 2 cm for 10 steps; ``"progress_funnel_touch"`` pays nothing for staying
+beyond the success bonus of each step, which drifting in and out earns too.
+
 ``"goal_held_bonus"`` keeps the env's own reward and adds ``held_bonus`` on every step from the
 10th consecutive one with the sub-goals complete and the task error within 2 cm on (Table 7's
 held state; the count is ``observations.HoldObservation``'s, kept by the wrapper itself from
@@ -158,12 +167,19 @@ class FunnelProgressReward(ProgressGoalReward):
     #: reach: pay the contact and success bonuses only while the target is not held by
     #: suction (``"progress_funnel_touch"``; module docstring)
     touch_only: bool = False
+    #: ``"progress_funnel_touch_settle"``: the most paid a step for settling within the hold
+    #: radius (0: none); a step pays settle_bonus * min(n, hold_steps) / hold_steps
+    settle_bonus: float = 0.0
+    radius: float = HOLD_RADIUS_M
+    hold_steps: int = HOLD_STEPS
 
     def __call__(self, info: dict[str, Any], previous_distance: float,
-                 action_change: float = 0.0) -> float:
+                 action_change: float = 0.0, hold_count: int = 0) -> float:
         if self.touch_only and info.get("task") == "reach" and info.get("held"):
             info = {**info, "contact": False, "is_success": False}
-        return super().__call__(info, previous_distance, action_change)
+            hold_count = 0
+        settle = self.settle_bonus * min(int(hold_count), self.hold_steps) / self.hold_steps
+        return super().__call__(info, previous_distance, action_change) + settle
 
     def funnel_distance(self, info: dict[str, Any]) -> float:
         """The distance from the tip to the funnel's axis point at its height: the horizontal
@@ -202,6 +218,7 @@ TRAINING_REWARDS: dict[str, TrainingRewardFn | None] = {
     "progress_smooth": ProgressGoalReward(smooth_penalty=0.1),
     "progress_funnel": FunnelProgressReward(),
     "progress_funnel_touch": FunnelProgressReward(touch_only=True),
+    "progress_funnel_touch_settle": FunnelProgressReward(touch_only=True, settle_bonus=0.5),
     "goal_held_bonus": HeldBonusReward()}
 
 
@@ -253,7 +270,7 @@ class TrainingReward(gym.Wrapper):
             shaped = self.reward_fn(reward, self.hold_count)
         elif isinstance(self.reward_fn, FunnelProgressReward):
             shaped = self.reward_fn({**info, "distance": distance}, self.previous_distance,
-                                    change)
+                                    change, self.hold_count)
         elif isinstance(self.reward_fn, ProgressGoalReward):
             shaped = self.reward_fn(info, self.previous_distance, change)
         else:

@@ -12,6 +12,7 @@ from h2r_pipeline.robot_imitation import training as T
 from h2r_pipeline.robot_imitation import training_rewards as R
 from h2r_pipeline.robot_imitation.env import (
     LEARNABLE_CARTESIAN_ENV_KWARGS,
+    LEARNABLE_CARTESIAN_MEASURED_NOSUCTION_ENV_KWARGS,
     LEARNABLE_ENV_KWARGS,
     interface_kwargs,
 )
@@ -206,3 +207,41 @@ def test_goal_held_bonus_pays_the_env_reward_plus_a_bonus_on_every_held_step():
     first = paid.index(True)
     assert all(paid[first:first + 5])
     assert fn(0.5, 9) == 0.5 and fn(0.5, 10) == pytest.approx(0.5 + fn.held_bonus)
+
+
+def test_progress_funnel_touch_settle_pays_a_bonus_that_grows_with_the_hold_and_resets():
+    """A scripted touch-and-hold on the real env: the settle option pays the touch option's
+    reward plus 0.5 * min(n, 10) / 10, n the consecutive steps within 2 cm; leaving resets it."""
+    kwargs = {**SMALL_ENV, **LEARNABLE_CARTESIAN_MEASURED_NOSUCTION_ENV_KWARGS,
+              "obs_noise": False, "max_steps": 100}
+    touch = make_env("reach", training_reward="progress_funnel_touch", **kwargs)
+    settle = make_env("reach", training_reward="progress_funnel_touch_settle", **kwargs)
+    fn = R.TRAINING_REWARDS["progress_funnel_touch_settle"]
+    touch.reset(seed=5)
+    settle.reset(seed=5)
+    u = settle.unwrapped
+    bonuses, counts = [], []
+    n = 0
+    for t in range(80):
+        if t < 60:  # go to the target's top and stay there
+            gap = u.goal - u.robot.tip_pose()[0]
+            a = np.append(np.clip(gap / 0.02, -1, 1), -1.0)
+        else:  # then go straight up, away from it
+            a = np.array([0.0, 0.0, 1.0, -1.0])
+        a = a.astype(np.float32)
+        _, r_t, term_t, trunc_t, info_t = touch.step(a)
+        _, r_s, term_s, trunc_s, info_s = settle.step(a)
+        assert (term_t, trunc_t) == (term_s, trunc_s)
+        n = n + 1 if info_s["ready_distance"] <= 0.02 else 0
+        bonuses.append(r_s - r_t)
+        counts.append(n)
+        assert r_s - r_t == pytest.approx(fn.settle_bonus * min(n, 10) / 10, abs=1e-9)
+        if term_s or trunc_s:
+            break
+    touch.close()
+    settle.close()
+    assert max(counts) >= 10  # the scripted hold reached the 10 steps the evaluation asks for
+    first = counts.index(1)
+    assert bonuses[first:first + 10] == sorted(bonuses[first:first + 10])  # rising
+    assert bonuses[first] == pytest.approx(0.05) and bonuses[first + 9] == pytest.approx(0.5)
+    assert counts[-1] == 0 and bonuses[-1] == 0.0  # left the target: reset
