@@ -22,7 +22,9 @@ predictions are printed. The clips are read where they are and never copied.
     python benchmarks/real_clips.py ../shared/real-dev --physical-config body_control=False
     python benchmarks/real_clips.py ../shared/real-dev --physical-config object_track=off contact=longest
 
-A ``--hands-cache`` folder holds one tracking's hands: give each ``--tracking`` its own.
+A ``--hands-cache`` folder keeps each clip's hands under a fingerprint of the frames, the hand
+config, the schedule and the hand modules' source, so one folder serves every ``--tracking``
+and a change to the hand code tracks again.
 """
 
 from __future__ import annotations
@@ -207,23 +209,52 @@ def run_clip(path: Path, detector, namer, tsm, tsm_config, trajectory=None,
 
 class CachedTracker:
     """``landmarker.track`` with its hands kept per clip in ``folder`` (pickles), so reruns
-    that change only what follows the hands skip the hand models."""
+    that change only what follows the hands skip the hand models.
+
+    A cached file is found only under the fingerprint of what the hands depend on: the frames'
+    bytes, the landmarker's config, the schedule and the source of the hand modules. A cache
+    keyed by clip alone served hands tracked by older code after the tracking changed, so a
+    figure measured on it was not the code's own.
+    """
+
+    #: the modules whose source decides the tracked hands
+    SOURCES = ("hoi/hands.py", "hoi/landmarks.py", "hoi/handtrack.py")
 
     def __init__(self, landmarker, folder: Path | None) -> None:
         self.landmarker, self.folder, self.key = landmarker, folder, ""
 
+    def fingerprint(self, frames, schedule=None) -> str:
+        """A hex digest of the frames, the landmarker's config, the schedule and the hand
+        modules' source: equal digests give equal hands."""
+        import hashlib
+
+        import h2r_pipeline.video_understanding as vu
+
+        h = hashlib.sha256()
+        for f in frames:
+            h.update(np.ascontiguousarray(f).tobytes())
+        h.update(repr(getattr(self.landmarker, "config", None)).encode())
+        h.update(repr(schedule).encode())
+        root = Path(vu.__file__).parent
+        for rel in self.SOURCES:
+            src = root / rel
+            h.update(src.read_bytes() if src.is_file() else rel.encode())
+        return h.hexdigest()[:16]
+
     def track(self, frames, schedule=None):
         import pickle
 
-        path = self.folder / f"{self.key}.hands.pkl" if self.folder else None
+        from h2r_pipeline.storage.atomic import atomic_write_bytes
+
+        path = None
+        if self.folder:
+            path = self.folder / f"{self.key}.{self.fingerprint(frames, schedule)}.hands.pkl"
         if path is not None and path.is_file():
-            hands = pickle.loads(path.read_bytes())
-            if len(hands) == len(frames):
-                return hands
+            return pickle.loads(path.read_bytes())
         hands = self.landmarker.track(frames, schedule)
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(pickle.dumps(hands))
+            atomic_write_bytes(path, pickle.dumps(hands))
         return hands
 
 

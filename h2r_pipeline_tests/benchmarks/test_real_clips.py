@@ -1,4 +1,4 @@
-"""benchmarks/real_clips.py: the per-stage table's noun stage and its groups."""
+"""benchmarks/real_clips.py: the per-stage table's noun stage and its groups; the hands cache."""
 
 import importlib.util
 from pathlib import Path
@@ -82,3 +82,35 @@ def test_stage_table_gives_the_drawn_box_naming_stage_when_boxes_were_drawn():
     assert table.loc["positives", "noun right on drawn box"] == 0.5
     assert "noun right on drawn box" not in real_clips.stage_table(
         df.drop(columns="box_noun_ok")).columns
+
+
+class _CountingLandmarker:
+    """A landmarker that records each call and answers one 'hand' per frame."""
+
+    def __init__(self, config: str) -> None:
+        self.config, self.calls = config, 0
+
+    def track(self, frames, schedule=None):
+        self.calls += 1
+        return [[float(f.mean())] for f in frames]
+
+
+def test_hands_cache_serves_only_the_frames_and_config_it_was_made_for(tmp_path):
+    import numpy as np
+
+    frames = [np.full((8, 8, 3), v, np.uint8) for v in (10, 20, 30)]
+    first = _CountingLandmarker("a")
+    tracker = real_clips.CachedTracker(first, tmp_path)
+    tracker.key = "clip"
+    hands = tracker.track(frames)
+    assert tracker.track(frames) == hands and first.calls == 1  # reused
+    changed = [f.copy() for f in frames]
+    changed[1][0, 0, 0] += 1
+    tracker.track(changed)
+    assert first.calls == 2  # one pixel differs: tracked again
+    other = real_clips.CachedTracker(_CountingLandmarker("b"), tmp_path)
+    other.key = "clip"
+    other.track(frames)
+    assert other.landmarker.calls == 1  # another config never reads the first one's hands
+    assert len(list(tmp_path.glob("clip.*.hands.pkl"))) == 3
+    assert not list(tmp_path.glob("*.tmp*"))
