@@ -376,7 +376,10 @@ def physical_interactions(
     if (hit := reuse_stored(context, sources={
             "downsampled_clips frames": cache_key(**contents)})) is not None:
         return hit
-    from h2r_pipeline.video_understanding.actions.physical_interaction import physical_table
+    from h2r_pipeline.video_understanding.actions.physical_interaction import (
+        PhysicalConfig,
+        physical_table,
+    )
     from h2r_pipeline.video_understanding.hoi.hands import HandLandmarker, HandLandmarkerConfig
     from h2r_pipeline.video_understanding.objects.pretrained_namer import PretrainedNamer
 
@@ -387,11 +390,15 @@ def physical_interactions(
     # catalogue domain, named as its TSM path names it (the catalogue head and the open
     # vocabulary mixed by the head's own weighting)
     rendered = (paths.data.batch_dir(context.partition_key) / RENDERED_BATCH_MARKER).is_file()
+    # with every object's colour word, as the paper's commands say it; recorded footage
+    # names the colour only where it tells the objects apart (PhysicalConfig.colour_words)
     namer_kw = {} if rendered else {"open_weight": 1.0}
     df = physical_table(
         videos, lambda v: _clip_frames(downsampled_clips, v)[0],
         HandLandmarker(HandLandmarkerConfig(tiles=True)) if videos else None,
-        PretrainedNamer.load_default(**namer_kw) if videos else None, log=context.log.info)
+        PretrainedNamer.load_default(**namer_kw) if videos else None,
+        PhysicalConfig(colour_words="always" if rendered else "distinguish"),
+        log=context.log.info)
     return dg.Output(df, metadata={
         "source": source, "videos": len(df),
         "actions": dg.MetadataValue.json(df["action"].fillna("none").value_counts().to_dict()),

@@ -173,6 +173,14 @@ class PhysicalConfig:
     #: the named crops run this share of their box past it on each side (context for the
     #: ImageNet head)
     name_pad: float = 0.15
+    #: colour words in the command: ``distinguish`` (the default for recorded footage) keeps
+    #: an object's colour word only where it tells the command's objects apart
+    #: (``captioning.referring_command``: ``move pen to pink pen``, ``pick box up``), the way
+    #: people write commands about real scenes; ``always`` keeps ``<colour> <noun>`` for every
+    #: object, the paper's form for its catalogue scenes (rendered batches). The ``pickable``
+    #: and ``placeable`` phrases keep their colour either way. On real-dev's positives,
+    #: rescoring the same commands: sentence BLEU-4 0.033 (always) -> 0.049 (distinguish)
+    colour_words: str = "distinguish"
     #: ``pick`` when the object's place is empty at the end and the hand is still in view
     #: (lifted off the surface and held at the end, #27's rule), read from the scene itself:
     #: the object's start box before the hand came against the last frame, the hands and
@@ -1130,10 +1138,17 @@ def physical_command(frames: Sequence[np.ndarray], landmarker, namer,
     the crop where it is seen whole and the placeable on the last frame (``namer``:
     ``candidates(crops, k, roles)``), fused by Eq. (3) over the decided action."""
     from h2r_pipeline.video_understanding.hoi.detection import crop as cut
-    from h2r_pipeline.video_understanding.language.captioning import CommandResult, fuse_command
+    from h2r_pipeline.video_understanding.language.captioning import (
+        CommandResult,
+        fuse_command,
+        referring_result,
+    )
     from h2r_pipeline.video_understanding.objects.object_naming import name_candidates
 
     cfg = config or PhysicalConfig()
+    if cfg.colour_words not in ("always", "distinguish"):
+        raise ValueError(f"PhysicalConfig.colour_words {cfg.colour_words!r}: expected "
+                         "'always' or 'distinguish'")
     hands = landmarker.track(frames, cfg.tracking)
     facts = analyse_interaction(frames, hands, cfg)
     decision = decide_action(facts, cfg)
@@ -1158,6 +1173,8 @@ def physical_command(frames: Sequence[np.ndarray], landmarker, namer,
             # no phrase for where it went: the object was still taken - say so with the verb
             # that needs no target
             res = fuse_command(_one_hot("pick"), names)
+        if cfg.colour_words == "distinguish":
+            res = referring_result(res)
     return PhysicalCommand(res.command, res.score, res.reason or decision.reason, decision,
                            names, crops, hands)
 

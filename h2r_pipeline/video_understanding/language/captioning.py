@@ -18,8 +18,10 @@ from h2r_pipeline.vocabulary import (
     ACTION_NAMES,
     ACTIONS,
     NONE_COMMAND,
+    parse_command,
     phrase_problem,
     render_command,
+    split_phrase,
 )
 
 Candidates = Sequence[tuple[str, float]]
@@ -86,6 +88,33 @@ def _clean(cands: Candidates | None) -> list[tuple[str, float]]:
         if is_phrase(phrase) and score > 0:
             best[phrase] = max(best.get(phrase, 0.0), float(score))
     return list(best.items())
+
+
+def referring_command(command: str) -> str:
+    """The command the way people write one about their own footage: an object's colour word
+    only where the two objects share a noun (``move pen to pink pen``), the bare noun elsewhere
+    (``put coin into cup``, ``pick box up``). The same action and objects, only worded so.
+    ``none`` and commands without a colour word come back as they are."""
+    if command == NONE_COMMAND:
+        return command
+    parsed = parse_command(command)
+    phrases = [parsed.object] + ([parsed.target] if parsed.target else [])
+    parts = [split_phrase(p) for p in phrases]
+    nouns = [noun for _, noun in parts]
+    said = [p if colour and nouns.count(noun) > 1 else noun
+            for p, (colour, noun) in zip(phrases, parts, strict=True)]
+    return render_command(parsed.action, said[0], said[1] if len(said) > 1 else None)
+
+
+def referring_result(result: CommandResult) -> CommandResult:
+    """:func:`referring_command` on a fused result's command and on each alternative (the
+    alternatives that become equal keep their summed score, in order)."""
+    alts: dict[str, float] = {}
+    for text, score in result.alternatives:
+        key = referring_command(text)
+        alts[key] = alts.get(key, 0.0) + float(score)
+    return CommandResult(referring_command(result.command), result.score,
+                         list(alts.items()), result.reason)
 
 
 def fuse_command(action_probs: Mapping[str, float] | Sequence[float] | np.ndarray,

@@ -143,12 +143,19 @@ def test_physical_command_names_the_object_with_the_decided_verb():
             return [[("blue block", 0.8)] if r == "pickable" else [("grey table", 0.5)]
                     for r in roles]
 
-    r = pi.physical_command(frames, Tracker(), Namer())
+    r = pi.physical_command(frames, Tracker(), Namer(), pi.PhysicalConfig(colour_words="always"))
     # the noun is the namer's; the colour is read off the block's own segmented pixels
     # (drawn BGR (40, 60, 200): red), not the namer's word
     assert r.command == "pick red block up"
     assert r.decision.action == "pick" and "pickable" in r.crops
     assert r.decision.facts.segmented
+    # recorded footage's default says the colour only where it tells objects apart; the
+    # phrase keeps it
+    plain = pi.physical_command(frames, Tracker(), Namer())
+    assert plain.command == "pick block up"
+    assert plain.names["pickable"][0][0] == "red block"
+    with pytest.raises(ValueError, match="colour_words"):
+        pi.physical_command(frames, Tracker(), Namer(), pi.PhysicalConfig(colour_words="some"))
 
 
 def test_a_hand_in_one_frame_is_taken_for_a_false_detection():
@@ -183,7 +190,8 @@ def test_physical_table_keeps_the_batch_when_one_clip_fails():
             raise ValueError("broken.mp4: no frames could be decoded")
         return frames
 
-    df = pi.physical_table(["a", "broken"], load, _Tracker(hands), _Namer())
+    df = pi.physical_table(["a", "broken"], load, _Tracker(hands), _Namer(),
+                           pi.PhysicalConfig(colour_words="always"))
     assert list(df.columns) == pi.PHYSICAL_COLUMNS
     a, broken = df.iloc[0], df.iloc[1]
     # the colour is the block's own (drawn red), the noun the namer's
@@ -208,7 +216,8 @@ def test_command_table_takes_recorded_videos_from_the_physical_table():
                            "candidates": '[["red ball", 0.9]]'}])
     dets = pd.DataFrame([{"video_id": v, "kind": "hand"} for v in ("rec", "tsm")])
     out = command_table(["rec", "tsm"], labels, names, dets, phys).set_index("video_id")
-    assert out.loc["rec", "command"] == "pick red block up"
+    assert out.loc["rec", "command"] == "pick block up"  # recorded: no colour word needed
+    assert out.loc["rec", "pickable"] == "red block"
     assert out.loc["rec", "action"] == "pick"
     assert out.loc["tsm", "command"] == "pretend to pick red ball up"
 

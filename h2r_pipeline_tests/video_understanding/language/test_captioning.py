@@ -5,6 +5,8 @@ from h2r_pipeline.video_understanding.language.captioning import (
     CommandResult,
     action_distribution,
     fuse_command,
+    referring_command,
+    referring_result,
 )
 from h2r_pipeline.vocabulary import ACTION_NAMES, MAX_COMMAND_WORDS, NONE_COMMAND, parse_command
 
@@ -81,3 +83,23 @@ def test_every_fused_command_fits_eight_words():
     for cmd, _ in res.alternatives:
         assert len(cmd.split()) <= MAX_COMMAND_WORDS
         parse_command(cmd)
+
+
+def test_referring_command_keeps_a_colour_only_where_two_objects_share_a_noun():
+    assert referring_command("move brown pen to pink pen") == "move brown pen to pink pen"
+    assert referring_command("put red coin into white cup") == "put coin into cup"
+    assert referring_command("pick brown box up") == "pick box up"
+    assert referring_command("put green block into yellow bowl") == "put block into bowl"
+    # no colour word, a word that is not a colour, and none: as they are
+    assert referring_command("reach wooden block") == "reach wooden block"
+    assert referring_command(NONE_COMMAND) == NONE_COMMAND
+
+
+def test_referring_result_words_every_alternative_and_merges_equal_ones():
+    fused = fuse_command({"put_into": 1.0}, {"pickable": [("red coin", 0.9)],
+                                             "placeable": [("white cup", 0.6),
+                                                           ("red cup", 0.3)]})
+    said = referring_result(fused)
+    assert said.command == "put coin into cup" and said.score == fused.score
+    assert [a for a, _ in said.alternatives] == ["put coin into cup"]
+    assert said.alternatives[0][1] == pytest.approx(sum(s for _, s in fused.alternatives))
