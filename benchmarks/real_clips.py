@@ -21,6 +21,7 @@ predictions are printed. The clips are read where they are and never copied.
     python benchmarks/real_clips.py ../shared/real-dev --tracking exhaustive   # hands as before
     python benchmarks/real_clips.py ../shared/real-dev --physical-config body_control=False
     python benchmarks/real_clips.py ../shared/real-dev --physical-config object_track=off contact=longest
+    python benchmarks/real_clips.py ../shared/real-dev --shift 1   # stability: frames moved 1 px
 
 A ``--hands-cache`` folder keeps each clip's hands under a fingerprint of the frames, the hand
 config, the schedule and the hand modules' source, so one folder serves every ``--tracking``
@@ -258,12 +259,24 @@ class CachedTracker:
         return hands
 
 
-def run_clip_physical(path: Path, landmarker, namer, config=None) -> dict:
+def shifted(frame: np.ndarray, dx: int) -> np.ndarray:
+    """The frame moved ``dx`` pixels to the right (left for negative), the edge column
+    repeated: a perturbation no viewer would notice, for the stability check (``--shift``)."""
+    if dx == 0:
+        return frame
+    m = np.float32([[1, 0, dx], [0, 1, 0]])
+    return cv2.warpAffine(frame, m, (frame.shape[1], frame.shape[0]),
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+def run_clip_physical(path: Path, landmarker, namer, config=None, shift: int = 0) -> dict:
     """The recorded-footage path: hands tracked over F~, what moved with them, the action
-    from those facts, names from the open vocabulary on the unoccluded crops."""
+    from those facts, names from the open vocabulary on the unoccluded crops. ``shift``
+    moves every frame that many pixels sideways first (:func:`shifted`)."""
     from h2r_pipeline.video_understanding.actions.physical_interaction import physical_command
 
     frames, _indices, _positions = clip_with_keyframes(path)
+    frames = [shifted(f, shift) for f in frames]
     if isinstance(landmarker, CachedTracker):
         landmarker.key = path.stem
     r = physical_command(frames, landmarker, namer, config)
@@ -423,6 +436,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="hand tracking of the physical path: scheduled (default: "
                          "TrackingSchedule, far fewer model runs) or exhaustive (palms and "
                          "tiles in every frame)")
+    ap.add_argument("--shift", type=int, default=0, metavar="PIXELS",
+                    help="move every frame this many pixels sideways before the chain (the "
+                         "stability check: a figure that moves with a 1-pixel shift is noise)")
     ap.add_argument("--physical-config", nargs="*", default=[], metavar="FIELD=VALUE",
                     help="PhysicalConfig fields to override (e.g. body_control=False)")
     args = ap.parse_args(argv)
@@ -534,7 +550,7 @@ def main_physical(args) -> int:
     rows = []
     t0 = time.perf_counter()
     for c in clips.itertuples():
-        r = run_clip_physical(args.folder / c.file, landmarker, namer, config)
+        r = run_clip_physical(args.folder / c.file, landmarker, namer, config, args.shift)
         pred = command_action(r["command"])
         ref = c.command or NONE_COMMAND
         bleu = sentence_bleu_scores([ref], [r["command"]]) if c.truth else {}
@@ -572,7 +588,8 @@ def main_physical(args) -> int:
                                                                  float_format="%.3f"))
     if clips["truth"].all():
         print(f"\nper stage (action physical, tracking {args.tracking}, "
-              f"{dict(overrides) or 'default config'}, {time.perf_counter() - t0:.0f} s):")
+              f"{dict(overrides) or 'default config'}, frames shifted {args.shift} px, "
+              f"{time.perf_counter() - t0:.0f} s):")
         print(stage_table(df).to_string(index=False, float_format="%.3f"))
     print(f"contact sheets: {args.out}")
     return 0

@@ -114,3 +114,16 @@ def test_hands_cache_serves_only_the_frames_and_config_it_was_made_for(tmp_path)
     assert other.landmarker.calls == 1  # another config never reads the first one's hands
     assert len(list(tmp_path.glob("clip.*.hands.pkl"))) == 3
     assert not list(tmp_path.glob("*.tmp*"))
+
+
+def test_shifted_moves_the_frame_sideways_and_repeats_the_edge():
+    import numpy as np
+
+    frame = np.arange(4 * 6 * 3, dtype=np.uint8).reshape(4, 6, 3)
+    assert real_clips.shifted(frame, 0) is frame
+    right = real_clips.shifted(frame, 1)
+    assert right.shape == frame.shape
+    np.testing.assert_array_equal(right[:, 1:], frame[:, :-1])
+    np.testing.assert_array_equal(right[:, 0], frame[:, 0])
+    left = real_clips.shifted(frame, -2)
+    np.testing.assert_array_equal(left[:, :-2], frame[:, 2:])
